@@ -1,0 +1,34 @@
+"""arxfdi: on-line fault detection, isolation and identification for ARX plants.
+
+Implements "On-Line Fault Diagnosis of Dynamic Systems via Robust Parameter Identification"
+(see ``docs/``): MISO ARX models identified on-line by the robust recursive least squares of
+Puthenpura and Sinha (1990), fault signatures of several shapes and locations, and moving-window
+Student t tests for detection, isolation and magnitude estimation.
+"""
+
+from arxfdi.config import Config, load_config
+from arxfdi.diagnoser import Diagnoser, DiagnosisResult, FaultEvent
+from arxfdi.errors import ArxfdiError, ConfigError, DataError, ShapeError
+from arxfdi.faults import BUILTIN_SHAPES, FaultShape, SignatureBank, inject_fault, signature
+from arxfdi.structure import ARXStructure, InputSpec
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "BUILTIN_SHAPES",
+    "ARXStructure",
+    "ArxfdiError",
+    "Config",
+    "ConfigError",
+    "DataError",
+    "Diagnoser",
+    "DiagnosisResult",
+    "FaultEvent",
+    "FaultShape",
+    "InputSpec",
+    "ShapeError",
+    "SignatureBank",
+    "inject_fault",
+    "load_config",
+    "signature",
+]
