@@ -6,18 +6,13 @@ error report into one line that names the key and what is allowed.
 
 from __future__ import annotations
 
-import sys
+import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from arxfdi.errors import ConfigError
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 __all__ = ["Config", "config_to_toml", "load_config"]
 
@@ -75,8 +70,17 @@ class FaultsConfig(_Strict):
 class DataConfig(_Strict):
     time: str | None = None
     period: float | None = Field(default=None, gt=0)
-    jitter: float = Field(default=0.25, ge=0, lt=1)
-    max_gap: float = Field(default=1.5, ge=1)
+    jitter: float = Field(default=0.25, ge=0, lt=0.5)
+    interpolate: int = Field(default=0, ge=0)
+    max_missing: int = Field(default=10, ge=0)
+
+    @model_validator(mode="after")
+    def _interp_within_missing(self) -> DataConfig:
+        if self.interpolate > self.max_missing:
+            raise ValueError(
+                f"[data] interpolate = {self.interpolate} exceeds max_missing = {self.max_missing}"
+            )
+        return self
 
 
 class Config(_Strict):

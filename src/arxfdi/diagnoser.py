@@ -21,7 +21,8 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
@@ -368,6 +369,53 @@ class Diagnoser:
             n_skipped=self._n_skipped - skipped0,
             labels=tuple(self.bank.labels),
         )
+
+    def process_run(self, run) -> DiagnosisResult:
+        """Process a :class:`~arxfdi.pipeline.RunData` (data on its sample grid, with gaps).
+
+        Each data segment after the first starts with :meth:`new_segment`.  The events and the
+        trace are mapped back to data rows; with a time column they carry timestamps
+        (``*_time`` event keys, ``time`` trace column).
+        """
+        tb = run.timebase
+        bounds = [*tb.segment_starts, tb.n_grid]
+        events: list[FaultEvent] = []
+        traces = []
+        skipped = 0
+        for a, b in pairwise(bounds):
+            if a > 0:
+                events.extend(self.new_segment())
+            res = self.process(run.y[a:b], run.u[a:b])
+            events.extend(res.events)
+            traces.append(res.trace)
+            skipped += res.n_skipped
+        trace = pd.concat(traces, ignore_index=True).drop_duplicates("sample", keep="last")
+        base = self._t - tb.n_grid  # grid index 0 is this diagnoser's sample `base`
+        if tb.time_kind != "rows" or base:
+            trace = trace[trace["sample"].isin(tb.grid_of_row + base)].copy()
+            trace["sample"] = np.searchsorted(tb.grid_of_row + base, trace["sample"].to_numpy())
+            if tb.time_values is not None:
+                trace.insert(1, "time", tb.time_values[trace["sample"].to_numpy()])
+            events = [self._map_event(ev, tb, base) for ev in events]
+        return DiagnosisResult(
+            events=events,
+            trace=trace.reset_index(drop=True),
+            config=self.config,
+            n_skipped=skipped - tb.missing,
+            labels=tuple(self.bank.labels),
+        )
+
+    @staticmethod
+    def _map_event(ev: FaultEvent, tb, base: int) -> FaultEvent:
+        extra = dict(ev.extra)
+        fields = {}
+        for key in ("detected_at", "occurred_at", "reported_at"):
+            k = getattr(ev, key) - base
+            fields[key] = tb.row_of_grid(k)
+            when = tb.time_of_grid(k)
+            if when is not None:
+                extra[key.replace("_at", "_time")] = when
+        return replace(ev, extra=extra, **fields)
 
     def _trace_frame(self, rows, windows) -> pd.DataFrame:
         labels = self.bank.labels

@@ -1,0 +1,131 @@
+"""Command-line interface: ``arxfdi diagnose | identify | calibrate | demo | bench``.
+
+A user mistake (bad config key, missing column, non-numeric cell, existing output file)
+prints one line ``error: ...`` on stderr and exits with status 2; no traceback.  Heavy modules
+(numba, matplotlib) are imported inside the commands so that ``--help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+
+from arxfdi.errors import ArxfdiError
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    help="On-line fault diagnosis of ARX plants (detection, isolation, identification).",
+    pretty_exceptions_enable=False,
+)
+demo_app = typer.Typer(no_args_is_help=True, help="Built-in examples.")
+bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks that regenerate docs/ pages.")
+app.add_typer(demo_app, name="demo")
+app.add_typer(bench_app, name="bench")
+
+console = Console()
+err_console = Console(stderr=True)
+
+
+def fail(message: str, code: int = 2) -> None:
+    """Print a one-line error and exit non-zero."""
+    err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
+    raise typer.Exit(code)
+
+
+def guarded(fn, *args, **kwargs):
+    """Run ``fn``; turn a user mistake (:class:`ArxfdiError`, missing file) into :func:`fail`."""
+    try:
+        return fn(*args, **kwargs)
+    except ArxfdiError as exc:
+        fail(str(exc))
+    except FileNotFoundError as exc:
+        fail(f"{exc.filename}: file not found")
+
+
+# ------------------------------------------------------------------ diagnose
+def _diagnose(
+    data: Path,
+    config: Path,
+    events: Path | None,
+    trace: Path | None,
+    report: Path | None,
+    force: bool,
+) -> None:
+    from arxfdi.diagnoser import Diagnoser
+    from arxfdi.output import events_table, write_events, write_trace
+    from arxfdi.pipeline import load_run_data
+
+    for target in (events, trace):
+        if target is not None and target.exists() and not force:
+            raise ArxfdiError(f"{target}: already exists; pass --force to overwrite it")
+    diag = Diagnoser.from_config(config)
+    run = load_run_data(data, diag)
+    for line in run.messages:
+        err_console.print(escape(line), highlight=False)
+    result = diag.process_run(run)
+    if result.n_skipped:
+        err_console.print(
+            f"{data}: {result.n_skipped} row(s) with non-finite values were skipped "
+            "(identification and windows resume when the regressor is complete again)",
+            highlight=False,
+        )
+    if events is not None:
+        write_events(events, result.events, overwrite=force)
+        err_console.print(f"wrote {len(result.events)} event(s) to {events}", highlight=False)
+    else:
+        console.print(events_table(result.events, title=f"Fault events in {data.name}"))
+    if trace is not None:
+        write_trace(trace, result.trace, overwrite=force)
+        err_console.print(f"wrote trace ({len(result.trace)} rows) to {trace}", highlight=False)
+    if report is not None:
+        from arxfdi.report import write_report
+
+        path = write_report(
+            result,
+            report,
+            y=run.y,
+            u=run.u,
+            title=f"arxfdi diagnosis of {data.name}",
+            overwrite=force,
+        )
+        err_console.print(f"wrote report to {path}", highlight=False)
+
+
+@app.command()
+def diagnose(
+    data: Path = typer.Argument(..., help="Measured data: CSV or Parquet with named columns."),
+    config: Path = typer.Option(..., "--config", "-c", help="TOML configuration."),
+    events: Optional[Path] = typer.Option(None, "--events", help="Write events as JSON Lines."),  # noqa: UP045
+    trace: Optional[Path] = typer.Option(None, "--trace", help="Write the per-sample trace (CSV)."),  # noqa: UP045
+    report: Optional[Path] = typer.Option(None, "--report", help="Write an HTML report into DIR."),  # noqa: UP045
+    force: bool = typer.Option(False, "--force", help="Overwrite existing output files."),
+) -> None:
+    """Diagnose faults in DATA with the model and settings of CONFIG."""
+    guarded(_diagnose, data, config, events, trace, report, force)
+
+
+# ------------------------------------------------------------------ demo
+@demo_app.command("annealing")
+def demo_annealing(
+    out: Path = typer.Option(Path("out/annealing"), "--out", help="Output folder."),
+    force: bool = typer.Option(False, "--force", help="Overwrite an existing output folder."),
+) -> None:
+    """The paper's annealing-line application (section 4): both experiments and a report."""
+    from arxfdi.demo import run_annealing
+
+    code = guarded(run_annealing, out, force=force, console=console)
+    raise typer.Exit(code or 0)
+
+
+def main() -> None:  # console-script entry point
+    try:
+        app()
+    except KeyboardInterrupt:  # pragma: no cover
+        err_console.print("interrupted")
+        sys.exit(130)
