@@ -31,11 +31,11 @@ import pandas as pd
 
 from arxfdi.config import Config, load_config
 from arxfdi.data import signals_from_frame
-from arxfdi.decision import DecisionState, close_open, decide
+from arxfdi.decision import Detection
 from arxfdi.errors import ConfigError, ShapeError
-from arxfdi.estimation import window_statistics
 from arxfdi.faults import FaultShape, SignatureBank, resolve_shapes
-from arxfdi.identification import IdentificationState, init_state, update
+from arxfdi.identification import init_state
+from arxfdi.reference import EngineSpec, ReferenceEngine
 from arxfdi.structure import ARXStructure
 
 __all__ = ["Diagnoser", "DiagnosisResult", "FaultEvent", "StepRecord"]
@@ -148,9 +148,14 @@ class Diagnoser:
     Build it with :meth:`from_config`.  ``update(y, u)`` takes one sample (``u`` in the
     configured input order); ``process(data)`` takes a DataFrame with the configured column
     names, or arrays ``(y, u)``, and continues from the current state.
+
+    ``engine`` selects the implementation of the per-sample numerics: ``"reference"`` (the
+    readable NumPy specification, :mod:`arxfdi.reference`), ``"kernel"`` (compiled,
+    :mod:`arxfdi.kernel`) or ``"auto"`` (the kernel when it supports the configuration).  All
+    give the same events and trace.
     """
 
-    def __init__(self, config: Config) -> None:
+    def __init__(self, config: Config, *, engine: str = "auto") -> None:
         self.config = config
         mc = config.model
         self.structure = ARXStructure(mc.output, mc.na, [i.model_dump() for i in mc.inputs])
@@ -172,77 +177,89 @@ class Diagnoser:
                     f"{self.structure.n_params} for {list(self.structure.param_names)}"
                 )
             theta0 = np.array(ic.theta, dtype=float)
-        self._ident0 = init_state(
-            self.structure.n_params, theta0=theta0, p0=ic.p0, sigma1=ic.sigma1
-        )
         self.m = config.detection.half_window
         self.threshold = config.detection.threshold
         self.warmup = config.detection.warmup
-        self._fixed_h = (
-            self.bank.matrix(self.structure, theta0, self.m + 1) if ic.method == "fixed" else None
+        self.spec = EngineSpec(
+            structure=self.structure,
+            bank=self.bank,
+            m=self.m,
+            threshold=self.threshold,
+            warmup=self.warmup,
+            method=ic.method,
+            forgetting=ic.forgetting,
+            ident0=init_state(self.structure.n_params, theta0=theta0, p0=ic.p0, sigma1=ic.sigma1),
+            fixed_h=(
+                self.bank.matrix(self.structure, theta0, self.m + 1)
+                if ic.method == "fixed"
+                else None
+            ),
         )
+        self._engine = _make_engine(self.spec, engine)
+        self.engine = type(self._engine).__name__
         self.reset()
 
     # ------------------------------------------------------------------ building
     @classmethod
-    def from_config(cls, source: str | Path | dict[str, Any] | Config) -> Diagnoser:
+    def from_config(
+        cls, source: str | Path | dict[str, Any] | Config, *, engine: str = "auto"
+    ) -> Diagnoser:
         """Build a diagnoser from a TOML path, a mapping or a :class:`~arxfdi.config.Config`."""
-        return cls(load_config(source))
+        return cls(load_config(source), engine=engine)
 
     def reset(self) -> None:
         """Forget everything learned: back to the configured initial state."""
-        L, p, n = self.structure.max_lag, self.structure.p, 2 * self.m + 1
-        self._t = 0
-        self._hist_y = np.full(L, np.nan)
-        self._hist_u = np.full((L, p), np.nan)
-        self._zbuf = np.full(n, np.nan)
-        self._seg_first = -1
-        self._first_ever = -1  # first sample ever identified (parameters shown from there)
-        self._ident = self._ident0.copy()
-        self._decision = DecisionState()
+        self._engine.reset()
         self._next_id = 0
-        self._n_skipped = 0
-        self._pending: list[tuple[int, float, np.ndarray]] = []  # last m (sample, z, theta)
-        self.last_step: StepRecord | None = None
+        # The last m trace rows of the previous `process` call, whose windows were incomplete:
+        # (samples, z, theta).  They are re-emitted, completed, by the next call.
+        self._pending = (
+            np.empty(0, np.int64),
+            np.empty(0),
+            np.empty((0, self.structure.n_params)),
+        )
 
     def new_segment(self) -> list[FaultEvent]:
         """Break the data here (a gap): regressors restart, warm-up restarts, theta is kept.
 
         An open isolation is closed with what it has; its event is returned.
         """
-        L, p = self.structure.max_lag, self.structure.p
-        self._hist_y = np.full(L, np.nan)
-        self._hist_u = np.full((L, p), np.nan)
-        self._zbuf[:] = np.nan
-        self._seg_first = -1
-        self._decision, det = close_open(self._decision, self.m)
-        return [self._event(det, self._t - 1)] if det is not None else []
+        return [self._event(d, r) for d, r in self._engine.new_segment()]
 
     # ---------------------------------------------------------------- read-only
     @property
     def theta(self) -> np.ndarray:
         """Current parameter estimate ``theta(t)`` (a copy)."""
-        return self._ident.theta.copy()
+        return np.array(self._engine.theta, copy=True)
 
     @property
     def n_samples(self) -> int:
         """Number of samples seen."""
-        return self._t
+        return self._engine.t
 
     @property
     def labels(self) -> list[str]:
         return self.bank.labels
+
+    @property
+    def last_step(self) -> StepRecord | None:
+        """What the last :meth:`update` computed (``None`` before the first sample)."""
+        e = self._engine
+        if e.t == 0:
+            return None
+        t_row = None if e.last_t_row is None else np.array(e.last_t_row, copy=True)
+        return StepRecord(e.t - 1, float(e.last_z), self.theta, e.t - 1 - self.m, t_row, ())
 
     def __repr__(self) -> str:
         s = self.structure
         return (
             f"Diagnoser(output={s.output!r}, inputs={list(s.input_names)}, "
             f"method={self.config.identification.method!r}, m={self.m}, N={self.bank.size}, "
-            f"samples={self._t})"
+            f"samples={self.n_samples}, engine={self.engine!r})"
         )
 
     # ---------------------------------------------------------------- streaming
-    def _event(self, det, reported_at: int) -> FaultEvent:
+    def _event(self, det: Detection, reported_at: int) -> FaultEvent:
         loc, shape = self.bank.pair(det.index)
         ev = FaultEvent(
             id=self._next_id,
@@ -258,11 +275,6 @@ class Diagnoser:
         self._next_id += 1
         return ev
 
-    def _signatures(self) -> np.ndarray:
-        if self._fixed_h is not None:
-            return self._fixed_h
-        return self.bank.matrix(self.structure, self._ident.theta, self.m + 1)
-
     def update(self, y: float, u: Sequence[float] | np.ndarray = ()) -> list[FaultEvent]:
         """Take one sample ``(y(t), u(t))``; return the fault events completed by it."""
         u_arr = np.asarray(u, dtype=float).reshape(-1)
@@ -271,52 +283,8 @@ class Diagnoser:
                 f"u has {u_arr.size} value(s), expected {self.structure.p} for inputs "
                 f"{list(self.structure.input_names)}"
             )
-        y = float(y)
-        s, m, L, t = self.structure, self.m, self.structure.max_lag, self._t
-        if not (np.isfinite(y) and np.all(np.isfinite(u_arr))):
-            self._n_skipped += 1
-        # 1. regressor phi(t) from y(t-1..t-na), u_j(t-k) for k in the input's powers
-        ybuf = np.append(self._hist_y, y)
-        ubuf = np.vstack((self._hist_u, u_arr[None, :]))
-        phi = np.concatenate(
-            [ybuf[L - s.na : L][::-1]]
-            + [ubuf[L - np.arange(sp.delay, sp.delay + sp.nb), j] for j, sp in enumerate(s.inputs)]
-        )
-        # 2. identification; z(t) is the a-priori error with theta(t-1)
-        z = np.nan
-        if np.isfinite(y) and np.all(np.isfinite(phi)):
-            if self._seg_first < 0:
-                self._seg_first = t
-                if self._first_ever < 0:
-                    self._first_ever = t
-            self._ident, z, _ = update(
-                self._ident,
-                phi,
-                y,
-                method=self.config.identification.method,
-                forgetting=self.config.identification.forgetting,
-            )
-        if L:
-            self._hist_y = ybuf[1:]
-            self._hist_u = ubuf[1:]
-        self._zbuf = np.append(self._zbuf[1:], z)
-        # 3. window centred at c = t - m, signatures from theta(t)
-        c = t - m
-        events: list[FaultEvent] = []
-        t_row = None
-        if (
-            self._seg_first >= 0
-            and c - m >= self._seg_first + self.warmup
-            and np.all(np.isfinite(self._zbuf))
-        ):
-            fit = window_statistics(self._zbuf, self._signatures(), m)
-            t_row = fit.t
-            # 4. decision
-            self._decision, dets = decide(self._decision, c, fit.t, fit.omega, self.threshold, m)
-            events = [self._event(d, t) for d in dets]
-        self._t = t + 1
-        self.last_step = StepRecord(t, z, self._ident.theta.copy(), c, t_row, tuple(events))
-        return events
+        dets = self._engine.step(float(y), u_arr)
+        return [self._event(d, r) for d, r in dets] if dets else []
 
     # -------------------------------------------------------------------- batch
     def _as_arrays(self, data: Any, u: Any = None) -> tuple[np.ndarray, np.ndarray]:
@@ -338,37 +306,67 @@ class Diagnoser:
             raise ShapeError(
                 f"u has {u.shape[1]} columns, expected {s.p} for {list(s.input_names)}"
             )
-        return y, u
+        return np.ascontiguousarray(y, dtype=float), np.ascontiguousarray(u, dtype=float)
 
     def process(self, data: Any, u: Any = None, *, trace: bool = True) -> DiagnosisResult:
-        """Run the samples of ``data`` through :meth:`update`; returns events and trace.
+        """Run the samples of ``data`` as a loop of :meth:`update` would; events and trace.
 
         ``data`` is a DataFrame with the configured columns, an array ``(n, 1 + p)`` with
         columns ``[y, u_1..u_p]``, or ``y`` with ``u`` given separately.  The trace has one row
         per sample of this call, preceded by the last ``m`` rows of the previous call (whose
         windows only complete now); window columns are empty where no window was evaluated.
+        With ``trace=False`` memory does not grow with the length of the data.
         """
         y, u = self._as_arrays(data, u)
-        skipped0 = self._n_skipped
-        events: list[FaultEvent] = []
-        rows: list[tuple[int, float, np.ndarray]] = list(self._pending)
-        windows: dict[int, np.ndarray] = {}
-        for k in range(len(y)):
-            events.extend(self.update(y[k], u[k]))
-            rec = self.last_step
-            if trace:
-                rows.append((rec.sample, rec.z, rec.theta))
-                if rec.t_row is not None:
-                    windows[rec.centre] = rec.t_row
-        self._pending = rows[-self.m :] if trace and rows else []
-        table = self._trace_frame(rows, windows) if trace else pd.DataFrame()
+        skipped0 = self._engine.n_skipped
+        t0 = self._engine.t
+        out = self._engine.run(y, u, trace)
+        events = [self._event(d, r) for d, r in out.detections]
+        table = self._trace_frame(t0, out) if trace else pd.DataFrame()
+        if not trace:
+            self._pending = (self._pending[0][:0], self._pending[1][:0], self._pending[2][:0])
         return DiagnosisResult(
             events=events,
             trace=table,
             config=self.config,
-            n_skipped=self._n_skipped - skipped0,
+            n_skipped=self._engine.n_skipped - skipped0,
             labels=tuple(self.bank.labels),
         )
+
+    def _trace_frame(self, t0: int, out) -> pd.DataFrame:
+        labels = self.bank.labels
+        ps, pz, pth = self._pending
+        n_new = len(out.z)
+        samples = np.concatenate((ps, np.arange(t0, t0 + n_new, dtype=np.int64)))
+        z = np.concatenate((pz, out.z))
+        thetas = np.concatenate((pth, out.theta))
+        first = samples[0] if len(samples) else t0
+        tmat = np.full((len(samples), len(labels)), np.nan)
+        # out.t_rows[k] belongs to the window centred at sample t0 + k - m
+        centre_rows = np.arange(n_new) + t0 - self.m - first
+        ok = (centre_rows >= 0) & np.isfinite(out.t_rows).any(axis=1)
+        tmat[centre_rows[ok]] = out.t_rows[ok]
+        self._pending = (samples[-self.m :], z[-self.m :], thetas[-self.m :])
+        first_ever = self._engine.first_ever
+        thetas = thetas.copy()
+        if first_ever < 0:
+            thetas[:] = np.nan
+        else:
+            thetas[samples < first_ever] = np.nan
+        abs_t = np.abs(tmat)
+        has = np.isfinite(abs_t).any(axis=1)
+        best_idx = np.argmax(np.where(np.isfinite(abs_t), abs_t, -1.0), axis=1)
+        frame = {
+            "sample": samples,
+            "z": z,
+            "max_abs_t": np.where(has, np.max(np.where(has[:, None], abs_t, 0.0), axis=1), np.nan),
+            "best": np.where(has, np.array(labels, dtype=object)[best_idx], None),
+        }
+        for j, name in enumerate(self.structure.param_names):
+            frame[name] = thetas[:, j]
+        for j, lab in enumerate(labels):
+            frame[f"t:{lab}"] = tmat[:, j]
+        return pd.DataFrame(frame)
 
     def process_run(self, run) -> DiagnosisResult:
         """Process a :class:`~arxfdi.pipeline.RunData` (data on its sample grid, with gaps).
@@ -390,7 +388,7 @@ class Diagnoser:
             traces.append(res.trace)
             skipped += res.n_skipped
         trace = pd.concat(traces, ignore_index=True).drop_duplicates("sample", keep="last")
-        base = self._t - tb.n_grid  # grid index 0 is this diagnoser's sample `base`
+        base = self.n_samples - tb.n_grid  # grid index 0 is this diagnoser's sample `base`
         if tb.time_kind != "rows" or base:
             trace = trace[trace["sample"].isin(tb.grid_of_row + base)].copy()
             trace["sample"] = np.searchsorted(tb.grid_of_row + base, trace["sample"].to_numpy())
@@ -417,80 +415,24 @@ class Diagnoser:
                 extra[key.replace("_at", "_time")] = when
         return replace(ev, extra=extra, **fields)
 
-    def _trace_frame(self, rows, windows) -> pd.DataFrame:
-        labels = self.bank.labels
-        n = len(rows)
-        samples = np.array([r[0] for r in rows], dtype=np.int64)
-        z = np.array([r[1] for r in rows], dtype=float)
-        thetas = np.array([r[2] for r in rows], dtype=float).reshape(n, self.structure.n_params)
-        tmat = np.full((n, len(labels)), np.nan)
-        for k, smp in enumerate(samples):
-            row = windows.get(int(smp))
-            if row is not None:
-                tmat[k] = row
-        if self._first_ever < 0:
-            thetas[:] = np.nan
-        else:
-            thetas[samples < self._first_ever] = np.nan
-        abs_t = np.abs(tmat)
-        has = np.isfinite(abs_t).any(axis=1)
-        best_idx = np.argmax(np.where(np.isfinite(abs_t), abs_t, -1.0), axis=1)
-        frame = {
-            "sample": samples,
-            "z": z,
-            "max_abs_t": np.where(
-                has, np.nanmax(np.where(has[:, None], abs_t, 0.0), axis=1), np.nan
-            ),
-            "best": np.where(has, np.array(labels, dtype=object)[best_idx], None),
-        }
-        for j, name in enumerate(self.structure.param_names):
-            frame[name] = thetas[:, j]
-        for j, lab in enumerate(labels):
-            frame[f"t:{lab}"] = tmat[:, j]
-        return pd.DataFrame(frame)
-
     # ----------------------------------------------------------------- checkpoint
-    def _state_arrays(self) -> dict[str, np.ndarray]:
-        d = self._decision
-        pending_s = np.array([p[0] for p in self._pending], dtype=np.int64)
-        pending_z = np.array([p[1] for p in self._pending], dtype=float)
-        pending_th = np.array([p[2] for p in self._pending], dtype=float).reshape(
-            len(self._pending), self.structure.n_params
-        )
-        return {
-            "format": np.array(CHECKPOINT_FORMAT),
-            "config": np.array(json.dumps(self.config.to_dict())),
-            "t": np.array(self._t),
-            "hist_y": self._hist_y,
-            "hist_u": self._hist_u,
-            "zbuf": self._zbuf,
-            "seg_first": np.array(self._seg_first),
-            "first_ever": np.array(self._first_ever),
-            "theta": self._ident.theta,
-            "P": self._ident.P,
-            "s1": np.array(self._ident.s1),
-            "s2": np.array(self._ident.s2),
-            "tau": np.array(self._ident.tau),
-            "t_upd": np.array(self._ident.t),
-            "n_rejected": np.array(self._ident.n_rejected),
-            "dec_int": np.array(
-                [int(d.open), d.t_detect, d.best_index, d.best_centre, d.resume_at], dtype=np.int64
-            ),
-            "dec_float": np.array([d.best_abs_t, d.best_omega, d.best_t]),
-            "next_id": np.array(self._next_id),
-            "n_skipped": np.array(self._n_skipped),
-            "pending_s": pending_s,
-            "pending_z": pending_z,
-            "pending_theta": pending_th,
-        }
-
     def save(self, path: str | Path) -> None:
         """Checkpoint the full state to ``path`` (a NumPy ``.npz`` file, no pickle)."""
+        state = self._engine.state_dict()
+        ps, pz, pth = self._pending
+        state.update(
+            format=np.array(CHECKPOINT_FORMAT),
+            config=np.array(json.dumps(self.config.to_dict())),
+            next_id=np.array(self._next_id),
+            pending_s=ps,
+            pending_z=pz,
+            pending_theta=pth,
+        )
         with open(path, "wb") as fh:
-            np.savez(fh, **self._state_arrays())
+            np.savez(fh, **state)
 
     @classmethod
-    def load(cls, path: str | Path) -> Diagnoser:
+    def load(cls, path: str | Path, *, engine: str = "auto") -> Diagnoser:
         """Restore a diagnoser saved with :meth:`save`; it continues exactly where it stopped."""
         path = Path(path)
         if not path.is_file():
@@ -502,37 +444,30 @@ class Diagnoser:
             raise ConfigError(f"{path}: not an arxfdi checkpoint ({exc})") from None
         if "format" not in st or int(st["format"]) != CHECKPOINT_FORMAT:
             raise ConfigError(f"{path}: not an arxfdi checkpoint of format {CHECKPOINT_FORMAT}")
-        diag = cls(load_config(json.loads(str(st["config"]))))
-        diag._t = int(st["t"])
-        diag._hist_y = st["hist_y"].copy()
-        diag._hist_u = st["hist_u"].copy()
-        diag._zbuf = st["zbuf"].copy()
-        diag._seg_first = int(st["seg_first"])
-        diag._first_ever = int(st["first_ever"])
-        diag._ident = IdentificationState(
-            st["theta"].copy(),
-            st["P"].copy(),
-            float(st["s1"]),
-            float(st["s2"]),
-            int(st["tau"]),
-            int(st["t_upd"]),
-            int(st["n_rejected"]),
-        )
-        di, df_ = st["dec_int"], st["dec_float"]
-        diag._decision = DecisionState(
-            open=bool(di[0]),
-            t_detect=int(di[1]),
-            best_index=int(di[2]),
-            best_centre=int(di[3]),
-            resume_at=int(di[4]),
-            best_abs_t=float(df_[0]),
-            best_omega=float(df_[1]),
-            best_t=float(df_[2]),
-        )
+        diag = cls(load_config(json.loads(str(st["config"]))), engine=engine)
+        diag._engine.load_state_dict(st)
         diag._next_id = int(st["next_id"])
-        diag._n_skipped = int(st["n_skipped"])
-        diag._pending = [
-            (int(s), float(z), th.copy())
-            for s, z, th in zip(st["pending_s"], st["pending_z"], st["pending_theta"], strict=True)
-        ]
+        diag._pending = (
+            st["pending_s"].astype(np.int64),
+            st["pending_z"].astype(float),
+            st["pending_theta"].astype(float).reshape(-1, diag.structure.n_params),
+        )
         return diag
+
+
+def _make_engine(spec: EngineSpec, engine: str):
+    """The per-sample engine: ``reference``, ``kernel`` or ``auto``."""
+    if engine not in ("auto", "reference", "kernel"):
+        raise ConfigError(f"engine {engine!r} is unknown; allowed: ['auto', 'kernel', 'reference']")
+    if engine in ("auto", "kernel"):
+        try:
+            from arxfdi.kernel import KernelEngine, supports
+        except ImportError:
+            if engine == "kernel":
+                raise ConfigError("the compiled kernel is not available (arxfdi.kernel)") from None
+        else:
+            if supports(spec):
+                return KernelEngine(spec)
+            if engine == "kernel":
+                raise ConfigError("the compiled kernel does not support this configuration")
+    return ReferenceEngine(spec)
