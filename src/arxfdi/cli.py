@@ -110,6 +110,58 @@ def diagnose(
     guarded(_diagnose, data, config, events, trace, report, force)
 
 
+# ------------------------------------------------------------------ identify
+def _identify(
+    data: Path,
+    config: Path,
+    out: Path | None,
+    force: bool,
+    criterion: str,
+    max_order: int,
+    max_delay: int,
+) -> None:
+    from arxfdi.selection import identify_file
+
+    if out is not None and out.exists() and not force:
+        raise ArxfdiError(f"{out}: already exists; pass --force to overwrite it")
+    result, base, messages = identify_file(
+        data, config, criterion=criterion, max_order=max_order, max_delay=max_delay
+    )
+    for line in messages:
+        err_console.print(escape(line), highlight=False)
+    for line in result.summary_lines():
+        err_console.print(escape(line), highlight=False)
+    text = result.to_toml(base, source=data.name)
+    if out is None:
+        sys.stdout.write(text)
+    else:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text, encoding="utf-8")
+        err_console.print(f"wrote {out}", highlight=False)
+
+
+@app.command()
+def identify(
+    data: Path = typer.Argument(..., help="Fault-free measured data: CSV or Parquet."),
+    config: Path = typer.Option(
+        ..., "--config", "-c", help="TOML config naming output, inputs and [data] time."
+    ),
+    out: Optional[Path] = typer.Option(None, "--out", help="Write the new config here."),  # noqa: UP045
+    force: bool = typer.Option(False, "--force", help="Overwrite an existing --out file."),
+    criterion: str = typer.Option("bic", "--criterion", help="bic | aic | fpe"),
+    max_order: int = typer.Option(4, "--max-order", help="Largest na and nb_j of the grid."),
+    max_delay: int = typer.Option(3, "--max-delay", help="Largest delay nd_j of the grid."),
+) -> None:
+    """Choose na, nb_j, nd_j on fault-free DATA by BIC (or AIC, FPE); write a config.
+
+    CONFIG's [model] gives the output and input names; its orders and delays are only the
+    starting point of the coordinate search used when the full grid is too large.  The new
+    config (CONFIG with [model] replaced and [identification] sigma1, theta set) goes to
+    --out, or to stdout; the diagnostics go to stderr.
+    """
+    guarded(_identify, data, config, out, force, criterion, max_order, max_delay)
+
+
 # ------------------------------------------------------------------ demo
 @demo_app.command("annealing")
 def demo_annealing(
