@@ -19,7 +19,7 @@ def _lstsq_reference(Z, H):
     n = Z.size
     out = []
     for h in H:
-        (w,), res, _, _ = np.linalg.lstsq(h[:, None], Z, rcond=None)
+        (w,), _, _, _ = np.linalg.lstsq(h[:, None], Z, rcond=None)
         rss = float(np.sum((Z - h * w) ** 2))
         sigma = np.sqrt(rss / (n - 1) / float(h @ h))
         out.append((w, sigma, w / sigma))

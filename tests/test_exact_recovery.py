@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from arxfdi.decision import scan
-from arxfdi.estimation import estimate_magnitude, isolate_known_onset, window_signatures
+from arxfdi.estimation import estimate_magnitude, isolate_known_onset
 from arxfdi.faults import BUILTIN_SHAPES, NOISE, SignatureBank, inject_fault
 from arxfdi.residuals import residuals
 from arxfdi.simulate import prbs, random_stable_structure, simulate

@@ -66,7 +66,7 @@ def test_residual_of_injected_data_is_e_plus_signature(seed):
 
 def test_fault_signal_and_bad_shapes():
     np.testing.assert_array_equal(fault_signal(BUILTIN_SHAPES["step"], 5, 2, 3.0), [0, 0, 3, 3, 3])
-    with pytest.raises(ConfigError, match="unknown fault shape 'ramp'.*allowed"):
+    with pytest.raises(ConfigError, match=r"unknown fault shape 'ramp'.*allowed"):
         resolve_shapes(["ramp"])
     with pytest.raises(ConfigError, match="denominator"):
         FaultShape.rational("bad", [1.0], [0.0, 1.0])

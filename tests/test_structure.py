@@ -60,5 +60,5 @@ def test_invalid_structures_name_the_bad_value(kwargs, match):
 def test_theta_of_wrong_length_is_rejected():
     with pytest.raises(ShapeError, match=r"expected \(11,\)"):
         ANNEALING_STRUCTURE.check_theta(np.zeros(10))
-    with pytest.raises(ShapeError, match="non-finite value.*a2"):
+    with pytest.raises(ShapeError, match=r"non-finite value.*a2"):
         ANNEALING_STRUCTURE.check_theta([0, np.nan, *[0] * 9])
