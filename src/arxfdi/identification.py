@@ -113,15 +113,16 @@ def update(
         r = 1.0
     else:
         raise ConfigError(f"identification method {method!r} is unknown; allowed: {list(METHODS)}")
-    Pphi = state.P @ phi
-    den = forgetting * r + float(phi @ Pphi)
-    if not (np.isfinite(den) and den > 0.0):
-        new = state.copy()
-        new.n_rejected += 1
-        return new, e, False
-    theta = state.theta + Pphi * (e / den)
-    P = (state.P - np.outer(Pphi, Pphi) / den) / forgetting
-    P = 0.5 * (P + P.T)
+    with np.errstate(over="ignore", invalid="ignore"):  # overflow is caught just below
+        Pphi = state.P @ phi
+        den = forgetting * r + float(phi @ Pphi)
+        if not (np.isfinite(den) and den > 0.0):
+            new = state.copy()
+            new.n_rejected += 1
+            return new, e, False
+        theta = state.theta + Pphi * (e / den)
+        P = (state.P - np.outer(Pphi, Pphi) / den) / forgetting
+        P = 0.5 * (P + P.T)
     if not (np.all(np.isfinite(theta)) and np.all(np.isfinite(P))):
         new = state.copy()
         new.n_rejected += 1
