@@ -360,7 +360,9 @@ class Diagnoser:
             "sample": samples,
             "z": z,
             "max_abs_t": np.where(has, np.max(np.where(has[:, None], abs_t, 0.0), axis=1), np.nan),
-            "best": np.where(has, np.array(labels, dtype=object)[best_idx], None),
+            "best": pd.Series(
+                np.where(has, np.array(labels, dtype=object)[best_idx], None), dtype=object
+            ),
         }
         for j, name in enumerate(self.structure.param_names):
             frame[name] = thetas[:, j]

@@ -1,0 +1,160 @@
+import numpy as np
+import pandas as pd
+import pytest
+
+from arxfdi import ConfigError, Diagnoser, ShapeError
+from arxfdi.decision import scan
+from arxfdi.faults import inject_fault
+from arxfdi.plants import ANNEALING_STRUCTURE as S
+from arxfdi.plants import ANNEALING_THETA as TH
+from arxfdi.plants import annealing_config, simulate_annealing
+from arxfdi.residuals import residuals
+
+ENGINES = ["reference", "auto"]
+
+
+def _faulty(seed=5, n=700, sigma_e=0.1):
+    y, u = simulate_annealing(n, sigma_e=sigma_e, rng=seed)
+    y, u = inject_fault(S, y, u, location="T2", shape="step", onset=350, omega=2.0)
+    y, u = inject_fault(S, y, u, location="T1", shape="outlier", onset=520, omega=-4.0)
+    return y, u
+
+
+def _frame(y, u):
+    return pd.DataFrame(np.column_stack([y, u]), columns=[S.output, *S.input_names])
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+@pytest.mark.parametrize("method", ["robust", "rls", "fixed"])
+def test_process_equals_a_loop_of_update(method, engine):
+    y, u = _faulty()
+    cfg = annealing_config(method=method, warmup=60)
+    batch = Diagnoser.from_config(cfg, engine=engine).process(_frame(y, u))
+    diag = Diagnoser.from_config(cfg, engine=engine)
+    events, z, thetas, t_rows = [], [], [], {}
+    for k in range(len(y)):
+        events.extend(diag.update(y[k], u[k]))
+        step = diag.last_step
+        z.append(step.z)
+        thetas.append(step.theta)
+        if step.t_row is not None:
+            t_rows[step.centre] = step.t_row
+    assert events == batch.events
+    assert len(events) >= 1
+    tr = batch.trace
+    np.testing.assert_array_equal(tr["sample"], np.arange(len(y)))
+    np.testing.assert_array_equal(tr["z"].to_numpy(), np.array(z))
+    first = S.max_lag
+    np.testing.assert_array_equal(
+        tr[list(S.param_names)].to_numpy()[first:], np.array(thetas)[first:]
+    )
+    assert tr[list(S.param_names)].iloc[:first].isna().all().all()
+    tcols = [f"t:{lab}" for lab in diag.labels]
+    expected = np.full((len(y), len(tcols)), np.nan)
+    for c, row in t_rows.items():
+        expected[c] = row
+    np.testing.assert_array_equal(tr[tcols].to_numpy(), expected)
+    np.testing.assert_array_equal(tr["max_abs_t"].to_numpy(), np.abs(expected).max(axis=1))
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_checkpoint_round_trip_at_several_split_points(tmp_path, engine):
+    y, u = _faulty()
+    cfg = annealing_config(warmup=60)
+    full = Diagnoser.from_config(cfg, engine=engine).process(y, u)
+    for splits in ([100], [355, 360], [1, 2, 3, 530], [365, 600]):
+        diag = Diagnoser.from_config(cfg, engine=engine)
+        events, traces, start = [], [], 0
+        for k, stop in enumerate([*splits, len(y)]):
+            res = diag.process(y[start:stop], u[start:stop])
+            events += res.events
+            traces.append(res.trace)
+            path = tmp_path / f"ck{k}.npz"
+            diag.save(path)
+            diag = Diagnoser.load(path, engine=engine)
+            start = stop
+        assert events == full.events, splits
+        joined = pd.concat(traces).drop_duplicates("sample", keep="last").reset_index(drop=True)
+        pd.testing.assert_frame_equal(joined, full.trace)
+
+
+def test_fixed_mode_reproduces_the_core_assumption_3_scan():
+    y, u = _faulty(seed=9)
+    cfg = annealing_config(method="fixed", warmup=40)
+    diag = Diagnoser.from_config(cfg)
+    events = diag.process(y, u, trace=False).events
+    z = residuals(S, TH, y, u)
+    h = diag.bank.matrix(S, TH, diag.m + 1)
+    dets = scan(z, h, diag.m, diag.threshold, start=S.max_lag + 40 + diag.m)
+    assert [(e.detected_at, e.occurred_at) for e in events] == [
+        (d.detected_at, d.occurred_at) for d in dets
+    ]
+    for e, d in zip(events, dets, strict=True):  # batched vs single-window sums: 1e-12
+        assert e.magnitude == pytest.approx(d.magnitude, rel=1e-12)
+        assert e.t_statistic == pytest.approx(d.t_statistic, rel=1e-12)
+    assert [diag.bank.pair(d.index) for d in dets] == [(e.location, e.shape) for e in events]
+    first = events[0]
+    assert (first.location, first.shape, first.occurred_at) == ("T2", "step", 350)
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_non_finite_samples_are_skipped_and_reported(engine):
+    y, u = _faulty()
+    y = y.copy()
+    u = u.copy()
+    y[200] = np.nan
+    u[300, 2] = np.inf  # df1 enters with delay 1 and 2: phi(301), phi(302) use it
+    diag = Diagnoser.from_config(annealing_config(warmup=60), engine=engine)
+    res = diag.process(y, u)
+    assert res.n_skipped == 2
+    z = res.trace["z"].to_numpy()
+    assert np.isnan(z[[200, 201, 202, 301, 302]]).all()
+    assert np.isfinite(z[[199, 203, 300, 303]]).all()
+    assert np.all(np.isfinite(diag.theta))
+    assert any(
+        e.location == "T2" and e.shape == "step" and e.occurred_at == 350 for e in res.events
+    )
+
+
+def test_new_segment_restarts_regressors_and_warmup():
+    y, u = _faulty()
+    diag = Diagnoser.from_config(annealing_config(warmup=30))
+    diag.process(y[:200], u[:200])
+    theta = diag.theta
+    diag.new_segment()
+    np.testing.assert_array_equal(diag.theta, theta)  # the parameter estimates are kept
+    res = diag.process(y[200:], u[200:])
+    tr = res.trace.set_index("sample")
+    assert tr.loc[200:201, "z"].isna().all() and np.isfinite(tr.loc[202, "z"])
+    # first window centre: segment's first regressor 202 + warm-up 30 + m
+    assert tr.loc[: 202 + 30 + 10 - 1, "max_abs_t"].isna().all()
+    assert np.isfinite(tr.loc[202 + 30 + 10, "max_abs_t"])
+
+
+@pytest.mark.parametrize(
+    ("patch", "match"),
+    [
+        ({"detection": {"threshold": -1}}, r"detection.threshold"),
+        ({"detection": {"window": 3}}, r"unknown key \[detection\] 'window'; allowed"),
+        ({"identification": {"method": "fixed"}}, "needs theta"),
+        ({"identification": {"method": "lms"}}, "identification.method"),
+        ({"identification": {"theta": [0.0] * 3}}, "theta has 3 values, expected 11"),
+        ({"faults": {"locations": ["T9"]}}, r"unknown fault location 'T9'; allowed"),
+        ({"faults": {"shapes": ["ramp"]}}, r"unknown fault shape 'ramp'; allowed"),
+        ({"bogus": {}}, r"unknown key 'bogus'; allowed"),
+    ],
+)
+def test_config_errors_name_the_key(patch, match):
+    cfg = annealing_config()
+    for section, values in patch.items():
+        cfg.setdefault(section, {}).update(values)
+    with pytest.raises(ConfigError, match=match):
+        Diagnoser.from_config(cfg)
+
+
+def test_update_checks_input_length_and_engine_name():
+    diag = Diagnoser.from_config(annealing_config())
+    with pytest.raises(ShapeError, match="u has 3 value"):
+        diag.update(1.0, [1.0, 2.0, 3.0])
+    with pytest.raises(ConfigError, match="engine 'gpu'"):
+        Diagnoser.from_config(annealing_config(), engine="gpu")
