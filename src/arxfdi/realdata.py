@@ -1,0 +1,642 @@
+"""Validation on real measurements (issue 6, item 4): writes ``docs/real-data.md``.
+
+Regenerate with ``python -m arxfdi.realdata`` (from the repository root; the data are read
+from ``../shared/data``, never copied into the repository).  Options: ``--data DIR``,
+``--out FILE``, ``--configs DIR`` (where the identified configs are written), ``--onsets K``.
+
+DaISy data sets (evaporator, glass furnace, dryer, winding): semi-synthetic study
+-------------------------------------------------------------------------------------
+Real dynamics and real noise, known truth.  For each data set (one MISO subsystem, config in
+``examples/real/``):
+
+1. **Split.**  The first half of the rows is the *estimation part*, the second half the
+   *test part*.
+2. **Structure.**  :func:`arxfdi.selection.select_structure` (BIC) on the estimation part
+   gives ``na, nb_j, nd_j``, ``theta`` and ``sigma_e``; the diagnoser starts from that
+   ``theta`` with ``sigma1 = sigma_e`` and the paper's robust identification (eqs. 12-13),
+   ``m = 10``, ``warmup = 100``.
+3. **Threshold**, calibrated on the untouched estimation part only: the diagnoser runs once on
+   the untouched data (its identification and its ``t`` statistics do not depend on the
+   threshold), and the decision of section 3.3 (:func:`arxfdi.decision.decide`) is replayed
+   on the recorded ``t`` rows for thresholds ``3, 3.25, ... 60``; the threshold is the
+   smallest giving at most ``FA_BUDGET = 1`` alarm per 1000 estimation samples.
+4. **False alarms** are the events of the untouched data in the test part (not used for
+   calibration), per 1000 samples; the count at the paper's threshold 6 is given too.
+5. **Faults.**  ``K`` onsets evenly spread over the test part; at each, every shape (outlier,
+   step, drift) at every location (output, each input) and every ``SNR in {3, 5, 10, 20}``
+   is injected with :func:`arxfdi.faults.inject_fault` into the real signals.  The magnitude
+   follows the benchmark (:func:`arxfdi.scenarios.magnitude_for_snr`):
+   ``omega = SNR sigma_e / ||h_i(0..m)||`` with ``h_i`` the signature computed from the
+   identified ``theta`` and ``sigma_e`` the identified noise level; the sign alternates.
+   Each trial continues the diagnoser from its state just before the onset (the run is
+   causal, so this equals running the faulted file from the start) for ``5m + 2`` samples.
+6. **Scoring** (:mod:`arxfdi.metrics`): alarm time ``t_D + m``; detected iff an alarm falls in
+   ``[d, d + 3m]``; type right iff it names the true location and shape; isolated iff also
+   ``|t_M - d| <= 1``; magnitude error ``|omega_hat - omega| / |omega|`` over type-right
+   detections.  *Chance* is the fraction of the same windows in which the untouched data
+   already raise an alarm: detection rates near it mean nothing.
+
+SKAB (labelled real faults, irregular timestamps)
+-------------------------------------------------
+Output ``Volume Flow RateRMS`` (renamed ``flow``: arxfdi names cannot contain spaces), inputs
+``Current``, ``Voltage``, ``Pressure``; ``[data] time = "datetime"``, period inferred (1 s),
+``interpolate = 1`` (the 2-s steps, 5-10 % of all steps, are one missing sample each and are
+filled; without filling, almost every 21-sample window would touch a missing residual).
+
+The operating point differs between recording days (flow about 125 L/min anomaly-free, about
+32 in valve1) and the ARX model has no constant term, so **every file is centred on the means
+of its own leading normal part** (the rows before the first ``anomaly = 1``; for
+``anomaly-free.csv`` its estimation half).  The structure and ``theta`` are identified on the
+first half of ``anomaly-free.csv``; the threshold is calibrated on that half as above; false
+alarms are also counted on its second half.  Two variants on the labelled files:
+
+* **A**: ``theta(0)`` and ``sigma1`` from anomaly-free, robust identification adapts on-line;
+* **B**: ``theta(0)`` and ``sigma1`` re-estimated by least squares on the file's leading
+  normal part (same structure).
+
+Matching to the labels: an anomaly span is a maximal run of rows with ``anomaly = 1``; a file
+counts **detected** if an event's ``detected_at`` row lies in a span; **false alarms** are
+events outside every span, per hour of normal data; **delay** is the time from the span start
+to the first event in it, both for ``detected_at`` (the window centre, known ``m`` samples
+later) and for ``reported_at`` (the event complete, after isolation).
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import math
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from arxfdi.config import config_to_toml, load_config
+from arxfdi.decision import DecisionState, decide
+from arxfdi.diagnoser import Diagnoser
+from arxfdi.faults import inject_fault
+from arxfdi.metrics import alarms_from_events, score, summarise
+from arxfdi.pipeline import RunData, load_run_data
+from arxfdi.scenarios import SNR_GRID, FaultTruth, Plant, magnitude_for_snr
+from arxfdi.selection import SelectionResult, _common_rows, fit_arx, select_structure
+
+__all__ = [
+    "DAISY",
+    "calibrate_threshold",
+    "count_alarms",
+    "daisy_study",
+    "data_root",
+    "main",
+    "skab_study",
+]
+
+FA_BUDGET = 1.0  # alarms per 1000 samples allowed on the calibration data
+P0 = 0.01  # P(0) = P0 I: theta(0) is the batch estimate, not unknown (module docstring)
+THRESHOLDS = np.arange(3.0, 60.0 + 1e-9, 0.25)
+SHAPES = ("outlier", "step", "drift")
+
+
+@dataclass(frozen=True)
+class DaisySet:
+    key: str
+    title: str
+    folder: str
+    file: str
+    config: str
+
+
+DAISY = (
+    DaisySet("evaporator", "DaISy evaporator", "daisy-evaporator", "evaporator.csv", "evaporator"),
+    DaisySet(
+        "glassfurnace",
+        "DaISy glass furnace",
+        "daisy-glassfurnace",
+        "glassfurnace.csv",
+        "glassfurnace",
+    ),
+    DaisySet("dryer2", "DaISy dryer (dryer2)", "daisy-dryer2", "dryer2.csv", "dryer2"),
+    DaisySet("winding", "DaISy winding", "daisy-winding", "winding.csv", "winding"),
+)
+
+SKAB_RENAME = {"Volume Flow RateRMS": "flow"}
+
+
+def repo_root() -> Path:
+    return Path(__file__).resolve().parents[2]
+
+
+def data_root(repo: Path | None = None) -> Path:
+    """``<repo>/../shared/data`` (the data are not part of the repository)."""
+    return (repo or repo_root()).parent / "shared" / "data"
+
+
+# ----------------------------------------------------------------------------- calibration
+def count_alarms(t_rows: np.ndarray, threshold: float, m: int) -> int:
+    """Detections of the section 3.3 decision on consecutive window rows ``t_rows`` (N columns).
+
+    Rows with ``NaN`` (no window) are skipped, as the diagnoser skips unevaluated centres.
+    Only ``t`` matters for the count; ``omega`` is passed as zeros.
+    """
+    state = DecisionState()
+    n = 0
+    zeros = np.zeros(t_rows.shape[1])
+    for c, row in enumerate(t_rows):
+        if not np.all(np.isfinite(row)):
+            continue
+        state, dets = decide(state, c, row, zeros, threshold, m)
+        n += len(dets)
+    return n + int(state.open)
+
+
+def calibrate_threshold(t_rows: np.ndarray, m: int, budget: float = FA_BUDGET) -> float:
+    """Smallest threshold of :data:`THRESHOLDS` with at most ``budget`` alarms per 1000 rows."""
+    allowed = math.floor(budget * len(t_rows) / 1000.0)
+    for thr in THRESHOLDS:
+        if count_alarms(t_rows, float(thr), m) <= allowed:
+            return float(thr)
+    return float(THRESHOLDS[-1])
+
+
+def _t_matrix(result) -> np.ndarray:
+    cols = [f"t:{lab}" for lab in result.labels]
+    return result.trace[cols].to_numpy(dtype=float)
+
+
+def _config_dict(
+    sel: SelectionResult, base, *, threshold: float | None = None, p0: float = P0
+) -> dict:
+    d = sel.to_config(base).to_dict()
+    d["identification"]["method"] = "robust"
+    d["identification"]["p0"] = float(p0)
+    if threshold is not None:
+        d["detection"]["threshold"] = float(threshold)
+    return d
+
+
+# ----------------------------------------------------------------------------- DaISy
+def daisy_study(
+    spec: DaisySet,
+    root: Path,
+    examples: Path,
+    *,
+    onsets: int = 12,
+    snrs=SNR_GRID,
+    p0: float = P0,
+) -> dict:
+    """The semi-synthetic study of one DaISy data set (module docstring); returns a record."""
+    path = root / spec.folder / spec.file
+    base = load_config(examples / f"{spec.config}.toml")
+    run = load_run_data(path, Diagnoser.from_config(base))
+    y, u = run.y, run.u
+    n = len(y)
+    n_est = n // 2
+    mc = base.model
+    start = Diagnoser.from_config(base).structure
+    sel = select_structure(
+        y[:n_est], u[:n_est], output=mc.output, inputs=[i.name for i in mc.inputs], start=start
+    )
+    cfg = _config_dict(sel, base, p0=p0)
+    m = cfg["detection"]["half_window"]
+    # untouched run: t rows for calibration and false alarms
+    diag = Diagnoser.from_config(cfg)
+    res = diag.process(y, u, trace=True)
+    t_rows = _t_matrix(res)
+    thr = calibrate_threshold(t_rows[:n_est], m)
+    cfg = _config_dict(sel, base, threshold=thr, p0=p0)
+    z_sd = float(np.nanstd(res.trace["z"].to_numpy()[n_est:]))
+    fa_test = count_alarms(t_rows[n_est:], thr, m)
+    fa_test_6 = count_alarms(t_rows[n_est:], 6.0, m)
+    fa_est_6 = count_alarms(t_rows[:n_est], 6.0, m)
+    n_test_windows = int(np.isfinite(t_rows[n_est:]).all(axis=1).sum())
+    clean = Diagnoser.from_config(cfg).process(y, u, trace=False)
+    clean_alarms = alarms_from_events(clean.events, m)
+    # fault trials
+    s = Diagnoser.from_config(cfg).structure
+    horizon = 3 * m
+    H = 5 * m + 2
+    lo, hi = n_est + 3 * m, n - H - 1
+    ds = np.unique(np.linspace(lo, hi, onsets).astype(int))
+    locations = [s.output, *s.input_names]
+    outcomes = []
+    chance = []
+    diag = Diagnoser.from_config(cfg)
+    pos = 0
+    sign = 1.0
+    for d in ds:
+        diag.process(y[pos:d], u[pos:d], trace=False)
+        pos = d
+        snap = copy.deepcopy(diag)
+        plant = Plant(spec.key, 0, s, snap.theta, sel.sigma_e, ())
+        chance.append(any(d <= a.time <= d + horizon for a in clean_alarms))
+        for loc in locations:
+            for shape in SHAPES:
+                for snr in snrs:
+                    omega = sign * magnitude_for_snr(plant, loc, shape, float(snr), m)
+                    sign = -sign
+                    yf, uf = inject_fault(
+                        s, y[: d + H], u[: d + H], location=loc, shape=shape, onset=int(d),
+                        omega=omega,
+                    )  # fmt: skip
+                    trial = copy.deepcopy(snap)
+                    r = trial.process(yf[d:], uf[d:], trace=False)
+                    kind = "output" if loc == s.output else "input"
+                    truth = FaultTruth(loc, shape, int(d), float(omega), float(snr), kind)
+                    # alarms before d cannot come from this trial's samples
+                    outcomes.append(
+                        score(alarms_from_events(r.events, m), truth, horizon=horizon).to_dict()
+                    )
+    df = pd.DataFrame(outcomes)
+    return {
+        "spec": spec,
+        "selection": sel,
+        "config": cfg,
+        "n": n,
+        "n_est": n_est,
+        "threshold": thr,
+        "fa_test": fa_test,
+        "fa_test_6": fa_test_6,
+        "fa_est_6": fa_est_6,
+        "n_test": n - n_est,
+        "n_test_windows": n_test_windows,
+        "z_sd": z_sd,
+        "p0": p0,
+        "chance": float(np.mean(chance)),
+        "outcomes": df,
+        "onsets": ds,
+    }
+
+
+# ----------------------------------------------------------------------------- SKAB
+SKAB_INPUTS = ("Current", "Voltage", "Pressure")
+
+
+def _skab_base(examples: Path):
+    return load_config(examples / "skab.toml")
+
+
+def _renamed_copy(src: Path, tmp: Path) -> tuple[Path, pd.DataFrame]:
+    df = pd.read_csv(src, dtype=str, keep_default_na=False)
+    df = df.rename(columns=SKAB_RENAME)
+    out = tmp / f"{src.parent.name}-{src.name}"
+    df.to_csv(out, index=False)
+    return out, df
+
+
+def _centre(run: RunData, rows: np.ndarray) -> RunData:
+    """Subtract the means over data ``rows`` (mapped to the grid) from ``y`` and ``u``."""
+    g = run.timebase.grid_of_row[rows]
+    my = np.nanmean(run.y[g])
+    mu = np.nanmean(run.u[g], axis=0)
+    return RunData(run.frame, run.y - my, run.u - mu, run.timebase)
+
+
+def _spans(flags: np.ndarray) -> list[tuple[int, int]]:
+    """Inclusive ``(first, last)`` rows of the runs where ``flags`` is true."""
+    edges = np.diff(np.concatenate(([0], flags.astype(np.int8), [0])))
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    return [(int(a), int(b) - 1) for a, b in zip(starts, ends, strict=True)]
+
+
+def skab_study(root: Path, examples: Path) -> dict:
+    """The SKAB study (module docstring); returns a record."""
+    base = _skab_base(examples)
+    skab = root / "skab"
+    with tempfile.TemporaryDirectory() as tmpd:
+        tmp = Path(tmpd)
+        free_path, free_df = _renamed_copy(skab / "anomaly-free" / "anomaly-free.csv", tmp)
+        run = load_run_data(free_path, Diagnoser.from_config(base))
+        n_rows = len(free_df)
+        est_rows = np.arange(n_rows // 2)
+        run = _centre(run, est_rows)
+        g_est = int(run.timebase.grid_of_row[est_rows[-1]]) + 1
+        mc = base.model
+        sel = select_structure(
+            run.y[:g_est],
+            run.u[:g_est],
+            output=mc.output,
+            inputs=[i.name for i in mc.inputs],
+            start=Diagnoser.from_config(base).structure,
+        )
+        cfg = _config_dict(sel, base)
+        m = cfg["detection"]["half_window"]
+        res = Diagnoser.from_config(cfg).process_run(run)
+        t_rows = _t_matrix(res)  # one row per data row
+        thr = calibrate_threshold(t_rows[: len(est_rows)], m)
+        cfg = _config_dict(sel, base, threshold=thr)
+        free_fa = count_alarms(t_rows[len(est_rows) :], thr, m)
+        free_fa_6 = count_alarms(t_rows[len(est_rows) :], 6.0, m)
+        period = run.timebase.period
+        free_hours = (n_rows - len(est_rows)) * period / 3600.0
+        files = []
+        for folder in ("valve1", "valve2", "other"):
+            for src in sorted((skab / folder).glob("*.csv"), key=lambda p: int(p.stem)):
+                path, df = _renamed_copy(src, tmp)
+                flags = pd.to_numeric(df["anomaly"]).to_numpy() > 0.5
+                spans = _spans(flags)
+                first = spans[0][0] if spans else len(df)
+                times = pd.to_datetime(df["datetime"]).to_numpy()
+                normal_h = (~flags).sum() * period / 3600.0
+                rec = {"file": f"{folder}/{src.name}", "rows": len(df), "spans": spans}
+                s_lag = Diagnoser.from_config(cfg).structure.max_lag
+                for variant in ("A", "B"):
+                    c = dict(cfg)
+                    raw = load_run_data(path, Diagnoser.from_config(c))
+                    run_f = _centre(raw, np.arange(max(first, 2)))
+                    if variant == "B":
+                        g_first = int(run_f.timebase.grid_of_row[max(first, 2) - 1]) + 1
+                        s = Diagnoser.from_config(c).structure
+
+                        rows = _common_rows(run_f.y[:g_first], run_f.u[:g_first], s.max_lag)
+                        if rows.size > 3 * s.n_params:
+                            th, e = fit_arx(s, run_f.y, run_f.u, rows)
+                            c = copy.deepcopy(cfg)
+                            c["identification"]["theta"] = [float(v) for v in th]
+                            sig = float(np.sqrt(e @ e / max(rows.size - s.n_params, 1)))
+                            c["identification"]["sigma1"] = max(sig, 1e-9)
+                    diag = Diagnoser.from_config(c)
+                    r = diag.process_run(run_f)
+                    # rows before the first window can raise no alarm: not monitored
+                    raw_start = s_lag + c["detection"]["warmup"] + 2 * m
+                    inside, outside, before = [], [], 0
+                    for ev in r.events:
+                        hit = any(a <= ev.detected_at <= b for a, b in spans)
+                        (inside if hit else outside).append(ev)
+                        before += int(ev.detected_at < first)
+                    delay_d = delay_r = math.nan
+                    if spans and inside:
+                        a0 = spans[0][0]
+                        t0 = times[a0]
+                        ev = min(inside, key=lambda e: e.detected_at)
+                        delay_d = float((times[ev.detected_at] - t0) / np.timedelta64(1, "s"))
+                        delay_r = float(
+                            (times[min(ev.reported_at, len(df) - 1)] - t0) / np.timedelta64(1, "s")
+                        )
+                    rec[variant] = {
+                        "detected": bool(inside),
+                        "n_inside": len(inside),
+                        "false": len(outside),
+                        "false_before": before,
+                        "before_hours": max(first - raw_start, 0) * period / 3600.0,
+                        "span_hours": sum(b - a + 1 for a, b in spans) * period / 3600.0,
+                        "normal_hours": normal_h,
+                        "delay_detect": delay_d,
+                        "delay_report": delay_r,
+                        "first": (inside[0].location, inside[0].shape) if inside else None,
+                    }
+                files.append(rec)
+    return {
+        "selection": sel,
+        "config": cfg,
+        "threshold": thr,
+        "free_fa": free_fa,
+        "free_fa_6": free_fa_6,
+        "free_hours": free_hours,
+        "free_rows_test": n_rows - len(est_rows),
+        "messages": [line.replace(str(free_path), "anomaly-free.csv") for line in run.messages],
+        "files": files,
+    }
+
+
+# ----------------------------------------------------------------------------- report
+def _pct(x: float) -> str:
+    return "–" if not np.isfinite(x) else f"{100 * x:.0f} %"
+
+
+def _num(x: float, fmt: str = ".2f") -> str:
+    return "–" if x is None or not np.isfinite(x) else format(x, fmt)
+
+
+def _selection_block(sel: SelectionResult) -> list[str]:
+    return [
+        "| | |",
+        "|---|---|",
+        f"| structure (BIC, {sel.search} search, {sel.n_evaluated} candidates) | "
+        f"{sel.describe()} ({sel.structure.n_params} parameters) |",
+        f"| common estimation sample | N = {sel.n_rows} |",
+        f"| noise level sigma_e | {sel.sigma_e:.4g} |",
+        f"| fit one-step / free-run (NRMSE %, estimation part) | "
+        f"{sel.fit_one_step:.1f} / {sel.fit_free_run:.1f} |",
+        f"| hold-out fit one-step / free-run (last 30 % of it) | "
+        f"{sel.holdout_fit_one_step:.1f} / {sel.holdout_fit_free_run:.1f} |",
+        f"| Ljung-Box ({sel.ljung_box_lags} lags) | Q = {sel.ljung_box_q:.1f}, "
+        f"p = {sel.ljung_box_p:.2g} ({'white' if sel.white else 'not white'}) |",
+    ]
+
+
+def _daisy_section(rec: dict) -> list[str]:
+    spec, sel, df = rec["spec"], rec["selection"], rec["outcomes"]
+    out = [f"### {spec.title}", ""]
+    out += [
+        f"`{spec.folder}/{spec.file}`, {rec['n']} rows; output `{sel.structure.output}`; "
+        f"config `examples/real/{spec.config}.toml`, identified config "
+        f"`examples/real/identified/{spec.config}.toml`.",
+        "",
+    ]
+    out += _selection_block(sel)
+    per_k = 1000.0 / max(rec["n_test"], 1)
+    out += [
+        f"| threshold (calibrated on the estimation part) | {rec['threshold']:.2f} |",
+        f"| false alarms, untouched test part ({rec['n_test']} samples) | "
+        f"{rec['fa_test']} ({rec['fa_test'] * per_k:.2f} per 1000 samples); at threshold 6: "
+        f"{rec['fa_test_6']} |",
+        f"| chance of an alarm in a scoring window of the untouched data | {_pct(rec['chance'])} |",
+        f"| trials | {len(df)} ({len(rec['onsets'])} onsets x {df['type'].nunique()} fault "
+        f"types x {df['snr'].nunique()} SNR) |",
+        "",
+    ]
+    by_snr = summarise(df, ["snr"])
+    out += ["By SNR (all fault types):", ""]
+    out += [
+        "| SNR | detected | type right | isolated (onset ±1) | median magnitude error |",
+        "|---|---|---|---|---|",
+    ]
+    for snr, row in by_snr.iterrows():
+        out.append(
+            f"| {snr:g} | {_pct(row.detection_rate)} | {_pct(row.type_accuracy)} | "
+            f"{_pct(row.isolation_accuracy)} | {_pct(row.magnitude_error_median)} |"
+        )
+    out += ["", "By fault type at SNR 10:", ""]
+    sub = df[df["snr"] == 10.0]
+    by_type = summarise(sub, ["type"])
+    out += [
+        "| fault (location/shape) | detected | type right | isolated | median magnitude error |",
+        "|---|---|---|---|---|",
+    ]
+    for typ, row in by_type.iterrows():
+        out.append(
+            f"| {typ} | {_pct(row.detection_rate)} | {_pct(row.type_accuracy)} | "
+            f"{_pct(row.isolation_accuracy)} | {_pct(row.magnitude_error_median)} |"
+        )
+    out.append("")
+    return out
+
+
+def _skab_section(rec: dict) -> list[str]:
+    sel = rec["selection"]
+    out = ["## SKAB pump testbed (labelled real faults)", ""]
+    out += [f"- {line}" for line in rec["messages"]]
+    out += [""]
+    out += _selection_block(sel)
+    rate = rec["free_fa"] / rec["free_hours"] if rec["free_hours"] else math.nan
+    out += [
+        f"| threshold (calibrated on the first half of anomaly-free) | {rec['threshold']:.2f} |",
+        f"| false alarms, second half of anomaly-free ({rec['free_rows_test']} rows, "
+        f"{rec['free_hours']:.2f} h) | {rec['free_fa']} ({rate:.1f} per hour); at threshold 6: "
+        f"{rec['free_fa_6']} |",
+        "",
+    ]
+    for variant, text in (
+        ("A", "theta(0) from anomaly-free, adapted on-line"),
+        ("B", "theta(0) re-estimated on each file's leading normal part"),
+    ):
+        files = rec["files"]
+        det = [f for f in files if f[variant]["detected"]]
+        n_false = sum(f[variant]["false"] for f in files)
+        hours = sum(f[variant]["normal_hours"] for f in files)
+        n_before = sum(f[variant]["false_before"] for f in files)
+        h_before = sum(f[variant]["before_hours"] for f in files)
+        rate_before = n_before / h_before if h_before else math.nan
+        n_inside = sum(f[variant]["n_inside"] for f in files)
+        h_inside = sum(f[variant]["span_hours"] for f in files)
+        chance = [1.0 - math.exp(-rate_before * f[variant]["span_hours"]) for f in files]
+        delays = [f[variant]["delay_detect"] for f in det]
+        delays_r = [f[variant]["delay_report"] for f in det]
+        out += [f"### Variant {variant}: {text}", ""]
+        out += [
+            f"Detected {len(det)} of {len(files)} files; {n_false} false alarms in "
+            f"{hours:.2f} h of normal data ({n_false / hours:.1f} per hour); median delay "
+            f"{_num(float(np.median(delays)) if delays else math.nan, '.0f')} s to the "
+            f"detection (window centre), "
+            f"{_num(float(np.median(delays_r)) if delays_r else math.nan, '.0f')} s to the "
+            "complete event.",
+            f"Before the anomalies (monitored rows only) there are {n_before} alarms in "
+            f"{h_before:.2f} h ({rate_before:.1f} per hour): at that rate an alarm would fall "
+            f"into a labelled span by chance in {100 * float(np.mean(chance)):.0f} % of the "
+            "files (mean over files of 1 - exp(-rate x span length)). Detection rates near "
+            "that figure mean little. Inside the labelled spans the alarm rate is "
+            f"{n_inside / h_inside:.1f} per hour ({n_inside} events in {h_inside:.2f} h).",
+            "",
+            "| file | rows | anomaly rows | detected | events in span | false alarms | delay "
+            "(detect / report, s) | first diagnosis in span |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for f in files:
+            v = f[variant]
+            span = ", ".join(f"{a}-{b}" for a, b in f["spans"])
+            first = "/".join(v["first"]) if v["first"] else "–"
+            out.append(
+                f"| {f['file']} | {f['rows']} | {span} | {'yes' if v['detected'] else 'no'} | "
+                f"{v['n_inside']} | {v['false']} | {_num(v['delay_detect'], '.0f')} / "
+                f"{_num(v['delay_report'], '.0f')} | {first} |"
+            )
+        out.append("")
+    return out
+
+
+def write_page(daisy: list[dict], skab: dict | None, out: Path, elapsed: float) -> None:
+    lines = [
+        "# Validation on real measurements",
+        "",
+        "<!-- generated by `python -m arxfdi.realdata`; do not edit by hand -->",
+        "",
+        "Regenerate with `python -m arxfdi.realdata` (reads `../shared/data/`; "
+        f"this run took {elapsed:.0f} s). The method, definitions and choices are in the "
+        "docstring of `src/arxfdi/realdata.py`; the short version:",
+        "",
+        "- **DaISy (semi-synthetic):** structure by BIC on the first half of the file, "
+        "threshold calibrated on the untouched first half (at most 1 alarm per 1000 samples), "
+        "faults of every shape at every location injected into the real second half at known "
+        "onsets, with `omega = SNR sigma_e / ||h_i(0..m)||` (identified `theta` and `sigma_e`). "
+        "Detected = an alarm (`t_D + m`) within `3m` samples of the onset; type right = true "
+        "location and shape; isolated = type right and onset within one sample.",
+        "- **SKAB (real labelled faults):** flow from current, voltage and pressure; every file "
+        "centred on the means of its leading normal part; detection and false alarms against "
+        "the `anomaly` labels.",
+        "",
+        "## DaISy data sets",
+        "",
+    ]
+    for rec in daisy:
+        lines += _daisy_section(rec)
+    if skab is not None:
+        lines += _skab_section(skab)
+    lines += _verdict(daisy, skab)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+def _verdict(daisy: list[dict], skab: dict | None) -> list[str]:
+    out = ["## What works and what does not", ""]
+    for rec in daisy:
+        df = rec["outcomes"]
+        s10 = df[df["snr"] == 10.0]
+        s20 = df[df["snr"] == 20.0]
+        out.append(
+            f"- {rec['spec'].title}: threshold {rec['threshold']:.1f} (paper: 6); at SNR 10 "
+            f"{_pct(s10['detected'].mean())} detected, {_pct(s10['type_right'].mean())} type "
+            f"right; at SNR 20 {_pct(s20['detected'].mean())} / "
+            f"{_pct(s20['type_right'].mean())}; residuals "
+            f"{'white' if rec['selection'].white else 'not white'} (Ljung-Box p = "
+            f"{rec['selection'].ljung_box_p:.2g})."
+        )
+    if skab is not None:
+        a = skab["files"]
+        out.append(
+            f"- SKAB: variant A detects {sum(f['A']['detected'] for f in a)} of {len(a)} "
+            f"files, variant B {sum(f['B']['detected'] for f in a)}; false alarms: "
+            f"{sum(f['A']['false'] for f in a)} (A) and {sum(f['B']['false'] for f in a)} (B) "
+            "outside the labelled spans."
+        )
+    out.append("")
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m arxfdi.realdata", description=__doc__.split("\n")[0]
+    )
+    ap.add_argument("--data", type=Path, default=None, help="default: <repo>/../shared/data")
+    ap.add_argument("--out", type=Path, default=repo_root() / "docs" / "real-data.md")
+    ap.add_argument("--examples", type=Path, default=repo_root() / "examples" / "real")
+    ap.add_argument("--configs", type=Path, default=None, help="default: EXAMPLES/identified")
+    ap.add_argument("--onsets", type=int, default=12)
+    ap.add_argument("--only", default=None, help="comma-separated data set keys (and/or skab)")
+    args = ap.parse_args(argv)
+    root = args.data or data_root()
+    if not root.is_dir():
+        print(f"error: data folder {root} not found", file=sys.stderr)
+        return 2
+    configs = args.configs or args.examples / "identified"
+    only = set(args.only.split(",")) if args.only else None
+    t0 = time.perf_counter()
+    daisy = []
+    for spec in DAISY:
+        if only and spec.key not in only:
+            continue
+        rec = daisy_study(spec, root, args.examples, onsets=args.onsets)
+        daisy.append(rec)
+        _write_config(configs / f"{spec.config}.toml", rec["config"], rec["selection"], spec.file)
+        print(f"{spec.key}: done ({time.perf_counter() - t0:.0f} s)", file=sys.stderr)
+    skab = None
+    if not only or "skab" in only:
+        skab = skab_study(root, args.examples)
+        _write_config(configs / "skab.toml", skab["config"], skab["selection"], "anomaly-free.csv")
+        print(f"skab: done ({time.perf_counter() - t0:.0f} s)", file=sys.stderr)
+    write_page(daisy, skab, args.out, time.perf_counter() - t0)
+    print(f"wrote {args.out}", file=sys.stderr)
+    return 0
+
+
+def _write_config(path: Path, cfg: dict, sel: SelectionResult, source: str) -> None:
+    header = [f"# identified by `python -m arxfdi.realdata` from the first half of {source}"]
+    header += [f"# {line}" for line in sel.summary_lines()]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(header) + "\n" + config_to_toml(load_config(cfg)), encoding="utf-8")
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
