@@ -1,0 +1,972 @@
+"""MIMO plants: several MISO subsystems over shared named signals, one diagnoser (docs/mimo.md).
+
+Configuration (TOML, validated with unknown keys refused)::
+
+    name = "line"                          # optional
+    signals = ["T1", "T2", "df0", "df1"]   # optional: the signal order of update() vectors
+    units = { T1 = "kN", df0 = "rpm" }     # optional, for reports
+
+    [identification]   # plant-level defaults: the keys of a single-subsystem config
+    [detection]        # (docs/configuration.md); each subsystem may override any of them
+    [faults]
+    [data]
+    [fusion]           # the fusion step (arxfdi.fusion): see FusionConfig
+
+    [[subsystems]]
+    name = "T1"        # optional, default: the output
+    output = "T1"
+    na = 2
+    inputs = [{ name = "T2", nb = 2 }, { name = "df0", nb = 2, delay = 1 }]
+    [subsystems.identification]   # optional overrides of the plant-level defaults
+    theta = [...]
+
+A signal may be the output of one subsystem and an input of others.  Without ``signals`` the
+order is that of first appearance (each subsystem's output, then its inputs).  Plant-level
+``[faults] locations`` name *plant* locations (signals and ``"noise"``); each subsystem keeps
+those that belong to it.  The per-subsystem settings are merged key by key (subsystem over plant)
+and validated as a single-subsystem :class:`arxfdi.config.Config`.
+
+:class:`PlantDiagnoser` runs one :class:`arxfdi.Diagnoser` per subsystem on the shared samples
+and the fusion step of :mod:`arxfdi.fusion` on their residuals.  Its streaming contract is that
+of the single diagnoser: ``update(sample) -> list[FusedEvent]``, ``process(data) -> PlantResult``
+equal to a loop of ``update``, ``save``/``load`` checkpoints that continue exactly.
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+import tomllib
+import types
+import typing
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from arxfdi.config import (
+    Config,
+    DataConfig,
+    DetectionConfig,
+    FaultsConfig,
+    IdentificationConfig,
+    InputConfig,
+)
+from arxfdi.data import signals_from_frame
+from arxfdi.diagnoser import Diagnoser, FaultEvent
+from arxfdi.errors import ConfigError, ShapeError
+from arxfdi.faults import BUILTIN_SHAPES, NOISE, FaultShape, location_polynomial, resolve_shapes
+from arxfdi.fusion import (
+    CandidateMap,
+    FusedEvent,
+    NoiseScale,
+    candidate_set,
+    fusion_threshold,
+    joint_fit,
+    local_signatures,
+    shape_matrix,
+)
+
+__all__ = [
+    "FusionConfig",
+    "PlantConfig",
+    "PlantDiagnoser",
+    "PlantResult",
+    "SubsystemConfig",
+    "load_plant_config",
+]
+
+CHECKPOINT_FORMAT = 1
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class FusionConfig(_Strict):
+    """``[fusion]``: the plant-level detection and isolation (module notes of arxfdi.fusion).
+
+    * ``false_alarms_per_million`` (1.0): allowed false alarms per 10^6 samples per subsystem;
+      sets the scan threshold by the Bonferroni bound, unless ``threshold`` is given;
+    * ``threshold``: explicit scan threshold on ``|chi|`` (overrides the above);
+    * ``level`` (0.05): level of the candidate-set likelihood-ratio test;
+    * ``spans``: post-onset lengths of the detection scan (default ``[m+1, 2m+1, 4m+1]``);
+    * ``isolation_span``: samples after the latest candidate onset in the common span (default
+      ``max(spans) - m``, the least that contains the detection);
+    * ``noise_window`` (2000): memory ``W`` of the noise-scale estimates;
+    * ``warmup`` (500): noise-scale updates each subsystem needs before the scan starts;
+    * ``accommodate`` (true): remove diagnosed faults from the data after their event.
+    """
+
+    false_alarms_per_million: float = Field(default=1.0, gt=0)
+    threshold: float | None = Field(default=None, gt=0)
+    level: float = Field(default=0.05, gt=0, lt=1)
+    spans: list[int] | None = None
+    isolation_span: int | None = Field(default=None, ge=1)
+    noise_window: int = Field(default=2000, ge=10)
+    warmup: int = Field(default=500, ge=1)
+    accommodate: bool = True
+
+    @model_validator(mode="after")
+    def _spans_ok(self) -> FusionConfig:
+        if self.spans is not None and (not self.spans or min(self.spans) < 1):
+            raise ValueError(f"[fusion] spans = {self.spans}: give one or more lengths >= 1")
+        return self
+
+
+class SubsystemConfig(_Strict):
+    """One ``[[subsystems]]`` entry: the keys of ``[model]`` plus optional overrides."""
+
+    name: str | None = None
+    output: str
+    na: int = Field(ge=0)
+    inputs: list[InputConfig] = Field(default_factory=list)
+    identification: IdentificationConfig | None = None
+    detection: DetectionConfig | None = None
+    faults: FaultsConfig | None = None
+
+    @property
+    def label(self) -> str:
+        return self.name or self.output
+
+    @property
+    def signals(self) -> list[str]:
+        return [self.output, *(i.name for i in self.inputs)]
+
+
+class PlantConfig(_Strict):
+    """A validated plant configuration (module notes)."""
+
+    name: str = "plant"
+    signals: list[str] | None = None
+    units: dict[str, str] = Field(default_factory=dict)
+    identification: IdentificationConfig = Field(default_factory=IdentificationConfig)
+    detection: DetectionConfig = Field(default_factory=DetectionConfig)
+    faults: FaultsConfig = Field(default_factory=FaultsConfig)
+    data: DataConfig = Field(default_factory=DataConfig)
+    fusion: FusionConfig = Field(default_factory=FusionConfig)
+    subsystems: list[SubsystemConfig] = Field(min_length=1)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> PlantConfig:
+        labels = [s.label for s in self.subsystems]
+        dup = sorted({n for n in labels if labels.count(n) > 1})
+        if dup:
+            raise ValueError(f"subsystem name(s) {dup} appear more than once")
+        outs = [s.output for s in self.subsystems]
+        dup = sorted({n for n in outs if outs.count(n) > 1})
+        if dup:
+            raise ValueError(f"signal(s) {dup} are the output of more than one subsystem")
+        used = self.signal_order
+        if self.signals is not None:
+            declared = list(self.signals)
+            dup = sorted({n for n in declared if declared.count(n) > 1})
+            if dup:
+                raise ValueError(f"signals lists {dup} more than once")
+            missing = [s for s in _first_appearance(self.subsystems) if s not in declared]
+            if missing:
+                raise ValueError(
+                    f"signal(s) {missing} are used by subsystems but not listed in signals; "
+                    f"signals = {declared}"
+                )
+            unused = [s for s in declared if s not in _first_appearance(self.subsystems)]
+            if unused:
+                raise ValueError(f"signals lists {unused}, which no subsystem uses")
+        bad_units = sorted(set(self.units) - set(used))
+        if bad_units:
+            raise ValueError(f"units given for unknown signal(s) {bad_units}; signals: {used}")
+        if self.identification.theta is not None:
+            raise ValueError(
+                "[identification] theta belongs to a subsystem: give it in "
+                "[subsystems.identification] of each subsystem"
+            )
+        if self.faults.locations is not None:
+            bad = [x for x in self.faults.locations if x not in [*used, NOISE]]
+            if bad:
+                raise ValueError(
+                    f"[faults] locations {bad} are not plant signals; allowed: {[*used, NOISE]}"
+                )
+        return self
+
+    @property
+    def signal_order(self) -> list[str]:
+        return (
+            list(self.signals) if self.signals is not None else _first_appearance(self.subsystems)
+        )
+
+    def subsystem_configs(self) -> list[Config]:
+        """The merged, validated single-subsystem configurations (module notes)."""
+        return [self._subsystem_config(k) for k in range(len(self.subsystems))]
+
+    def _subsystem_config(self, k: int) -> Config:
+        sub = self.subsystems[k]
+        raw: dict[str, Any] = {
+            "model": {
+                "output": sub.output,
+                "na": sub.na,
+                "inputs": [i.model_dump() for i in sub.inputs],
+            },
+            "data": self.data.model_dump(exclude_none=True),
+        }
+        for section in ("identification", "detection", "faults"):
+            merged = getattr(self, section).model_dump(exclude_unset=True)
+            override = getattr(sub, section)
+            if override is not None:
+                merged.update(override.model_dump(exclude_unset=True))
+            if section == "faults" and (
+                override is None or "locations" not in override.model_fields_set
+            ):
+                if self.faults.locations is not None:
+                    mine = [*sub.signals, NOISE]
+                    merged["locations"] = [x for x in mine if x in self.faults.locations]
+                    if not merged["locations"]:
+                        raise ConfigError(
+                            f"subsystem {sub.label!r}: none of its signals {sub.signals} is in "
+                            f"[faults] locations {self.faults.locations}"
+                        )
+            raw[section] = merged
+        try:
+            return Config.model_validate(raw)
+        except ValidationError as exc:
+            first = exc.errors()[0]
+            where = ".".join(str(x) for x in first["loc"])
+            raise ConfigError(
+                f"subsystem {sub.label!r}: {where}: {first['msg']}"
+                + (f" (got {first['input']!r})" if "input" in first else "")
+            ) from None
+
+    def to_dict(self) -> dict[str, Any]:
+        return self.model_dump(mode="json", exclude_none=True, exclude_unset=True)
+
+
+def _first_appearance(subsystems: Sequence[SubsystemConfig]) -> list[str]:
+    out: list[str] = []
+    for sub in subsystems:
+        for s in sub.signals:
+            if s not in out:
+                out.append(s)
+    return out
+
+
+# ---------------------------------------------------------------------- errors
+def _model_of(annotation: Any) -> type[BaseModel] | None:
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    if isinstance(annotation, types.UnionType) or typing.get_origin(annotation) is not None:
+        for arg in typing.get_args(annotation):
+            found = _model_of(arg)
+            if found is not None:
+                return found
+    return None
+
+
+def _section_at(loc: Sequence[Any]) -> type[BaseModel] | None:
+    cls: type[BaseModel] | None = PlantConfig
+    for item in loc:
+        if isinstance(item, int) or cls is None:
+            continue
+        fld = cls.model_fields.get(str(item))
+        if fld is None:
+            return None
+        cls = _model_of(fld.annotation)
+    return cls
+
+
+def _path(loc: Sequence[Any]) -> str:
+    out = ""
+    for item in loc:
+        out += f"[{item}]" if isinstance(item, int) else (f".{item}" if out else str(item))
+    return out
+
+
+def _format_error(err: ValidationError, source: str) -> str:
+    first = err.errors()[0]
+    loc = list(first["loc"])
+    if first["type"] == "extra_forbidden":
+        section = _section_at(loc[:-1])
+        where = f"[{_path(loc[:-1])}] " if loc[:-1] else ""
+        text = f"{source}: unknown key {where}{loc[-1]!r}"
+        if section is not None:
+            text += f"; allowed: {sorted(section.model_fields)}"
+        return text
+    if first["type"] == "missing":
+        return f"{source}: missing key {_path(loc)!r}"
+    msg = first["msg"].removeprefix("Value error, ")
+    if not loc:
+        return f"{source}: {msg}"
+    return f"{source}: key {_path(loc)!r}: {msg} (got {first.get('input')!r})"
+
+
+def load_plant_config(source: str | Path | Mapping[str, Any] | PlantConfig) -> PlantConfig:
+    """Read and validate a plant configuration from a TOML path or a mapping."""
+    if isinstance(source, PlantConfig):
+        return source
+    if isinstance(source, Mapping):
+        name, raw = "plant config", dict(source)
+    else:
+        path = Path(source)
+        name = str(path)
+        if not path.is_file():
+            raise ConfigError(f"{name}: config file not found")
+        try:
+            raw = tomllib.loads(path.read_text(encoding="utf-8"))
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"{name}: not valid TOML: {exc}") from None
+        except UnicodeDecodeError:
+            raise ConfigError(f"{name}: not a UTF-8 text file") from None
+    try:
+        cfg = PlantConfig.model_validate(raw)
+    except ValidationError as exc:
+        raise ConfigError(_format_error(exc, name)) from None
+    try:
+        cfg.subsystem_configs()
+    except ConfigError as exc:
+        raise ConfigError(f"{name}: {exc}") from None
+    return cfg
+
+
+def plant_config_to_toml(config: PlantConfig) -> str:
+    """TOML text that :func:`load_plant_config` reads back to the same configuration."""
+    import tomli_w
+
+    return tomli_w.dumps(config.to_dict())
+
+
+# ---------------------------------------------------------------------- results
+@dataclass
+class PlantResult:
+    """Fused events, the per-sample trace and the per-subsystem (paper procedure) events."""
+
+    events: list[FusedEvent]
+    trace: pd.DataFrame
+    subsystem_events: list[FaultEvent]
+    config: PlantConfig
+    threshold: float
+    n_samples: int = 0
+
+    def to_frame(self) -> pd.DataFrame:
+        cols = ["id", "revision", "location", "kind", "shape", "detected_at", "occurred_at",
+                "magnitude", "unit", "t_statistic", "reported_at", "other_signals"]  # fmt: skip
+        rows = []
+        for e in self.events:
+            d = e.to_dict()
+            d["other_signals"] = ", ".join(d["other_signals"])
+            rows.append({k: d[k] for k in cols})
+        return pd.DataFrame(rows, columns=cols)
+
+
+# ---------------------------------------------------------------------- accommodation
+def _shape_value(shape: FaultShape, j: int, cache: dict[str, np.ndarray]) -> float:
+    """``r(j)``: the impulse response of ``P_D`` at lag ``j`` (0 for ``j < 0``)."""
+    if j < 0:
+        return 0.0
+    if shape.name in BUILTIN_SHAPES and BUILTIN_SHAPES[shape.name] == shape:
+        if shape.name == "outlier":
+            return 1.0 if j == 0 else 0.0
+        if shape.name == "step":
+            return 1.0
+        return float(j + 1)  # drift
+    r = cache.get(shape.name)
+    if r is None or r.size <= j:
+        r = shape.response(max(2 * (j + 1), 64))
+        cache[shape.name] = r
+    return float(r[j])
+
+
+@dataclass
+class _Component:
+    """An accommodated persistent fault ``f(t) = omega r(t - tau)`` on candidate ``loc``.
+
+    Re-estimation (module notes of :mod:`arxfdi.fusion`): with ``omega_app(t)`` the magnitude
+    removed from the data at sample ``t`` (0 before ``t_r``) the fed residual of subsystem ``k``
+    is ``z_fed(t) = e_k(t) + sum_l p_l (omega - omega_app(t-l)) r(t-l-tau)``, so with
+    ``g_k(t) = sum_l p_l r(t-l-tau)``::
+
+        A += g_k (z_fed + sum_l p_l omega_app(t-l) r(t-l-tau)) / sigma_k^2,  B += g_k^2 / sigma_k^2
+        omega_hat = A / B
+
+    (the joint least-squares estimate over every residual since the onset) and the residual
+    passed on is ``z_fed + sum_l p_l omega_app(t-l) r(t-l-tau) - omega_hat g_k``.
+    """
+
+    fault_id: int
+    revision: int
+    loc: int
+    shape: int
+    tau: int
+    t_r: int  # first sample fed with corrected data
+    A: float
+    B: float
+    omega_reported: float
+    polys: dict[int, list[float]] = field(default_factory=dict)  # k -> P_L coefficients
+    app: list[float] = field(default_factory=list)  # omega_app(t - n + 1 .. t), newest last
+    event: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def omega(self) -> float:
+        return self.A / self.B if self.B > 0 else 0.0
+
+    def to_json(self) -> dict[str, Any]:
+        d = dict(self.__dict__)
+        d["polys"] = {str(k): v for k, v in self.polys.items()}
+        return d
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> _Component:
+        d = dict(d)
+        d["polys"] = {int(k): [float(x) for x in v] for k, v in d["polys"].items()}
+        return cls(**d)
+
+
+# ---------------------------------------------------------------------- diagnoser
+class PlantDiagnoser:
+    """On-line diagnosis of a MIMO plant: one :class:`arxfdi.Diagnoser` per subsystem + fusion.
+
+    ``update(sample)`` takes one sample: a mapping ``{signal: value}`` with every signal, or a
+    vector in the order :attr:`signals` (the config's ``signals``, or first appearance); it
+    returns the fused events completed by that sample.  ``process(data)`` takes a DataFrame with
+    the signal columns (or an array ``(n, n_signals)``) and equals a loop of ``update``.
+    """
+
+    def __init__(self, config: PlantConfig) -> None:
+        self.config = config
+        self.signals: tuple[str, ...] = tuple(config.signal_order)
+        self.units = dict(config.units)
+        sub_cfgs = config.subsystem_configs()
+        self.names = tuple(s.label for s in config.subsystems)
+        self._sub_configs = sub_cfgs
+        self.subsystems = [Diagnoser(c) for c in sub_cfgs]
+        pos = {s: i for i, s in enumerate(self.signals)}
+        self._cols = [
+            (pos[d.structure.output], np.array([pos[n] for n in d.structure.input_names], int))
+            for d in self.subsystems
+        ]
+        fc = config.fusion
+        self.m = config.detection.half_window
+        m = self.m
+        self.spans = tuple(sorted(set(fc.spans))) if fc.spans else (m + 1, 2 * m + 1, 4 * m + 1)
+        self.isolation_span = fc.isolation_span or max(1, max(self.spans) - m)
+        if m + self.isolation_span < max(self.spans):
+            raise ConfigError(
+                f"[fusion] isolation_span = {self.isolation_span} is too short: the common span "
+                f"must reach the longest scan span, isolation_span >= {max(self.spans) - m}"
+            )
+        self._span_len = 2 * m + self.isolation_span
+        self._buf_len = max(self._span_len, max(self.spans))
+        # candidate locations and shapes
+        shapes: list[FaultShape] = []
+        custom: dict[str, FaultShape] = {}
+        for c in sub_cfgs:
+            for nm, s in c.faults.custom.items():
+                shp = FaultShape.rational(nm, s.num, s.den)
+                if nm in custom and custom[nm] != shp:
+                    raise ConfigError(
+                        f"custom shape {nm!r} is defined differently in two subsystems"
+                    )
+                custom[nm] = shp
+            for shp in resolve_shapes(c.faults.shapes, custom):
+                if shp.name not in [x.name for x in shapes]:
+                    shapes.append(shp)
+        signal_locs: list[str] = []
+        noise_subs: list[int] = []
+        for k, d in enumerate(self.subsystems):
+            if NOISE in d.bank.locations:
+                noise_subs.append(k)
+            for loc in d.bank.locations:
+                if loc != NOISE and loc not in signal_locs:
+                    signal_locs.append(loc)
+        signal_locs.sort(key=lambda s: pos[s])
+        self.cmap = CandidateMap.build(
+            [d.structure for d in self.subsystems], self.names, signal_locs, noise_subs, shapes
+        )
+        n_taps = max(
+            max([d.structure.na + 1, *(sp.max_lag + 1 for sp in d.structure.inputs)])
+            for d in self.subsystems
+        )
+        self._S = shape_matrix(shapes, n_taps, self._buf_len)
+        n_tests = self.cmap.size * len(self.spans)
+        self.threshold = (
+            float(fc.threshold)
+            if fc.threshold is not None
+            else fusion_threshold(fc.false_alarms_per_million, len(self.subsystems), n_tests)
+        )
+        self.level = fc.level
+        self._scale_start = [d.structure.max_lag + d.warmup for d in self.subsystems]
+        self._shape_cache: dict[str, np.ndarray] = {}
+        self.reset()
+
+    # ------------------------------------------------------------------ building
+    @classmethod
+    def from_config(cls, source: str | Path | Mapping[str, Any] | PlantConfig) -> PlantDiagnoser:
+        """Build from a TOML path, a mapping or a :class:`PlantConfig`."""
+        return cls(load_plant_config(source))
+
+    def reset(self) -> None:
+        """Back to the configured initial state (every subsystem too)."""
+        for d in self.subsystems:
+            d.reset()
+        K = len(self.subsystems)
+        self._t = 0
+        self._z = np.full((K, self._buf_len), np.nan)
+        self._excl = np.zeros(self._buf_len, dtype=bool)
+        self._scales = [NoiseScale(self.config.fusion.noise_window) for _ in range(K)]
+        self._open = False
+        self._tau_d = -1
+        self._t_d = -1
+        self._close_at = -1
+        self._next_id = 0
+        self._components: list[_Component] = []
+        self.last_row: dict[str, Any] | None = None
+        self.last_subsystem_events: list[FaultEvent] = []
+
+    # ------------------------------------------------------------------ read-only
+    @property
+    def n_samples(self) -> int:
+        return self._t
+
+    @property
+    def sigmas(self) -> np.ndarray:
+        """Current noise-scale estimates ``sigma_k`` (NaN before the first update)."""
+        return np.array([s.sigma for s in self._scales])
+
+    @property
+    def scanning(self) -> bool:
+        """True once every subsystem's noise scale has had ``[fusion] warmup`` updates."""
+        return all(s.count >= self.config.fusion.warmup for s in self._scales)
+
+    def __repr__(self) -> str:
+        return (
+            f"PlantDiagnoser(name={self.config.name!r}, subsystems={list(self.names)}, "
+            f"signals={len(self.signals)}, candidates={self.cmap.size}, "
+            f"threshold={self.threshold:.3f}, samples={self._t})"
+        )
+
+    # ------------------------------------------------------------------ samples
+    def _vector(self, sample: Mapping[str, float] | Sequence[float] | np.ndarray) -> np.ndarray:
+        if isinstance(sample, Mapping):
+            missing = [s for s in self.signals if s not in sample]
+            if missing:
+                raise ShapeError(f"sample lacks signal(s) {missing}; signals: {list(self.signals)}")
+            extra = sorted(set(sample) - set(self.signals))
+            if extra:
+                raise ShapeError(
+                    f"sample has unknown signal(s) {extra}; signals: {list(self.signals)}"
+                )
+            return np.array([float(sample[s]) for s in self.signals])
+        x = np.asarray(sample, dtype=float).reshape(-1)
+        if x.size != len(self.signals):
+            raise ShapeError(
+                f"sample has {x.size} value(s), expected {len(self.signals)} in the order "
+                f"{list(self.signals)}"
+            )
+        return x
+
+    def _signal_correction(self, t: int) -> np.ndarray:
+        """Magnitudes removed from the data at ``t``; records ``omega_app(t)`` per component."""
+        corr = np.zeros(len(self.signals))
+        pos = {s: i for i, s in enumerate(self.signals)}
+        n_keep = self._S.shape[1]
+        for c in self._components:
+            cand = self.cmap.locations[c.loc]
+            w = c.omega if (cand.kind != "equation" and t >= c.t_r) else 0.0
+            c.app = [*c.app, w][-n_keep:]
+            if w:
+                r = _shape_value(self.cmap.shapes[c.shape], t - c.tau, self._shape_cache)
+                corr[pos[cand.label]] += w * r
+        return corr
+
+    def _reestimate(self, z: np.ndarray, t: int) -> list[FusedEvent]:
+        """Update every component's magnitude with ``z_fed(t)``; ``z`` becomes ``z_acc``."""
+        out = []
+        sig2 = self.sigmas**2
+        add = np.zeros_like(z)
+        for c in self._components:
+            shape = self.cmap.shapes[c.shape]
+            w_prev = c.omega
+            dA = dB = 0.0
+            for k, p in c.polys.items():
+                if not np.isfinite(z[k]):
+                    continue
+                g = back = 0.0
+                n_app = len(c.app)
+                for lag, coef in enumerate(p):
+                    if coef == 0.0:
+                        continue
+                    r = _shape_value(shape, t - lag - c.tau, self._shape_cache)
+                    g += coef * r
+                    if lag < n_app:
+                        back += coef * c.app[n_app - 1 - lag] * r
+                zf = z[k] + back
+                dA += g * zf / sig2[k]
+                dB += g * g / sig2[k]
+                add[k] += back - w_prev * g
+            c.A += dA
+            c.B += dB
+            if abs(c.omega - c.omega_reported) * np.sqrt(c.B) >= self.threshold:
+                c.revision += 1
+                c.omega_reported = c.omega
+                ev = dict(c.event)
+                ev.update(revision=c.revision, magnitude=c.omega, reported_at=t)
+                out.append(FusedEvent.from_dict(ev))
+        z += add
+        return out
+
+    def update(
+        self, sample: Mapping[str, float] | Sequence[float] | np.ndarray
+    ) -> list[FusedEvent]:
+        """Take one sample of every signal; return the fused events completed by it."""
+        x = self._vector(sample)
+        t = self._t
+        if self._components:
+            x = x - self._signal_correction(t)
+            x[~np.isfinite(x)] = np.nan
+        K = len(self.subsystems)
+        z = np.empty(K)
+        thetas = []
+        sub_events: list[FaultEvent] = []
+        paper_t = np.full(K, np.nan)
+        for k, d in enumerate(self.subsystems):
+            oi, ii = self._cols[k]
+            sub_events.extend(d.update(x[oi], x[ii]))
+            rec = d.last_step
+            z[k] = rec.z
+            thetas.append(rec.theta)
+            if rec.t_row is not None and rec.t_row.size:
+                paper_t[k] = float(np.max(np.abs(rec.t_row)))
+        self.last_subsystem_events = sub_events
+        events: list[FusedEvent] = self._reestimate(z, t) if self._components else []
+        # noise scales: the residual leaving the buffer (sample t - buf_len), unless excluded
+        old_t = t - self._buf_len
+        if not self._excl[0]:
+            for k in range(K):
+                if old_t >= self._scale_start[k]:
+                    self._scales[k].update(self._z[k, 0])
+        self._z[:, :-1] = self._z[:, 1:]
+        self._z[:, -1] = z
+        self._excl[:-1] = self._excl[1:]
+        self._excl[-1] = self._open
+        stat, best_label = np.nan, None
+        if self.scanning:
+            G = [
+                local_signatures(d.structure, th, self.cmap.local_locations[k], self._S)
+                for k, (d, th) in enumerate(zip(self.subsystems, thetas, strict=True))
+            ]
+            if not self._open:
+                stat, c_best, tau_best = self._scan(G, t)
+                if np.isfinite(stat):
+                    best_label = self.cmap.labels[c_best]
+                    if stat >= self.threshold:
+                        self._open = True
+                        self._tau_d = tau_best
+                        self._t_d = t
+                        self._close_at = tau_best + self.m + self.isolation_span - 1
+                        first = self._tau_d - self.m  # exclude the span from noise scales
+                        self._excl[max(0, self._buf_len - 1 - (t - first)) :] = True
+            if self._open and t >= self._close_at:
+                events.append(self._isolate(G, t))
+                self._open = False
+        self._t = t + 1
+        self.last_row = {
+            "sample": t,
+            "z": z,
+            "sigma": self.sigmas,
+            "theta": thetas,
+            "paper_t": paper_t,
+            "stat": stat,
+            "best": best_label,
+            "open": self._open or bool(events),
+        }
+        return events
+
+    # ------------------------------------------------------------------ fusion
+    def _scan(self, G: list[np.ndarray], t: int) -> tuple[float, int, int]:
+        """max |chi| over candidates and scan spans for onsets ``t - l + 1`` (arxfdi.fusion)."""
+        n_loc, n_d = self.cmap.n_locations, self.cmap.n_shapes
+        best, best_c, best_tau = np.nan, -1, -1
+        sig2 = self.sigmas**2
+        for ell in self.spans:
+            win = self._z[:, -ell:]
+            if not np.all(np.isfinite(win)):
+                continue
+            num = np.zeros((n_loc, n_d))
+            den = np.zeros((n_loc, n_d))
+            for k, g in enumerate(G):
+                if g.shape[0] == 0:
+                    continue
+                gl = g[:, :, :ell]
+                np.add.at(num, self.cmap.local_index[k], (gl @ win[k]) / sig2[k])
+                np.add.at(den, self.cmap.local_index[k], np.einsum("ldj,ldj->ld", gl, gl) / sig2[k])
+            with np.errstate(divide="ignore", invalid="ignore"):
+                chi = np.where(den > 0, np.abs(num) / np.sqrt(np.where(den > 0, den, 1.0)), 0.0)
+            c = int(np.argmax(chi))
+            v = float(chi.flat[c])
+            if not np.isfinite(best) or v > best:
+                best, best_c, best_tau = v, c, t - ell + 1
+        return best, best_c, best_tau
+
+    def _isolate(self, G_scan: list[np.ndarray], t: int) -> FusedEvent:
+        m, L = self.m, self._span_len
+        a = self._tau_d - m
+        # the span a .. t (t = a + L - 1 when closing on time)
+        L = min(L, t - a + 1, self._buf_len)
+        a = t - L + 1
+        n_on = min(2 * m + 1, L)
+        Zs = [self._z[k, -L:] for k in range(len(self.subsystems))]
+        thetas = [d.last_step.theta for d in self.subsystems]
+        S = (
+            self._S
+            if self._S.shape[2] >= L
+            else shape_matrix(self.cmap.shapes, self._S.shape[1], L)
+        )
+        Gs = [
+            local_signatures(d.structure, th, self.cmap.local_locations[k], S[:, :, :L])
+            for k, (d, th) in enumerate(zip(self.subsystems, thetas, strict=True))
+        ]
+        sig = self.sigmas
+        fit = joint_fit(self.cmap, Zs, Gs, sig, n_on, start=a)
+        keep, crit = candidate_set(fit, self.level)
+        chi2 = fit.chi2
+        c_best, o_best = keep[0]
+        n_d = self.cmap.n_shapes
+        loc_i, d_i = divmod(c_best, n_d)
+        cand = self.cmap.locations[loc_i]
+        shape = self.cmap.shapes[d_i]
+        tau = a + o_best
+        omega = float(fit.omega[c_best, o_best])
+        chi = float(fit.num[c_best, o_best] / np.sqrt(fit.den[c_best, o_best]))
+        subs = []
+        for k, local in cand.entries:
+            j = int(np.flatnonzero(self.cmap.local_index[k] == loc_i)[0])
+            ln = fit.local_num[k][j, d_i, o_best]
+            ld = fit.local_den[k][j, d_i, o_best]
+            chi_k = float(ln / (sig[k] * np.sqrt(ld))) if ld > 0 else 0.0
+            role = (
+                "output"
+                if local == self.subsystems[k].structure.output
+                else ("noise" if local == NOISE else "input")
+            )
+            subs.append(
+                {
+                    "name": self.names[k],
+                    "role": role,
+                    "statistic": chi_k,
+                    "saw": bool(abs(chi_k) >= self.threshold),
+                }
+            )
+        top = float(chi2[c_best, o_best])
+        cands = []
+        for c, o in keep:
+            li, di = divmod(c, n_d)
+            cands.append(
+                {
+                    "location": self.cmap.locations[li].label,
+                    "shape": self.cmap.shapes[di].name,
+                    "onset": a + o,
+                    "magnitude": float(fit.omega[c, o]),
+                    "chi2": float(chi2[c, o]),
+                    "delta": top - float(chi2[c, o]),
+                }
+            )
+        others = []
+        for cd in cands[1:]:
+            if cd["location"] != cand.label and cd["location"] not in others:
+                others.append(cd["location"])
+        same = (
+            [c for c in self._components if c.loc == loc_i and c.shape == d_i]
+            if shape.name != "outlier"
+            else []
+        )
+        if same:
+            comp = same[0]
+            comp.revision += 1
+            comp.A = (comp.omega + omega) * comp.B
+            comp.omega_reported = comp.omega
+            ev = dict(comp.event)
+            ev.update(
+                revision=comp.revision,
+                magnitude=comp.omega,
+                reported_at=t,
+                detected_at=self._t_d,
+                candidates=cands,
+                other_signals=others,
+            )
+            self._shift_residuals(cand, d_i, tau, omega, t, Gs)
+            return FusedEvent.from_dict(ev)
+        fault_id = self._next_id
+        self._next_id += 1
+        event = FusedEvent(
+            id=fault_id,
+            revision=0,
+            location=cand.label,
+            kind=cand.kind,
+            shape=shape.name,
+            detected_at=self._t_d,
+            occurred_at=tau,
+            magnitude=omega,
+            unit=self.units.get(cand.label, ""),
+            t_statistic=chi,
+            reported_at=t,
+            subsystems=tuple(subs),
+            candidates=tuple(cands),
+            other_signals=tuple(others),
+            test=f"2 log LR < chi2_1({1 - self.level:g}) = {crit:.3f}",
+        )
+        if self.config.fusion.accommodate:
+            self._shift_residuals(cand, d_i, tau, omega, t, Gs)
+            if shape.name != "outlier":
+                comp = _Component(
+                    fault_id=fault_id,
+                    revision=0,
+                    loc=loc_i,
+                    shape=d_i,
+                    tau=tau,
+                    t_r=t + 1,
+                    A=float(fit.num[c_best, o_best]),
+                    B=float(fit.den[c_best, o_best]),
+                    omega_reported=omega,
+                    event=event.to_dict(),
+                )
+                for k, local in cand.entries:
+                    poly = location_polynomial(
+                        self.subsystems[k].structure, self.subsystems[k].last_step.theta, local
+                    )
+                    comp.polys[k] = [float(v) for v in poly]
+                self._components.append(comp)
+        return event
+
+    def _shift_residuals(self, cand, d_i: int, tau: int, omega: float, t: int, Gs) -> None:
+        """Remove ``omega g_k(. - tau)`` from the stored residuals ``tau .. t``."""
+        L = self._z.shape[1]
+        loc_i = self.cmap.locations.index(cand)
+        n = min(t - tau + 1, L)
+        if n <= 0:
+            return
+        for k, _ in cand.entries:
+            j = int(np.flatnonzero(self.cmap.local_index[k] == loc_i)[0])
+            g = Gs[k][j, d_i]
+            self._z[k, L - n :] -= omega * g[t - tau + 1 - n : t - tau + 1]
+
+    # ------------------------------------------------------------------ batch
+    def _as_matrix(self, data: Any) -> np.ndarray:
+        if isinstance(data, pd.DataFrame):
+            y, u = signals_from_frame(data, self.signals[0], self.signals[1:])
+            return np.column_stack((y, u))
+        arr = np.asarray(data, dtype=float)
+        if arr.ndim != 2 or arr.shape[1] != len(self.signals):
+            raise ShapeError(
+                f"data has shape {arr.shape}; expected (n, {len(self.signals)}) with columns "
+                f"{list(self.signals)}"
+            )
+        return arr
+
+    def process(self, data: Any, *, trace: bool = True) -> PlantResult:
+        """Run the rows of ``data`` through :meth:`update`; returns events and trace.
+
+        The trace has one row per sample: ``z:<sub>`` (residual after accommodation),
+        ``sigma:<sub>``, ``paper_t:<sub>`` (the subsystem's own max ``|t_i|``), ``<sub>:<param>``,
+        ``stat`` (the scan's max ``|chi|``; empty while not scanning or during an isolation),
+        ``best`` and ``open``.
+        """
+        X = self._as_matrix(data)
+        events: list[FusedEvent] = []
+        sub_events: list[FaultEvent] = []
+        rows = []
+        for k in range(X.shape[0]):
+            events.extend(self.update(X[k]))
+            sub_events.extend(self.last_subsystem_events)
+            if trace:
+                rows.append(self.last_row)
+        return PlantResult(
+            events=events,
+            trace=self._trace_frame(rows) if trace else pd.DataFrame(),
+            subsystem_events=sub_events,
+            config=self.config,
+            threshold=self.threshold,
+            n_samples=X.shape[0],
+        )
+
+    def _trace_frame(self, rows: list[dict[str, Any]]) -> pd.DataFrame:
+        n = len(rows)
+        frame: dict[str, Any] = {"sample": np.array([r["sample"] for r in rows], dtype=np.int64)}
+        for k, name in enumerate(self.names):
+            frame[f"z:{name}"] = np.array([r["z"][k] for r in rows]) if n else np.empty(0)
+        for k, name in enumerate(self.names):
+            frame[f"sigma:{name}"] = np.array([r["sigma"][k] for r in rows]) if n else np.empty(0)
+        for k, name in enumerate(self.names):
+            frame[f"paper_t:{name}"] = (
+                np.array([r["paper_t"][k] for r in rows]) if n else np.empty(0)
+            )
+        frame["stat"] = np.array([r["stat"] for r in rows], dtype=float)
+        frame["best"] = [r["best"] for r in rows]
+        frame["open"] = np.array([r["open"] for r in rows], dtype=bool)
+        for k, (name, d) in enumerate(zip(self.names, self.subsystems, strict=True)):
+            th = (
+                np.array([r["theta"][k] for r in rows]).reshape(n, d.structure.n_params)
+                if n
+                else np.empty((0, d.structure.n_params))
+            )
+            for j, p in enumerate(d.structure.param_names):
+                frame[f"{name}:{p}"] = th[:, j]
+        return pd.DataFrame(frame)
+
+    # ------------------------------------------------------------------ checkpoint
+    def save(self, path: str | Path) -> None:
+        """Checkpoint everything (subsystems and fusion) to one ``.npz`` file (no pickle)."""
+        arrays: dict[str, np.ndarray] = {
+            "format": np.array(CHECKPOINT_FORMAT),
+            "kind": np.array("arxfdi-plant"),
+            "config": np.array(json.dumps(self.config.to_dict())),
+            "t": np.array(self._t),
+            "z": self._z,
+            "excl": self._excl,
+            "scale_var": np.array([s.var for s in self._scales]),
+            "scale_count": np.array([s.count for s in self._scales], dtype=np.int64),
+            "dec": np.array(
+                [int(self._open), self._tau_d, self._t_d, self._close_at, self._next_id],
+                dtype=np.int64,
+            ),
+            "components": np.array(json.dumps([c.to_json() for c in self._components])),
+        }
+        with tempfile.TemporaryDirectory() as tmp:
+            for k, d in enumerate(self.subsystems):
+                p = Path(tmp) / f"sub{k}.npz"
+                d.save(p)
+                arrays[f"sub{k}"] = np.frombuffer(p.read_bytes(), dtype=np.uint8)
+        with open(path, "wb") as fh:
+            np.savez(fh, **arrays)
+
+    @classmethod
+    def load(cls, path: str | Path) -> PlantDiagnoser:
+        """Restore a diagnoser saved with :meth:`save`; it continues exactly where it stopped."""
+        path = Path(path)
+        if not path.is_file():
+            raise ConfigError(f"{path}: checkpoint file not found")
+        try:
+            with np.load(path, allow_pickle=False) as npz:
+                st = {k: npz[k] for k in npz.files}
+        except (ValueError, OSError) as exc:
+            raise ConfigError(f"{path}: not an arxfdi checkpoint ({exc})") from None
+        if str(st.get("kind", "")) != "arxfdi-plant" or int(st["format"]) != CHECKPOINT_FORMAT:
+            raise ConfigError(
+                f"{path}: not an arxfdi plant checkpoint of format {CHECKPOINT_FORMAT}"
+            )
+        diag = cls(load_plant_config(json.loads(str(st["config"]))))
+        with tempfile.TemporaryDirectory() as tmp:
+            for k in range(len(diag.subsystems)):
+                p = Path(tmp) / f"sub{k}.npz"
+                p.write_bytes(st[f"sub{k}"].tobytes())
+                diag.subsystems[k] = Diagnoser.load(p)
+        diag._t = int(st["t"])
+        diag._z = st["z"].copy()
+        diag._excl = st["excl"].copy()
+        for s, v, c in zip(diag._scales, st["scale_var"], st["scale_count"], strict=True):
+            s.var, s.count = float(v), int(c)
+        dec = st["dec"]
+        diag._open = bool(dec[0])
+        diag._tau_d, diag._t_d, diag._close_at, diag._next_id = (int(x) for x in dec[1:])
+        diag._components = [_Component.from_json(c) for c in json.loads(str(st["components"]))]
+        return diag
