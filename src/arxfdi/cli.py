@@ -175,6 +175,95 @@ def demo_annealing(
     raise typer.Exit(code or 0)
 
 
+@bench_app.command("reproduction")
+def bench_reproduction(
+    seeds: int = typer.Option(100, "--seeds", help="Seeds per noise level."),
+    workers: int = typer.Option(2, "--workers", help="Worker processes."),
+    docs: Optional[Path] = typer.Option(None, "--docs", help="Docs folder (default: repo docs/)."),  # noqa: UP045
+) -> None:
+    """Regenerate docs/reproduction.md: the annealing-line sensitivity study."""
+
+    def run() -> int:
+        import importlib.util
+
+        script = Path(__file__).resolve().parents[2] / "benchmarks" / "reproduction.py"
+        if not script.is_file():
+            raise ArxfdiError(f"{script}: not found; run from an arxfdi source checkout")
+        spec = importlib.util.spec_from_file_location("arxfdi_bench_reproduction", script)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        return module.regenerate(seeds, workers=workers, docs=docs, console=console)
+
+    raise typer.Exit(guarded(run) or 0)
+
+
+@bench_app.command("quality")
+def bench_quality(
+    quick: bool = typer.Option(False, "--quick", help="Small sizes (CI; under 2 minutes)."),
+    out: Optional[Path] = typer.Option(  # noqa: UP045
+        None,
+        "--out",
+        help="Folder for benchmarks.md (default: docs/, --quick: out/benchmarks-quick).",
+    ),
+    workers: Optional[int] = typer.Option(None, "--workers", help="Worker processes."),  # noqa: UP045
+) -> None:
+    """Regenerate docs/benchmarks.md: detection quality of the paper's procedure and baselines."""
+
+    def run() -> None:
+        from arxfdi.benchmark import bench_quality as run_bench
+
+        target = out
+        if target is None and not quick:
+            repo_docs = Path(__file__).resolve().parents[2] / "docs"
+            target = repo_docs if repo_docs.is_dir() else Path("docs")
+        path, res = run_bench(
+            target,
+            quick=quick,
+            workers=workers,
+            progress=lambda msg: err_console.print(escape(msg), highlight=False),
+        )
+        err_console.print(f"wrote {path} ({res.runtime_s:.0f} s)", highlight=False)
+
+    guarded(run)
+
+
+# ------------------------------------------------------------------ calibrate
+@app.command()
+def calibrate(
+    data: Path = typer.Argument(..., help="Fault-free training data (CSV or Parquet)."),
+    config: Path = typer.Option(..., "--config", "-c", help="TOML configuration."),
+    false_alarms_per_million: float = typer.Option(
+        ..., "--false-alarms-per-million", help="Target false alarms per 1e6 samples."
+    ),
+    out: Optional[Path] = typer.Option(  # noqa: UP045
+        None, "--out", help="Write the calibrated config here (default: CONFIG, needs --force)."
+    ),
+    force: bool = typer.Option(False, "--force", help="Overwrite an existing file."),
+) -> None:
+    """Choose the threshold giving a target false-alarm rate on fault-free DATA."""
+
+    def run() -> None:
+        from arxfdi.calibration import calibrate_config
+
+        cal, path = calibrate_config(data, config, false_alarms_per_million, out=out, force=force)
+        console.print(
+            f"threshold = {cal.threshold:g}: {cal.rate_per_million:.3g} false alarms per 1e6 "
+            f"samples measured ({cal.n_alarms} in {cal.n_monitored} monitored samples; "
+            f"target {cal.target_per_million:g}); windows with max|t| >= threshold: "
+            f"{cal.exceedance_per_million:.3g} per 1e6",
+            highlight=False,
+        )
+        if cal.expected_alarms < 5:
+            err_console.print(
+                f"warning: the target means only {cal.expected_alarms:.2g} alarm(s) on these "
+                "data; use more training data for a reliable threshold",
+                highlight=False,
+            )
+        err_console.print(f"wrote {path}", highlight=False)
+
+    guarded(run)
+
+
 def main() -> None:  # console-script entry point
     try:
         app()
