@@ -439,6 +439,8 @@ def _daisy_section(rec: dict) -> list[str]:
     out += _selection_block(sel)
     per_k = 1000.0 / max(rec["n_test"], 1)
     out += [
+        f"| SD of the on-line residual z, untouched test part | {rec['z_sd']:.4g} "
+        f"({rec['z_sd'] / sel.sigma_e:.2f} sigma_e) |",
         f"| threshold (calibrated on the estimation part) | {rec['threshold']:.2f} |",
         f"| false alarms, untouched test part ({rec['n_test']} samples) | "
         f"{rec['fa_test']} ({rec['fa_test'] * per_k:.2f} per 1000 samples); at threshold 6: "
@@ -537,6 +539,33 @@ def _skab_section(rec: dict) -> list[str]:
     return out
 
 
+CAVEATS = [
+    "## Caveats (read before quoting a number)",
+    "",
+    "- The DaISy signals are real, the faults are not: they are added to the measured "
+    "signals at known onsets. The real plants are not exactly ARX (see the free-run fits and "
+    "Ljung-Box p-values), so the residual is neither white nor of SD `sigma_e`; the injected "
+    "SNR refers to the identified `sigma_e` and the row *SD of the on-line residual* gives "
+    "the factor by which the effective SNR differs.",
+    "- The signature used for the magnitude is rebuilt from the diagnoser's on-line `theta` "
+    "at the onset (the effect the fault really has on its residual), not from the batch "
+    "estimate.",
+    "- All trials of a data set share one untouched record: 12 onsets give a resolution of "
+    "about 8 % per fault type, and the noise at each onset is the same for every fault type.",
+    "- The thresholds are calibrated on a few hundred to 3000 samples, and the false-alarm "
+    "counts of the test parts are small numbers: treat them as orders of magnitude.",
+    "- Drifts are slow by construction (`omega` is a slope); within `3m` samples they are "
+    "often taken for a step on another location, as on simulated data (PAPER-NOTES).",
+    "- SKAB: the testbed runs at a constant set point, so the inputs barely excite the flow "
+    "(free-run fit near zero); the centring on each file's leading normal part is needed "
+    "because the ARX model has no constant and the operating point changes between days. "
+    "The valve faults change the operating point; the robust identification partly absorbs "
+    "that change. The labelled files' normal parts raise many more alarms than the second "
+    "half of the anomaly-free file on which the threshold was calibrated.",
+    "",
+]
+
+
 def write_page(daisy: list[dict], skab: dict | None, out: Path, elapsed: float) -> None:
     lines = [
         "# Validation on real measurements",
@@ -564,9 +593,37 @@ def write_page(daisy: list[dict], skab: dict | None, out: Path, elapsed: float) 
         lines += _daisy_section(rec)
     if skab is not None:
         lines += _skab_section(skab)
+    if daisy and all("sensitivity" in r for r in daisy):
+        lines += _sensitivity(daisy)
     lines += _verdict(daisy, skab)
+    lines += CAVEATS
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+def _sensitivity(daisy: list[dict]) -> list[str]:
+    out = [
+        "## Sensitivity to P(0)",
+        "",
+        f"The study starts the robust identification from the batch estimate with "
+        f"`P(0) = {P0:g} I`. With the default `p0 = 1e4` (meant for an unknown `theta(0)`) the "
+        "first samples pull the estimate away from the batch fit. The first row of each data set "
+        "is the main study above; the second the same study with `p0 = 1e4` and half the onsets:",
+        "",
+        "| data set | p0 | threshold | false alarms (test part) | detected at SNR 10 | "
+        "type right at SNR 10 |",
+        "|---|---|---|---|---|---|",
+    ]
+    for rec in daisy:
+        for r in (rec, rec["sensitivity"]):
+            s10 = r["outcomes"][r["outcomes"]["snr"] == 10.0]
+            out.append(
+                f"| {rec['spec'].title} | {r['p0']:g} ({len(r['onsets'])} onsets) | "
+                f"{r['threshold']:.2f} | {r['fa_test']} | "
+                f"{_pct(s10['detected'].mean())} | {_pct(s10['type_right'].mean())} |"
+            )
+    out.append("")
+    return out
 
 
 def _verdict(daisy: list[dict], skab: dict | None) -> list[str]:
@@ -583,6 +640,11 @@ def _verdict(daisy: list[dict], skab: dict | None) -> list[str]:
             f"{'white' if rec['selection'].white else 'not white'} (Ljung-Box p = "
             f"{rec['selection'].ljung_box_p:.2g})."
         )
+        by_type = summarise(s20, ["type"])
+        good = [t for t, r in by_type.iterrows() if r.type_accuracy >= 0.75]
+        bad = [t for t, r in by_type.iterrows() if r.type_accuracy < 0.25]
+        out.append(f"  - isolated right in >= 75 % at SNR 20: {', '.join(good) or 'none'}")
+        out.append(f"  - isolated right in < 25 % at SNR 20: {', '.join(bad) or 'none'}")
     if skab is not None:
         a = skab["files"]
         out.append(
@@ -591,6 +653,23 @@ def _verdict(daisy: list[dict], skab: dict | None) -> list[str]:
             f"{sum(f['A']['false'] for f in a)} (A) and {sum(f['B']['false'] for f in a)} (B) "
             "outside the labelled spans."
         )
+        for v in ("A", "B"):
+            n_in = sum(f[v]["n_inside"] for f in a)
+            h_in = sum(f[v]["span_hours"] for f in a)
+            n_bf = sum(f[v]["false_before"] for f in a)
+            h_bf = sum(f[v]["before_hours"] for f in a)
+            r_in, r_bf = n_in / h_in, n_bf / h_bf
+            verdict = (
+                "clearly above" if r_in > 2 * r_bf else "not clearly above"
+            )  # a factor 2 is the bar we set for "the faults raise alarms"
+            out.append(
+                f"  - variant {v}: alarm rate inside the labelled spans {r_in:.1f} per hour, "
+                f"before them {r_bf:.1f} per hour: {verdict} the background; most "
+                "'detections' are then the background alarm rate, not the faults."
+                if verdict.startswith("not")
+                else f"  - variant {v}: alarm rate inside the labelled spans {r_in:.1f} per "
+                f"hour, before them {r_bf:.1f} per hour: {verdict} the background."
+            )
     out.append("")
     return out
 
@@ -618,6 +697,8 @@ def main(argv: list[str] | None = None) -> int:
         if only and spec.key not in only:
             continue
         rec = daisy_study(spec, root, args.examples, onsets=args.onsets)
+        alt = daisy_study(spec, root, args.examples, onsets=max(args.onsets // 2, 2), p0=1e4)
+        rec["sensitivity"] = alt
         daisy.append(rec)
         _write_config(configs / f"{spec.config}.toml", rec["config"], rec["selection"], spec.file)
         print(f"{spec.key}: done ({time.perf_counter() - t0:.0f} s)", file=sys.stderr)
