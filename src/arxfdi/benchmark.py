@@ -1,0 +1,1037 @@
+"""Detection-quality benchmark: ``arxfdi bench quality [--quick]`` (issue 5).
+
+One run generates seeded scenarios (:mod:`arxfdi.scenarios`), runs every method on the *same*
+streams, scores them (:mod:`arxfdi.metrics`), calibrates thresholds on fault-free training
+streams (:mod:`arxfdi.calibration`), computes the isolability of the annealing plant
+(:mod:`arxfdi.isolability`) and writes ``benchmarks.md`` with its figures
+``figures/benchmarks-*.png``.  Every number on the page is this program's output.
+
+Methods
+    * ``paper``: the paper's procedure, robust RLS (eqs. 12-13) + window t tests (eqs. 14-16,
+      section 3.3) — ``[identification] method = "robust"``;
+    * ``rls``: plain RLS in its place;
+    * ``known-theta``: ``method = "fixed"`` with the true ``theta`` (an upper bound for what
+      identification can give);
+    * ``CUSUM``, ``GLR`` (:mod:`arxfdi.baselines`) and, when the optional ``river`` package is
+      installed, river's ``PageHinkley`` and ``ADWIN``, all on ``z / sigma_e`` of the
+      ``paper`` run, for detection only.
+
+All diagnoser runs go through :class:`arxfdi.Diagnoser` (``from_config`` + ``process``).  Each
+stream is run once per diagnoser method with ``trace=True``; other thresholds are applied
+offline by :func:`arxfdi.calibration.replay` (exact; tested against direct runs).
+
+Sizes are parameters (:class:`QualitySettings`); :data:`FULL` and :data:`QUICK` are the two
+presets of the command.  Work is spread over ``workers`` processes; results do not depend on
+their number (every stream has its own seed).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from arxfdi.baselines import cusum_alarms, glr_alarms, river_alarms, river_available
+from arxfdi.calibration import (
+    Calibration,
+    alarm_centres,
+    calibrate,
+    choose_threshold,
+    replay,
+    segments_from_trace,
+)
+from arxfdi.diagnoser import Diagnoser
+from arxfdi.errors import ArxfdiError, ConfigError
+from arxfdi.isolability import correlation_matrix, indistinguishable_pairs, isolability_classes
+from arxfdi.metrics import (
+    MISSED,
+    Alarm,
+    alarms_from_events,
+    confusion_matrix,
+    score,
+    summarise,
+)
+from arxfdi.scenarios import (
+    SNR_GRID,
+    Plant,
+    annealing_plant,
+    fault_free_stream,
+    fault_scenario,
+    random_plant,
+)
+
+__all__ = [
+    "FULL",
+    "QUICK",
+    "QualityResults",
+    "QualitySettings",
+    "run_quality",
+    "write_page",
+]
+
+DIAG_METHODS = {"paper": "robust", "rls": "rls", "known-theta": "fixed"}
+DETECTORS = ("CUSUM", "GLR")
+RIVER = ("PageHinkley", "ADWIN")
+
+
+@dataclass(frozen=True)
+class QualitySettings:
+    """Sizes, seeds and settings of one benchmark run (all stated on the page)."""
+
+    name: str = "full"
+    root_seed: int = 2026
+    sigma_e: float = 0.2
+    half_window: int = 10
+    warmup: int = 100
+    threshold: float = 6.0
+    snrs: tuple[float, ...] = SNR_GRID
+    onset_range: tuple[int, int] = (400, 600)
+    tail: int = 300
+    #: annealing plant: scenarios per fault type x SNR (18 types)
+    per_cell: int = 50
+    #: annealing plant: fault-free samples in streams of ``ff_stream`` samples
+    ff_total: int = 1_000_000
+    ff_stream: int = 50_000
+    #: random MISO plants (plant seeds 0..n-1): scenarios per type x SNR per plant
+    n_random: int = 20
+    random_per_cell: int = 1
+    random_ff_per_plant: int = 50_000
+    #: threshold sweeps (diagnosers: max |t_i|; CUSUM and GLR: their h)
+    sweep: tuple[float, ...] = (3.0, 3.5, 4.0, 4.5, 5.0, 5.5, 6.0, 7.0, 8.0, 9.0, 10.0, 12.0)
+    cusum_sweep: tuple[float, ...] = (3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 10.0, 12.0, 15.0, 20.0)
+    glr_sweep: tuple[float, ...] = (4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0, 12.0, 15.0, 20.0)
+    cusum_drift: float = 0.5
+    glr_window: int = 50
+    #: equal-false-alarm comparison: targets per 10^6 samples (calibrated on even streams)
+    targets: tuple[float, ...] = (10.0, 50.0, 200.0)
+    #: river sweeps on the standardised residual: PageHinkley lambda (its drift ``delta`` is
+    #: ``ph_delta``, in standard deviations, like CUSUM's k) and ADWIN's confidence delta
+    river: bool = True
+    ph_delta: float = 0.5
+    ph_thresholds: tuple[float, ...] = (5.0, 8.0, 10.0, 15.0, 20.0, 30.0, 50.0)
+    adwin_deltas: tuple[float, ...] = (1e-5, 1e-4, 0.002, 0.02, 0.1, 0.3)
+    workers: int = 2
+
+    def __post_init__(self) -> None:
+        for key in ("per_cell", "ff_total", "ff_stream", "workers"):
+            if getattr(self, key) < 1:
+                raise ConfigError(f"benchmark setting {key} = {getattr(self, key)} must be >= 1")
+        if self.ff_total < 2 * self.ff_stream:
+            raise ConfigError(
+                "benchmark setting ff_total must hold at least two streams (train and test)"
+            )
+
+    @property
+    def horizon(self) -> int:
+        """Alarms up to ``onset + horizon`` detect the fault (room for the isolation)."""
+        return self.tail - 2 * self.half_window - 1
+
+    @property
+    def n_ff_streams(self) -> int:
+        return -(-self.ff_total // self.ff_stream)
+
+
+FULL = QualitySettings()
+QUICK = QualitySettings(
+    name="quick",
+    snrs=(5.0, 20.0),
+    onset_range=(300, 400),
+    tail=200,
+    per_cell=2,
+    ff_total=20_000,
+    ff_stream=10_000,
+    n_random=2,
+    random_per_cell=1,
+    random_ff_per_plant=0,
+    sweep=(4.0, 5.0, 6.0, 8.0),
+    cusum_sweep=(5.0, 8.0, 12.0),
+    glr_sweep=(6.0, 9.0, 12.0),
+    targets=(50.0,),
+    ph_thresholds=(10.0, 20.0),
+    adwin_deltas=(0.002, 0.1),
+    workers=1,
+)
+
+
+def _plant(key: tuple[str, int], sigma_e: float) -> Plant:
+    kind, seed = key
+    return annealing_plant(sigma_e) if kind == "annealing" else random_plant(seed, sigma_e)
+
+
+def _monitor_start(plant: Plant, s: QualitySettings) -> int:
+    """First residual of the first evaluated window: ``max_lag + warmup``."""
+    return plant.structure.max_lag + s.warmup
+
+
+def _river_settings(s: QualitySettings) -> list[tuple[str, float, dict]]:
+    """``(detector, swept value, constructor parameters)``: PageHinkley over its threshold
+    lambda (drift ``delta = s.ph_delta``), ADWIN over its confidence ``delta``."""
+    if not (s.river and river_available()):
+        return []
+    out = [
+        ("PageHinkley", h, {"threshold": h, "delta": s.ph_delta, "min_instances": 30})
+        for h in s.ph_thresholds
+    ]
+    out += [("ADWIN", d, {"delta": d}) for d in s.adwin_deltas]
+    return out
+
+
+# ---------------------------------------------------------------- workers
+def _ff_job(args: tuple) -> dict[str, Any]:
+    """Fault-free stream: every diagnoser, recorded ``max_abs_t``; the residual of ``paper``."""
+    key, index, n, s = args
+    plant = _plant(key, s.sigma_e)
+    sc = fault_free_stream(plant, n, index, root_seed=s.root_seed)
+    out: dict[str, Any] = {"plant": plant.name, "index": index, "n": n, "seconds": {}}
+    for name, method in DIAG_METHODS.items():
+        diag = Diagnoser.from_config(_config(plant, method, s))
+        t0 = time.perf_counter()
+        res = diag.process(sc.y, sc.u, trace=True)
+        out["seconds"][name] = time.perf_counter() - t0
+        centres, maxabs, _ = segments_from_trace(res.trace)
+        out[name] = (centres, maxabs.astype(np.float64))
+        out[f"{name}:events"] = len(res.events)
+        if name == "paper":
+            s0 = _monitor_start(plant, s)
+            x = res.trace["z"].to_numpy(dtype=float)[s0:] / s.sigma_e
+            out["x"] = x
+            out["river"] = {
+                (det, v): int(river_alarms(x, det, **params).size)
+                for det, v, params in _river_settings(s)
+            }
+    return out
+
+
+def _config(plant: Plant, method: str, s: QualitySettings, threshold: float | None = None):
+    return plant.config(
+        method,
+        threshold=s.threshold if threshold is None else threshold,
+        half_window=s.half_window,
+        warmup=s.warmup,
+    )
+
+
+def _fault_job(args: tuple) -> list[dict[str, Any]]:
+    """One fault scenario: every method and threshold, scored against the truth."""
+    key, index, loc, shape, snr, s, thresholds = args
+    plant = _plant(key, s.sigma_e)
+    sc = fault_scenario(
+        plant, loc, shape, snr, index, root_seed=s.root_seed, m=s.half_window,
+        onset_range=s.onset_range, tail=s.tail,
+    )  # fmt: skip
+    m, truth = s.half_window, sc.truth
+    base = {"plant": plant.name, "scenario": index}
+    recs: list[dict[str, Any]] = []
+
+    def add(method: str, setting: str, threshold: float, alarms: list[Alarm]) -> None:
+        o = score(alarms, truth, horizon=s.horizon).to_dict()
+        recs.append({**base, "method": method, "setting": setting, "threshold": threshold, **o})
+
+    for name, method in DIAG_METHODS.items():
+        diag = Diagnoser.from_config(_config(plant, method, s))
+        res = diag.process(sc.y, sc.u, trace=True)
+        add(name, "default", s.threshold, alarms_from_events(res.events, m))
+        for setting, h in thresholds.get(name, []):
+            dets = replay(diag, res.trace, h)
+            alarms = [
+                Alarm(d.detected_at + m, *lab.split("/"), d.occurred_at, d.magnitude)
+                for d, lab in dets
+            ]
+            add(name, setting, h, alarms)
+        if name == "paper":
+            s0 = _monitor_start(plant, s)
+            x = res.trace["z"].to_numpy(dtype=float)[s0:] / s.sigma_e
+            for det in DETECTORS:
+                for setting, h in thresholds.get(det, []):
+                    idx = _detector(det, x, h, s)
+                    add(det, setting, h, [Alarm(int(s0 + i)) for i in idx])
+            for det, v, params in _river_settings(s):
+                idx = river_alarms(x, det, **params)
+                add(det, "grid", v, [Alarm(int(s0 + i)) for i in idx])
+    return recs
+
+
+def _detector(name: str, x: np.ndarray, h: float, s: QualitySettings) -> np.ndarray:
+    if name == "CUSUM":
+        return cusum_alarms(x, h, drift=s.cusum_drift)
+    return glr_alarms(x, h, window=s.glr_window)
+
+
+def _map(fn, jobs: list, workers: int) -> list:
+    if workers <= 1 or len(jobs) <= 1:
+        return [fn(j) for j in jobs]
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn" if os.name == "nt" else "fork")
+    with ctx.Pool(workers) as pool:
+        return pool.map(fn, jobs, chunksize=max(1, len(jobs) // (8 * workers)))
+
+
+# ---------------------------------------------------------------- results
+@dataclass
+class QualityResults:
+    """Everything the page shows (frames are the program's output)."""
+
+    settings: QualitySettings
+    outcomes: pd.DataFrame  # one row per (scenario, method, setting)
+    false_alarms: pd.DataFrame  # plant, method, setting, threshold, alarms, monitored, rate
+    calibrations: pd.DataFrame  # method, target, threshold, train/test rates
+    fa_curve: pd.DataFrame  # annealing: method, threshold, alarm rate, exceedance rate
+    isolability: pd.DataFrame  # annealing rho matrix
+    random_isolability: pd.DataFrame  # per random plant: pairs >= 0.99, classes
+    runtime_s: float
+    speed: dict[str, float]  # samples/s of Diagnoser.process per method (fault-free runs)
+    river: bool
+    info: dict[str, Any] = field(default_factory=dict)
+
+    def headline(self) -> dict[str, float]:
+        """Figures the quick test asserts (annealing plant, threshold 6)."""
+        o = self.outcomes
+        a = o[(o["plant"] == "annealing") & (o["setting"] == "default")]
+        out: dict[str, float] = {}
+        for name in DIAG_METHODS:
+            g = a[a["method"] == name]
+            top = g[g["snr"] == max(self.settings.snrs)]
+            out[f"{name}:detection@max_snr"] = float(top["detected"].mean())
+            out[f"{name}:isolation@max_snr"] = float(top["isolated"].mean())
+            steps = top[top["type"] == "T2/step"]
+            out[f"{name}:T2/step:isolation@max_snr"] = float(steps["isolated"].mean())
+        fa = self.false_alarms
+        for name in DIAG_METHODS:
+            row = fa[(fa["plant"] == "annealing") & (fa["method"] == name)]
+            row = row[row["setting"] == "default"]
+            out[f"{name}:fa_per_million"] = float(row["rate"].iloc[0])
+        return out
+
+
+def _fa_rows(plant: str, method: str, setting: str, h: float, alarms: int, n: int) -> dict:
+    return {
+        "plant": plant,
+        "method": method,
+        "setting": setting,
+        "threshold": h,
+        "alarms": alarms,
+        "monitored": n,
+        "rate": 1e6 * alarms / n if n else math.nan,
+    }
+
+
+def _count_segments(segs, h: float, m: int) -> int:
+    return int(sum(alarm_centres(c, a, h, m).size for c, a in segs))
+
+
+def run_quality(settings: QualitySettings = FULL, *, progress=None) -> QualityResults:
+    """Run the whole benchmark with ``settings``; ``progress(str)`` receives status lines."""
+    s = settings
+    say = progress or (lambda _msg: None)
+    t_start = time.perf_counter()
+    m = s.half_window
+    anneal = annealing_plant(s.sigma_e)
+    randoms = [random_plant(k, s.sigma_e) for k in range(s.n_random)]
+    use_river = bool(_river_settings(s))
+
+    # 1. fault-free streams ------------------------------------------------------------
+    ff_jobs = [(("annealing", 0), k, s.ff_stream, s) for k in range(s.n_ff_streams)]
+    if s.random_ff_per_plant > 0:
+        ff_jobs += [(("random", k), 0, s.random_ff_per_plant, s) for k in range(s.n_random)]
+    say(f"fault-free: {len(ff_jobs)} stream(s), {sum(j[2] for j in ff_jobs)} samples")
+    ff = _map(_ff_job, ff_jobs, s.workers)
+    speed = {
+        name: sum(r["n"] for r in ff) / max(sum(r["seconds"][name] for r in ff), 1e-12)
+        for name in DIAG_METHODS
+    }
+    fa_rows: list[dict] = []
+    by_plant: dict[str, list[dict]] = {}
+    for r in ff:
+        by_plant.setdefault(r["plant"], []).append(r)
+
+    # 2. calibration on the annealing plant: even streams train, odd streams test ---------
+    a_ff = by_plant["annealing"]
+    train = [r for r in a_ff if r["index"] % 2 == 0]
+    test = [r for r in a_ff if r["index"] % 2 == 1]
+    cal_rows: list[dict] = []
+    thresholds: dict[str, list[tuple[str, float]]] = {}
+    for name in DIAG_METHODS:
+        segs_tr = [(*r[name], False) for r in train]
+        segs_te = [(r[name][0], r[name][1]) for r in test]
+        n_te = sum(len(c) for c, _ in segs_te)
+        lst = [("grid", h) for h in s.sweep]
+        for target in s.targets:
+            cal: Calibration = calibrate(segs_tr, m, target)
+            te = _count_segments(segs_te, cal.threshold, m)
+            cal_rows.append(
+                {
+                    "method": name,
+                    "target": target,
+                    "threshold": cal.threshold,
+                    "train_rate": cal.rate_per_million,
+                    "test_rate": 1e6 * te / n_te,
+                    "train_exceedance": cal.exceedance_per_million,
+                    "cluster_factor": cal.cluster_factor,
+                    "train_samples": cal.n_monitored,
+                    "test_samples": n_te,
+                }
+            )
+            lst.append((f"cal:{target:g}", cal.threshold))
+        thresholds[name] = lst
+    for det, sweep in (("CUSUM", s.cusum_sweep), ("GLR", s.glr_sweep)):
+        xs_tr = [r["x"] for r in train]
+        xs_te = [r["x"] for r in test]
+        n_tr, n_te = sum(x.size for x in xs_tr), sum(x.size for x in xs_te)
+        lst = [("grid", h) for h in sweep]
+        cand = np.round(np.arange(0.5, 60.0, 0.01), 2)
+        for target in s.targets:
+
+            def rate(h: float, xs=xs_tr, n=n_tr, det=det) -> float:
+                return 1e6 * sum(_detector(det, x, h, s).size for x in xs) / n
+
+            h = choose_threshold(rate, cand, target)
+            te = sum(_detector(det, x, h, s).size for x in xs_te)
+            cal_rows.append(
+                {
+                    "method": det,
+                    "target": target,
+                    "threshold": h,
+                    "train_rate": rate(h),
+                    "test_rate": 1e6 * te / n_te,
+                    "train_exceedance": math.nan,
+                    "cluster_factor": math.nan,
+                    "train_samples": n_tr,
+                    "test_samples": n_te,
+                }
+            )
+            lst.append((f"cal:{target:g}", h))
+        thresholds[det] = lst
+
+    # false-alarm rates on every plant for every threshold used
+    for plant_name, rows in by_plant.items():
+        for name in DIAG_METHODS:
+            segs = [r[name] for r in rows]
+            n = sum(len(c) for c, _ in segs)
+            ev = sum(r[f"{name}:events"] for r in rows)
+            fa_rows.append(_fa_rows(plant_name, name, "default", s.threshold, ev, n))
+            for setting, h in thresholds[name]:
+                fa_rows.append(
+                    _fa_rows(plant_name, name, setting, h, _count_segments(segs, h, m), n)
+                )
+        xs = [r["x"] for r in rows]
+        n = sum(x.size for x in xs)
+        for det in DETECTORS:
+            for setting, h in thresholds[det]:
+                cnt = sum(_detector(det, x, h, s).size for x in xs)
+                fa_rows.append(_fa_rows(plant_name, det, setting, h, cnt, n))
+        if use_river:
+            for det, v in rows[0]["river"]:
+                cnt = sum(r["river"][(det, v)] for r in rows)
+                fa_rows.append(_fa_rows(plant_name, det, "grid", v, cnt, n))
+    false_alarms = pd.DataFrame(fa_rows)
+    curve_rows = []
+    for name in DIAG_METHODS:
+        segs = [r[name] for r in a_ff]
+        n = sum(len(c) for c, _ in segs)
+        for h in np.round(np.arange(3.0, 12.01, 0.25), 2):
+            exceed = sum(int(np.sum(a >= h)) for _, a in segs)
+            curve_rows.append(
+                {
+                    "method": name,
+                    "threshold": float(h),
+                    "rate": 1e6 * _count_segments(segs, float(h), m) / n,
+                    "exceedance": 1e6 * exceed / n,
+                }
+            )
+
+    # 3. fault scenarios ------------------------------------------------------------------
+    jobs = []
+    k = 0
+    for loc, sh in anneal.fault_types:
+        for snr in s.snrs:
+            for _ in range(s.per_cell):
+                jobs.append((("annealing", 0), k, loc, sh, snr, s, thresholds))
+                k += 1
+    for p_k, plant in enumerate(randoms):
+        k = 0
+        for loc, sh in plant.fault_types:
+            for snr in s.snrs:
+                for _ in range(s.random_per_cell):
+                    jobs.append((("random", p_k), k, loc, sh, snr, s, thresholds))
+                    k += 1
+    say(f"fault scenarios: {len(jobs)}")
+    recs = [r for chunk in _map(_fault_job, jobs, s.workers) for r in chunk]
+    outcomes = pd.DataFrame(recs)
+
+    # 4. isolability ------------------------------------------------------------------------
+    diag = Diagnoser.from_config(_config(anneal, "fixed", s))
+    rho = correlation_matrix(anneal.structure, anneal.theta, diag.bank, m)
+    rand_rows = []
+    for plant in randoms:
+        d = Diagnoser.from_config(_config(plant, "fixed", s))
+        r = correlation_matrix(plant.structure, plant.theta, d.bank, m)
+        pairs = indistinguishable_pairs(r, 0.99)
+        st = plant.structure
+        rand_rows.append(
+            {
+                "plant": plant.name,
+                "p": st.p,
+                "na": st.na,
+                "nb": ",".join(str(i.nb) for i in st.inputs),
+                "nd": ",".join(str(i.delay) for i in st.inputs),
+                "types": d.bank.size,
+                "pairs>=0.99": len(pairs),
+                "classes": "; ".join(
+                    "{" + ", ".join(c) + "}" for c in isolability_classes(r, 0.99)
+                ),
+            }
+        )
+    runtime = time.perf_counter() - t_start
+    info = {
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "pandas": pd.__version__,
+        "machine": f"{platform.machine()}, {os.cpu_count()} CPU(s)",
+    }
+    return QualityResults(
+        settings=s,
+        outcomes=outcomes,
+        false_alarms=false_alarms,
+        calibrations=pd.DataFrame(cal_rows),
+        fa_curve=pd.DataFrame(curve_rows),
+        isolability=rho,
+        random_isolability=pd.DataFrame(rand_rows),
+        runtime_s=runtime,
+        speed=speed,
+        river=use_river,
+        info=info,
+    )
+
+
+# ---------------------------------------------------------------- page
+METHOD_TEXT = {
+    "paper": "paper's procedure (robust RLS, eqs. 12-13, + window t tests)",
+    "rls": "plain RLS + window t tests",
+    "known-theta": "known parameters (true theta) + window t tests",
+    "CUSUM": "two-sided CUSUM on z/sigma_e (detection only)",
+    "GLR": "window-limited GLR, mean change, known variance, on z/sigma_e (detection only)",
+    "PageHinkley": "river PageHinkley on z/sigma_e (detection only)",
+    "ADWIN": "river ADWIN on z/sigma_e (detection only)",
+}
+
+
+def _fmt(v: Any, spec: str = ".3f") -> str:
+    if v is None:
+        return ""
+    if isinstance(v, (bool, np.bool_)):
+        return "yes" if v else "no"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        if not np.isfinite(v):
+            return "–"
+        return format(float(v), spec)
+    return str(v)
+
+
+def _table(df: pd.DataFrame, formats: dict[str, str] | None = None, index: bool = True) -> str:
+    """A Markdown table (no extra dependency)."""
+    formats = formats or {}
+    d = df.reset_index() if index else df
+    cols = [str(c) for c in d.columns]
+    lines = ["| " + " | ".join(cols) + " |", "|" + "|".join("---" for _ in cols) + "|"]
+    for _, row in d.iterrows():
+        cells = [_fmt(row[c], formats.get(str(c), ".3f")) for c in d.columns]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+_METRIC_COLS = {
+    "n": "n",
+    "detection_rate": "detection",
+    "delay_mean": "delay mean",
+    "delay_p95": "delay p95",
+    "type_accuracy": "type right",
+    "isolation_accuracy": "isolation",
+    "onset_error_mean_abs": "|onset err|",
+    "magnitude_error_median": "mag err (median)",
+}
+_FMT = {
+    "n": "d",
+    "detection": ".3f",
+    "delay mean": ".1f",
+    "delay p95": ".1f",
+    "type right": ".3f",
+    "isolation": ".3f",
+    "|onset err|": ".2f",
+    "mag err (median)": ".3f",
+    "FA / 1e6": ".1f",
+    "threshold": ".3f",
+}
+
+
+def _metrics(df: pd.DataFrame, by: Sequence[str]) -> pd.DataFrame:
+    out = summarise(df, by).rename(columns=_METRIC_COLS)
+    out["n"] = out["n"].astype(int)
+    return out
+
+
+def _fa(res: QualityResults, plant: str, method: str, setting: str, h: float) -> float:
+    fa = res.false_alarms
+    sel = fa[(fa["plant"] == plant) & (fa["method"] == method) & (fa["setting"] == setting)]
+    if setting != "default":
+        sel = sel[np.isclose(sel["threshold"], h)]
+    return float(sel["rate"].iloc[0]) if len(sel) else math.nan
+
+
+def _figures(res: QualityResults, figdir: Path) -> dict[str, str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figdir.mkdir(parents=True, exist_ok=True)
+    s = res.settings
+    o = res.outcomes
+    a = o[o["plant"] == "annealing"]
+    fa = res.false_alarms
+    fa = fa[fa["plant"] == "annealing"]
+    names: dict[str, str] = {}
+    methods = [*DIAG_METHODS, *DETECTORS, *(RIVER if res.river else ())]
+
+    # detection rate against false alarms, one panel per SNR
+    fig, axes = plt.subplots(1, len(s.snrs), figsize=(4.2 * len(s.snrs), 3.8), squeeze=False)
+    for ax, snr in zip(axes[0], s.snrs, strict=True):
+        for meth in methods:
+            g = a[(a["method"] == meth) & (a["setting"] == "grid") & (a["snr"] == snr)]
+            if g.empty:
+                continue
+            det = g.groupby("threshold")["detected"].mean()
+            f = fa[(fa["method"] == meth) & (fa["setting"] == "grid")].set_index("threshold")
+            xs = f.loc[det.index, "rate"].to_numpy()
+            order = np.argsort(xs)
+            style = "-o" if meth in DIAG_METHODS else "--s"
+            ax.plot(np.maximum(xs[order], 0.5), det.to_numpy()[order], style, ms=3, label=meth)
+        ax.set_xscale("log")
+        ax.set_title(f"SNR {snr:g}")
+        ax.set_xlabel("false alarms per 1e6 samples (0 drawn at 0.5)")
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("detection rate")
+    axes[0][-1].legend(fontsize=7, loc="lower right")
+    fig.suptitle("Annealing plant: detection rate against false-alarm rate (threshold sweeps)")
+    fig.tight_layout()
+    names["roc"] = "benchmarks-detection-vs-false-alarms.png"
+    fig.savefig(figdir / names["roc"], dpi=110)
+    plt.close(fig)
+
+    # isolation accuracy against false alarms (diagnosers)
+    fig, axes = plt.subplots(1, len(s.snrs), figsize=(4.2 * len(s.snrs), 3.8), squeeze=False)
+    for ax, snr in zip(axes[0], s.snrs, strict=True):
+        for meth in DIAG_METHODS:
+            g = a[(a["method"] == meth) & (a["setting"] == "grid") & (a["snr"] == snr)]
+            iso = g.groupby("threshold")["isolated"].mean()
+            f = fa[(fa["method"] == meth) & (fa["setting"] == "grid")].set_index("threshold")
+            xs = f.loc[iso.index, "rate"].to_numpy()
+            order = np.argsort(xs)
+            ax.plot(np.maximum(xs[order], 0.5), iso.to_numpy()[order], "-o", ms=3, label=meth)
+        ax.set_xscale("log")
+        ax.set_title(f"SNR {snr:g}")
+        ax.set_xlabel("false alarms per 1e6 samples (0 drawn at 0.5)")
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("isolation accuracy")
+    axes[0][-1].legend(fontsize=7)
+    fig.suptitle("Annealing plant: isolation accuracy against false-alarm rate")
+    fig.tight_layout()
+    names["iso"] = "benchmarks-isolation-vs-false-alarms.png"
+    fig.savefig(figdir / names["iso"], dpi=110)
+    plt.close(fig)
+
+    # calibration curve: alarms and window exceedances against the threshold
+    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    for meth in DIAG_METHODS:
+        c = res.fa_curve[res.fa_curve["method"] == meth]
+        (line,) = ax.plot(c["threshold"], np.maximum(c["rate"], 0.5), "-", label=f"{meth}: alarms")
+        ax.plot(
+            c["threshold"], np.maximum(c["exceedance"], 0.5), ":", color=line.get_color(),
+            label=f"{meth}: centres with max|t| >= h",
+        )  # fmt: skip
+    ax.axhline(1e6 / (2 * s.half_window + 1), color="grey", lw=0.8)
+    ax.text(3.05, 1e6 / (2 * s.half_window + 1) * 1.15, "1e6 / (2m+1)", fontsize=7)
+    ax.set_yscale("log")
+    ax.set_xlabel("threshold h on max_i |t_i|")
+    ax.set_ylabel("per 1e6 fault-free samples (0 drawn at 0.5)")
+    ax.set_title("Annealing plant, fault-free: calibration curve")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    names["cal"] = "benchmarks-calibration.png"
+    fig.savefig(figdir / names["cal"], dpi=110)
+    plt.close(fig)
+
+    # isolability matrix and confusion matrix side by side
+    rho = res.isolability
+    paper = a[(a["method"] == "paper") & (a["setting"] == "default")]
+    conf = confusion_matrix(paper, list(rho.index))
+    fig, axes = plt.subplots(1, 2, figsize=(15, 6.8))
+    im = axes[0].imshow(rho.to_numpy(), vmin=0, vmax=1, cmap="viridis")
+    axes[0].set_title(f"isolability rho_ij (true i: rows), m = {s.half_window}")
+    fig.colorbar(im, ax=axes[0], fraction=0.046)
+    im = axes[1].imshow(conf.to_numpy(dtype=float), vmin=0, vmax=1, cmap="magma_r")
+    axes[1].set_title("paper's procedure, threshold 6, all SNR: diagnosed (columns)")
+    fig.colorbar(im, ax=axes[1], fraction=0.046)
+    for ax, cols in ((axes[0], list(rho.columns)), (axes[1], list(conf.columns))):
+        ax.set_yticks(range(len(rho.index)), list(rho.index), fontsize=7)
+        ax.set_xticks(range(len(cols)), cols, rotation=90, fontsize=7)
+    fig.tight_layout()
+    names["matrix"] = "benchmarks-isolability-confusion.png"
+    fig.savefig(figdir / names["matrix"], dpi=100)
+    plt.close(fig)
+    return names
+
+
+def write_page(res: QualityResults, out_dir: str | Path, *, command: str) -> Path:
+    """Write ``benchmarks.md`` and ``figures/benchmarks-*.png`` into ``out_dir``."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    figs = _figures(res, out_dir / "figures")
+    s = res.settings
+    o = res.outcomes
+    a = o[o["plant"] == "annealing"]
+    r = o[o["plant"] != "annealing"]
+    L: list[str] = []
+    w = L.append
+    n_types = len(annealing_plant(s.sigma_e).fault_types)
+    n_anneal = a["scenario"].nunique()
+    n_rand = r.groupby(["plant", "scenario"]).ngroups if len(r) else 0
+    w("# Detection-quality benchmark")
+    w("")
+    w(
+        f"**This page is the output of `{command}`** (settings `{s.name}`), generated on "
+        f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} in {res.runtime_s:.0f} s "
+        f"with {s.workers} worker process(es).  Do not edit it by hand: every number and "
+        "figure below is computed by `arxfdi.benchmark` and is regenerated by that command."
+    )
+    if s != FULL:
+        w("")
+        w(
+            f"> **Sizes.** This run used the settings `{s.name}`, smaller than the full "
+            f"benchmark (`arxfdi bench quality`: {FULL.per_cell} scenarios per fault type x "
+            f"SNR on the annealing plant, {FULL.ff_total:,} fault-free samples, "
+            f"{FULL.n_random} random plants).  The differences are listed under Settings."
+        )
+    w("")
+    w(
+        "Speed of `Diagnoser.process` in this run (fault-free streams, trace on): "
+        + ", ".join(f"{k} {v:,.0f} samples/s" for k, v in res.speed.items())
+        + "."
+    )
+    w("")
+    w("## Settings")
+    w("")
+    diff = {k: v for k, v in asdict(s).items() if asdict(FULL).get(k) != v}
+    rows = [
+        ("root seed", s.root_seed),
+        ("sigma_e (all plants)", s.sigma_e),
+        ("half window m / warm-up / default threshold", f"{s.half_window} / {s.warmup} / "
+         f"{s.threshold:g}"),
+        ("SNR grid", ", ".join(f"{v:g}" for v in s.snrs)),
+        ("onset range / samples after the latest onset", f"{s.onset_range} / {s.tail}"),
+        ("detection horizon after the onset", s.horizon),
+        ("annealing: scenarios per fault type x SNR", s.per_cell),
+        ("annealing: fault types (locations x shapes)", n_types),
+        ("annealing: fault scenarios", n_anneal),
+        ("annealing: fault-free samples (streams)", f"{s.n_ff_streams * s.ff_stream:,} "
+         f"({s.n_ff_streams} x {s.ff_stream:,})"),
+        ("random plants (seeds 0..n-1) / scenarios per type x SNR", f"{s.n_random} / "
+         f"{s.random_per_cell}"),
+        ("random plants: fault scenarios", n_rand),
+        ("random plants: fault-free samples per plant", f"{s.random_ff_per_plant:,}"),
+        ("CUSUM drift k / GLR window W", f"{s.cusum_drift:g} / {s.glr_window}"),
+        ("river baselines", "run" if res.river else "not run (package `river` not installed)"),
+        ("software", ", ".join(f"{k} {v}" for k, v in res.info.items())),
+    ]  # fmt: skip
+    w(_table(pd.DataFrame(rows, columns=["setting", "value"]), index=False))
+    if diff:
+        w("")
+        w("Differences from the full settings: " + ", ".join(
+            f"`{k}` = {v!r} (full: {asdict(FULL)[k]!r})" for k, v in diff.items()
+        ) + ".")  # fmt: skip
+    w("")
+    w("## Scenarios, methods, metrics")
+    w("")
+    w(
+        "Scenarios come from `arxfdi.scenarios`: the annealing-line T2 subsystem of the paper "
+        "(section 4) with its PRBS inputs, and random stable MISO ARX systems "
+        "(`random_stable_structure`: p = 1..5, na = 1..3, nb = 1..3, nd = 0..2, unit PRBS). "
+        "Each fault scenario is its own stream with one fault of one shape (outlier, step, "
+        "drift) at one location (the output, an input, or the equation noise `noise`), with "
+        "its onset uniform over the onset range and magnitude "
+        "omega = SNR sigma_e / ||h_i(0..m)||_2 from the *true* signature h_i (random sign). "
+        "Every diagnoser's bank holds all these locations (the paper's application has 15 "
+        "signatures without the noise location; here there are "
+        f"{n_types}). "
+        "Fault-free streams give the false-alarm rates; each seed is "
+        "`SeedSequence([root seed, plant id, kind, index])`."
+    )
+    w("")
+    for k, v in METHOD_TEXT.items():
+        if k in RIVER and not res.river:
+            continue
+        w(f"* `{k}`: {v}")
+    w("")
+    w(
+        "Matching (`arxfdi.metrics`): an alarm's time is the sample at which it is known "
+        "(window procedure: detection centre t_D + m; sequential detectors: the crossing "
+        "sample).  The first alarm with onset <= time <= onset + horizon detects the fault; "
+        "**delay** = time - onset.  **type right**: location and shape right; **isolation**: "
+        "type right and estimated onset within +-1 sample; **|onset err|** (mean) and "
+        "**mag err** (median of |omega_hat - omega| / |omega|) over type-right detections. "
+        "Detection and isolation are fractions of all scenarios.  **FA / 1e6**: alarms per "
+        "10^6 monitored samples of the fault-free streams (monitored: window centres "
+        "evaluated, resp. residuals fed to a detector)."
+    )
+    w("")
+
+    # --- 1. the paper's setting
+    w(f"## 1. Annealing plant, threshold {s.threshold:g} (the paper's setting)")
+    w("")
+    d = a[a["setting"] == "default"]
+    t1 = _metrics(d, ["method"]).reindex(list(DIAG_METHODS))
+    t1.insert(0, "FA / 1e6", [_fa(res, "annealing", mm, "default", s.threshold) for mm in t1.index])
+    w("All SNR pooled:")
+    w("")
+    w(_table(t1, _FMT))
+    w("")
+    w("By SNR:")
+    w("")
+    t2 = _metrics(d, ["method", "snr"]).reindex(list(DIAG_METHODS), level=0)
+    w(_table(t2, {**_FMT, "snr": "g"}))
+    w("")
+
+    # --- 2. equal false alarms
+    w("## 2. At equal false-alarm rates (calibrated thresholds)")
+    w("")
+    w(
+        "Each method's threshold is calibrated (`arxfdi.calibration`) on the even-numbered "
+        "fault-free annealing streams for a target rate, then the rate is measured on the "
+        "odd-numbered (held-out) streams; detection and isolation are measured on all fault "
+        "scenarios at that threshold.  The detection-only baselines run on z of the "
+        "paper's run."
+    )
+    w("")
+    cal = res.calibrations
+    for target in s.targets:
+        rows = []
+        for meth in [*DIAG_METHODS, *DETECTORS]:
+            c = cal[(cal["method"] == meth) & (cal["target"] == target)].iloc[0]
+            g = a[(a["method"] == meth) & (a["setting"] == f"cal:{target:g}")]
+            sm = summarise(g).iloc[0]
+            row = {
+                "method": meth,
+                "threshold": c["threshold"],
+                "FA train": c["train_rate"],
+                "FA test": c["test_rate"],
+                "detection": sm["detection_rate"],
+            }
+            for snr in s.snrs:
+                row[f"det@{snr:g}"] = g[g["snr"] == snr]["detected"].mean()
+            row["delay mean"] = sm["delay_mean"]
+            row["delay p95"] = sm["delay_p95"]
+            row["isolation"] = sm["isolation_accuracy"] if meth in DIAG_METHODS else math.nan
+            rows.append(row)
+        w(f"Target {target:g} false alarms per 10^6 samples:")
+        w("")
+        w(_table(pd.DataFrame(rows), {**_FMT, "FA train": ".1f", "FA test": ".1f"}, index=False))
+        w("")
+    w(f"![detection against false alarms](figures/{figs['roc']})")
+    w("")
+    w(f"![isolation against false alarms](figures/{figs['iso']})")
+    w("")
+    if res.river:
+        w("river baselines (one point per setting; PageHinkley: lambda with delta = "
+          f"{s.ph_delta:g}; ADWIN: delta):")  # fmt: skip
+        w("")
+        rows = []
+        for meth in RIVER:
+            g = a[(a["method"] == meth)]
+            for v, gg in g.groupby("threshold"):
+                sm = summarise(gg).iloc[0]
+                rows.append(
+                    {
+                        "method": meth,
+                        "parameter": v,
+                        "FA / 1e6": _fa(res, "annealing", meth, "grid", v),
+                        "detection": sm["detection_rate"],
+                        "delay mean": sm["delay_mean"],
+                        "delay p95": sm["delay_p95"],
+                    }
+                )
+        w(_table(pd.DataFrame(rows), {**_FMT, "parameter": "g"}, index=False))
+        w("")
+
+    # --- 3. per fault type
+    w(f"## 3. Per fault type (annealing plant, threshold {s.threshold:g})")
+    w("")
+    types = [f"{loc}/{sh}" for loc, sh in annealing_plant(s.sigma_e).fault_types]
+    for meth in DIAG_METHODS:
+        g = d[d["method"] == meth]
+        tab = pd.DataFrame(index=types)
+        for snr in s.snrs:
+            gs = g[g["snr"] == snr].groupby("type")
+            tab[f"det@{snr:g}"] = gs["detected"].mean()
+        for snr in s.snrs:
+            gs = g[g["snr"] == snr].groupby("type")
+            tab[f"iso@{snr:g}"] = gs["isolated"].mean()
+        sm = _metrics(g, ["type"])
+        for col in ("delay mean", "delay p95", "type right", "|onset err|", "mag err (median)"):
+            tab[col] = sm[col]
+        tab.index.name = "fault type"
+        w(f"`{meth}`:")
+        w("")
+        w(_table(tab, {**_FMT, **{c: ".2f" for c in tab.columns if "@" in c}}))
+        w("")
+
+    # --- 4. isolability
+    w("## 4. Isolability of the annealing plant and the confusion matrix")
+    w("")
+    rho = res.isolability
+    w(
+        "`arxfdi.isolability`: rho_ij = max over onset shifts s = -m..m of the normalised "
+        "correlation between the window pattern of fault i (onset shifted by s) and the "
+        "window signature of j, from the true theta.  rho near 1 means the window cannot "
+        "tell the two apart (noise-free t_j^2 = (n-1) rho^2 / (1 - rho^2))."
+    )
+    w("")
+    pairs = indistinguishable_pairs(rho, 0.97)
+    w("Pairs with rho >= 0.97:")
+    w("")
+    w(_table(pairs, {"rho_ab": ".4f", "rho_ba": ".4f", "rho": ".4f"}, index=False))
+    w("")
+    w("Isolability classes at rho >= 0.99 (faults the subsystem cannot tell apart):")
+    w("")
+    for c in isolability_classes(rho, 0.99):
+        w(f"* {{{', '.join(c)}}}")
+    w("")
+    w(f"![isolability and confusion](figures/{figs['matrix']})")
+    w("")
+    paper = d[d["method"] == "paper"]
+    conf = confusion_matrix(paper, types)
+    wrong = []
+    for t in types:
+        for col in conf.columns:
+            v = conf.loc[t, col]
+            if col != t and col != MISSED and v > 0:
+                wrong.append((t, col, v, rho.loc[t, col] if col in rho.columns else math.nan))
+    wrong.sort(key=lambda x: -x[2])
+    w("Most frequent wrong isolations of the paper's procedure (threshold "
+      f"{s.threshold:g}, all SNR), with the isolability of the pair:")  # fmt: skip
+    w("")
+    w(_table(pd.DataFrame(wrong[:15], columns=["true", "diagnosed", "share", "rho"]),
+             {"share": ".3f", "rho": ".3f"}, index=False))  # fmt: skip
+    w("")
+    classes = isolability_classes(rho, 0.99)
+    cls_of = {lab: k for k, c in enumerate(classes) for lab in c}
+    rows = []
+    for meth in DIAG_METHODS:
+        g = d[d["method"] == meth]
+        same = [
+            (dg == tt) or (dg in cls_of and cls_of.get(tt) == cls_of[dg])
+            for tt, dg in zip(g["type"], g["diagnosed"], strict=True)
+        ]
+        rows.append(
+            {
+                "method": meth,
+                "type right": g["type_right"].mean(),
+                "type right up to class": float(np.mean(same)),
+            }
+        )
+    w("Isolation up to the isolability classes (a diagnosis inside the true fault's class "
+      "counts as right):")  # fmt: skip
+    w("")
+    w(_table(pd.DataFrame(rows), index=False))
+    w("")
+
+    # --- 5. random plants
+    w(f"## 5. Random stable MISO plants (threshold {s.threshold:g})")
+    w("")
+    if len(r):
+        rd = r[r["setting"] == "default"]
+        w("Pooled over plants; fault type = location kind / shape:")
+        w("")
+        w(_table(_metrics(rd, ["method", "snr"]).reindex(list(DIAG_METHODS), level=0),
+                 {**_FMT, "snr": "g"}))  # fmt: skip
+        w("")
+        w(_table(_metrics(rd[rd["method"] == "paper"], ["kind"]), _FMT))
+        w("")
+        fa = res.false_alarms
+        fr = fa[(fa["plant"] != "annealing") & (fa["setting"] == "default")]
+        if len(fr):
+            piv = fr.pivot(index="plant", columns="method", values="rate")
+            w("False alarms per 10^6 samples at the default threshold, per random plant:")
+            w("")
+            w(_table(piv[list(DIAG_METHODS)], {m_: ".1f" for m_ in DIAG_METHODS}))
+            w("")
+        w("Isolability per random plant (pairs with rho >= 0.99 and their classes):")
+        w("")
+        w(_table(res.random_isolability, index=False))
+        w("")
+    else:
+        w("No random plants in this run.")
+        w("")
+
+    # --- 6. calibration
+    w("## 6. Threshold calibration")
+    w("")
+    w(
+        "`arxfdi calibrate DATA --config CONFIG.toml --false-alarms-per-million X` runs the "
+        "configured diagnoser once on fault-free training data, records max_i |t_i(c)| per "
+        "window centre and chooses the smallest threshold whose replayed alarm count "
+        "(the decision of section 3.3 re-applied offline) is at most X per 10^6 samples "
+        "(the paper's 'adaptive thresholds ... on training periods without faults', "
+        "section 5).  An alarm at t_D blocks the 2m + 1 centres t_D .. t_D + 2m, and "
+        "neighbouring windows share 2m of their 2m + 1 residuals, so exceedances of the "
+        "threshold come in clusters: alarms per 10^6 ~= (exceeding centres per 10^6) / "
+        "(cluster factor), and never more than 10^6 / (2m + 1) = "
+        f"{1e6 / (2 * s.half_window + 1):,.0f}."
+    )
+    w("")
+    w(_table(cal.set_index("method"), {
+        "target": "g", "threshold": ".3f", "train_rate": ".1f", "test_rate": ".1f",
+        "train_exceedance": ".1f", "cluster_factor": ".2f", "train_samples": "d",
+        "test_samples": "d",
+    }))  # fmt: skip
+    w("")
+    w(f"![calibration curve](figures/{figs['cal']})")
+    w("")
+    w("## Reproduce")
+    w("")
+    w(f"`{command}` (about {res.runtime_s / 60:.1f} minutes here).  The quick variant "
+      "`arxfdi bench quality --quick` runs in CI as `tests/test_bench_quality.py`.")  # fmt: skip
+    w("")
+    path = out_dir / "benchmarks.md"
+    path.write_text("\n".join(L), encoding="utf-8")
+    (out_dir / "figures" / "benchmarks-headline.json").write_text(
+        json.dumps({"settings": s.name, **res.headline()}, indent=2) + "\n", encoding="utf-8"
+    )
+    return path
+
+
+def bench_quality(out: str | Path | None, *, quick: bool, workers: int | None, progress=None):
+    """The ``arxfdi bench quality`` command: run and write the page; returns its path."""
+    s = QUICK if quick else FULL
+    if workers is not None:
+        if workers < 1:
+            raise ArxfdiError(f"--workers {workers} must be >= 1")
+        s = replace(s, workers=workers)
+    if out is None:
+        out = Path("out/benchmarks-quick") if quick else Path("docs")
+    res = run_quality(s, progress=progress)
+    cmd = "arxfdi bench quality" + (" --quick" if quick else "")
+    return write_page(res, out, command=cmd), res
