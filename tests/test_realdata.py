@@ -1,0 +1,179 @@
+"""Real measurements (../shared/data): time base and gaps, identification, the validation study.
+
+The data live outside the repository; tests that need them skip when the folder is absent.
+The calibration helpers are tested on simulated data (no skip).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from arxfdi import Diagnoser
+from arxfdi.cli import app
+from arxfdi.pipeline import load_run_data
+from arxfdi.plants import annealing_config, simulate_annealing
+from arxfdi.realdata import (
+    DAISY,
+    SKAB_RENAME,
+    THRESHOLDS,
+    calibrate_threshold,
+    count_alarms,
+    daisy_study,
+    skab_study,
+)
+
+REPO = Path(__file__).resolve().parents[1]
+DATA = REPO.parent / "shared" / "data"
+EXAMPLES = REPO / "examples" / "real"
+needs_data = pytest.mark.skipif(not DATA.is_dir(), reason="../shared/data is absent")
+
+
+# ----------------------------------------------------------------------------- no data needed
+def test_count_alarms_replays_the_diagnosers_decision():
+    cfg = annealing_config(sigma1=0.2, threshold=3.0)
+    y, u = simulate_annealing(1500, sigma_e=0.2, rng=5)
+    res = Diagnoser.from_config(cfg).process(y, u)
+    t_rows = res.trace[[f"t:{lab}" for lab in res.labels]].to_numpy()
+    n = count_alarms(t_rows, 3.0, 10)
+    assert len(res.events) >= 3  # a low threshold gives alarms on fault-free data
+    # an isolation still open at the end counts as an alarm here, not yet an event there
+    assert n in (len(res.events), len(res.events) + 1)
+
+
+def test_calibrate_threshold_is_smallest_within_budget():
+    rng = np.random.default_rng(2)
+    t_rows = rng.standard_t(5, size=(4000, 6)) * 1.5
+    thr = calibrate_threshold(t_rows, 10, budget=1.0)
+    assert count_alarms(t_rows, thr, 10) <= 4
+    lower = THRESHOLDS[THRESHOLDS < thr]
+    if lower.size:
+        assert count_alarms(t_rows, float(lower[-1]), 10) > 4
+
+
+# ----------------------------------------------------------------------------- SKAB time base
+def _skab_copy(tmp_path: Path, name: str) -> tuple[Path, pd.DataFrame]:
+    df = pd.read_csv(DATA / "skab" / name, dtype=str, keep_default_na=False)
+    df = df.rename(columns=SKAB_RENAME)
+    out = tmp_path / name.replace("/", "-")
+    df.to_csv(out, index=False)
+    return out, df
+
+
+def _skab_config(**data) -> dict:
+    return {
+        "model": {
+            "output": "flow",
+            "na": 2,
+            "inputs": [
+                {"name": n, "nb": 2, "delay": 1} for n in ("Current", "Voltage", "Pressure")
+            ],
+        },
+        "identification": {"sigma1": 1.0},
+        "data": {"time": "datetime", **data},
+    }
+
+
+@needs_data
+def test_skab_time_base_jitter_and_gap(tmp_path):
+    path, df = _skab_copy(tmp_path, "valve1/2.csv")
+    times = pd.to_datetime(df["datetime"])
+    steps = times.diff().dt.total_seconds().to_numpy()[1:]
+    n_two = int(np.sum(steps == 2.0))
+    gap_row = int(np.flatnonzero(steps > 11)[0]) + 1  # SOURCE.md: one 76-s gap
+    assert steps[gap_row - 1] == 76.0
+    diag = Diagnoser.from_config(_skab_config(interpolate=1))
+    run = load_run_data(path, diag)
+    tb = run.timebase
+    assert tb.period == 1.0
+    assert any("inferred as 1 s" in m for m in run.messages)
+    assert tb.filled == n_two
+    assert tb.segment_starts == [0, int(tb.grid_of_row[gap_row])]
+    assert tb.grid_of_row[gap_row] - tb.grid_of_row[gap_row - 1] == 76
+    res = diag.process_run(run)
+    # one trace row per data row, with the file's timestamps
+    assert len(res.trace) == len(df)
+    assert list(pd.to_datetime(res.trace["time"])) == list(times)
+    # no window straddles the gap: warm-up and the window restart after it
+    after = res.trace["max_abs_t"].to_numpy()[gap_row : gap_row + diag.warmup]
+    assert np.all(np.isnan(after))
+    assert np.isfinite(res.trace["max_abs_t"].to_numpy()[gap_row + diag.warmup + 40 :]).any()
+    # events carry both the data row and the time
+    for ev in res.events:
+        when = pd.Timestamp(ev.extra["detected_time"])
+        assert 0.0 <= (times[ev.detected_at] - when).total_seconds() <= 2.0
+
+
+@needs_data
+def test_skab_filling_single_missing_samples_keeps_most_windows(tmp_path):
+    path, _ = _skab_copy(tmp_path, "anomaly-free/anomaly-free.csv")
+    counts = {}
+    for interp in (0, 1):
+        diag = Diagnoser.from_config(_skab_config(interpolate=interp))
+        res = diag.process_run(load_run_data(path, diag))
+        counts[interp] = int(res.trace["max_abs_t"].notna().sum())
+    # 556 two-second steps: unfilled, most 21-sample windows touch a missing residual
+    assert counts[0] < 0.5 * counts[1]
+    assert counts[1] > 0.9 * 9405
+
+
+# ----------------------------------------------------------------------------- identification
+@needs_data
+def test_identify_dryer_and_diagnose_with_the_result(tmp_path):
+    out = tmp_path / "dryer.toml"
+    runner = CliRunner()
+    data = DATA / "daisy-dryer2" / "dryer2.csv"
+    res = runner.invoke(
+        app, ["identify", str(data), "--config", str(EXAMPLES / "dryer2.toml"), "--out", str(out)]
+    )
+    assert res.exit_code == 0, res.output
+    text = out.read_text()
+    assert "NRMSE" in text and "Ljung-Box" in text
+    res = runner.invoke(app, ["diagnose", str(data), "--config", str(out)])
+    assert res.exit_code == 0, res.output
+
+
+@needs_data
+def test_identified_winding_model_predicts_well():
+    from arxfdi.selection import identify_file
+
+    r, _, _ = identify_file(DATA / "daisy-winding" / "winding.csv", EXAMPLES / "winding.toml")
+    assert r.stable
+    # SOURCE.md: ARX(2,2) one-step R^2 0.979, i.e. NRMSE fit about 85 %
+    assert r.fit_one_step > 85.0
+    assert r.fit_free_run > 60.0
+    assert 0.0 < r.sigma_e < 0.2
+
+
+# ----------------------------------------------------------------------------- the study
+@needs_data
+def test_glass_furnace_semi_synthetic_faults_are_detected():
+    spec = next(s for s in DAISY if s.key == "glassfurnace")
+    rec = daisy_study(spec, DATA, EXAMPLES, onsets=2, snrs=(20.0,))
+    df = rec["outcomes"]
+    assert len(df) == 2 * 4 * 3
+    assert rec["threshold"] in THRESHOLDS
+    assert df["detected"].mean() >= 0.8
+    assert df["type_right"].mean() >= 0.4
+    assert rec["chance"] <= 0.5
+
+
+@needs_data
+def test_skab_study_matches_the_labels():
+    rec = skab_study(DATA, EXAMPLES)
+    files = rec["files"]
+    assert len(files) == 22
+    for f in files:
+        df = pd.read_csv(DATA / "skab" / f["file"])
+        labels = df["anomaly"].to_numpy() > 0.5
+        assert sum(b - a + 1 for a, b in f["spans"]) == labels.sum()
+        for v in ("A", "B"):
+            rec_v = f[v]
+            assert rec_v["detected"] == (rec_v["n_inside"] > 0)
+            if rec_v["detected"]:
+                assert rec_v["delay_detect"] >= 0.0
+                assert rec_v["delay_report"] >= rec_v["delay_detect"]
