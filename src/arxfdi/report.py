@@ -441,6 +441,9 @@ def _fig_event_t(run: ReportRun, ev: FaultEvent, path: Path) -> None:
         f"Event {ev.id}: |t_i| of all {len(labels)} signatures around the detection "
         f"(colour = location, line = shape)"
     )
+    from matplotlib.ticker import MaxNLocator
+
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_xlabel("window centre (sample)")
     ax.set_ylabel("|t_i| (-)")
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, ncols=1)
