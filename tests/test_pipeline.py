@@ -1,0 +1,77 @@
+"""Time column, missing samples and gaps ([data] policy, docs/data.md)."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from arxfdi import DataError, Diagnoser
+from arxfdi.faults import inject_fault
+from arxfdi.pipeline import build_timebase, load_run_data
+from arxfdi.plants import ANNEALING_STRUCTURE as S
+from arxfdi.plants import annealing_config, simulate_annealing
+
+
+def test_timebase_classifies_jitter_missing_and_gaps():
+    t = np.array([0.0, 1.1, 1.9, 4.0, 5.0, 30.0, 31.0])
+    tb = build_timebase(t, len(t), period=1.0, jitter=0.25, interpolate=0, max_missing=5)
+    np.testing.assert_array_equal(tb.grid_of_row, [0, 1, 2, 4, 5, 30, 31])
+    assert tb.missing == 1 and tb.segment_starts == [0, 30] and tb.irregular == 0
+    tb = build_timebase(t, len(t), period=1.0, jitter=0.05, interpolate=1, max_missing=30)
+    assert tb.irregular == 3 and tb.filled == 1 and tb.segment_starts == [0]
+    assert tb.row_of_grid(3) == 3  # a missing grid sample maps to the next data row
+    with pytest.raises(DataError, match=r"row 2: time does not increase"):
+        build_timebase(
+            np.array([0.0, 1.0, 1.0]), 3, period=None, jitter=0.2, interpolate=0, max_missing=5
+        )
+
+
+def _timed_frame(seed=4):
+    y, u = simulate_annealing(900, sigma_e=0.1, rng=seed)
+    y, u = inject_fault(S, y, u, location="T2", shape="step", onset=600, omega=2.0)
+    df = pd.DataFrame(np.column_stack([y, u]), columns=[S.output, *S.input_names])
+    df.insert(0, "time", pd.Timestamp("2026-01-01") + pd.to_timedelta(np.arange(900), unit="s"))
+    return df
+
+
+def test_gaps_and_missing_rows_map_back_to_data_rows(tmp_path):
+    df = _timed_frame()
+    # drop 2 rows (short missing run) and 40 rows (a gap longer than max_missing = 10)
+    df = df.drop(index=[100, 101, *range(300, 340)]).reset_index(drop=True)
+    path = tmp_path / "d.csv"
+    df.to_csv(path, index=False)
+    cfg = annealing_config(warmup=50)
+    cfg["data"] = {"time": "time"}
+    diag = Diagnoser.from_config(cfg)
+    run = load_run_data(path, diag)
+    assert run.timebase.period == 1.0 and run.timebase.missing == 2
+    assert run.timebase.segment_starts == [0, 340]
+    assert any("1 gap(s)" in m for m in run.messages)
+    res = diag.process_run(run)
+    assert len(res.trace) == len(df)
+    np.testing.assert_array_equal(res.trace["sample"], np.arange(len(df)))
+    ev = [e for e in res.events if e.location == "T2" and e.shape == "step"][0]
+    # onset 600 in the original timeline is data row 600 - 42 after the dropped rows
+    assert ev.occurred_at == 558
+    assert ev.extra["occurred_time"] == "2026-01-01T00:10:00"
+    # the regressors that need the missing samples are incomplete; the gap restarts them
+    tr = res.trace.set_index("sample")
+    assert tr.loc[100:101, "z"].isna().all()  # rows 100, 101 are the first after the missing pair
+    assert tr.loc[298:299, "z"].isna().all()  # first two rows of the new segment
+    assert np.isfinite(tr.loc[300, "z"])
+
+
+def test_short_data_and_bad_time_are_named(tmp_path):
+    df = _timed_frame().iloc[:100]
+    df.to_csv(tmp_path / "d.csv", index=False)
+    cfg = annealing_config()
+    cfg["data"] = {"time": "clock"}
+    with pytest.raises(DataError, match="time column 'clock' not found"):
+        load_run_data(tmp_path / "d.csv", Diagnoser.from_config(cfg))
+    cfg["data"] = {"time": "time"}
+    with pytest.raises(DataError, match="at least 123 consecutive samples"):
+        load_run_data(tmp_path / "d.csv", Diagnoser.from_config(cfg))
+    df = df.astype({"time": str})
+    df.loc[5, "time"] = "yesterday"
+    df.to_csv(tmp_path / "d.csv", index=False)
+    with pytest.raises(DataError, match=r"row 5, column 'time': 'yesterday' is not a time"):
+        load_run_data(tmp_path / "d.csv", Diagnoser.from_config(cfg))
