@@ -14,15 +14,16 @@ import pytest
 from typer.testing import CliRunner
 
 from arxfdi import Diagnoser
+from arxfdi.calibration import count_alarms
 from arxfdi.cli import app
 from arxfdi.pipeline import load_run_data
 from arxfdi.plants import annealing_config, simulate_annealing
 from arxfdi.realdata import (
     DAISY,
+    FA_BUDGET,
     SKAB_RENAME,
-    THRESHOLDS,
-    calibrate_threshold,
-    count_alarms,
+    _calibrate,
+    _segments,
     daisy_study,
     skab_study,
 )
@@ -34,25 +35,18 @@ needs_data = pytest.mark.skipif(not DATA.is_dir(), reason="../shared/data is abs
 
 
 # ----------------------------------------------------------------------------- no data needed
-def test_count_alarms_replays_the_diagnosers_decision():
+def test_calibration_segments_split_the_trace_by_centre():
     cfg = annealing_config(sigma1=0.2, threshold=3.0)
     y, u = simulate_annealing(1500, sigma_e=0.2, rng=5)
     res = Diagnoser.from_config(cfg).process(y, u)
-    t_rows = res.trace[[f"t:{lab}" for lab in res.labels]].to_numpy()
-    n = count_alarms(t_rows, 3.0, 10)
-    assert len(res.events) >= 3  # a low threshold gives alarms on fault-free data
-    # an isolation still open at the end counts as an alarm here, not yet an event there
-    assert n in (len(res.events), len(res.events) + 1)
-
-
-def test_calibrate_threshold_is_smallest_within_budget():
-    rng = np.random.default_rng(2)
-    t_rows = rng.standard_t(5, size=(4000, 6)) * 1.5
-    thr = calibrate_threshold(t_rows, 10, budget=1.0)
-    assert count_alarms(t_rows, thr, 10) <= 4
-    lower = THRESHOLDS[THRESHOLDS < thr]
-    if lower.size:
-        assert count_alarms(t_rows, float(lower[-1]), 10) > 4
+    ((c1, a1, _),) = _segments(res.trace, 0, 800)
+    ((c2, _a2, _),) = _segments(res.trace, 800, 1500)
+    assert c1.max() < 800 <= c2.min()
+    assert c1.size + c2.size == int(res.trace["max_abs_t"].notna().sum())
+    thr = _calibrate(res.trace, 0, 800, 10)
+    assert count_alarms([(c1, a1, False)], thr, 10) <= FA_BUDGET * c1.size / 1000
+    # a threshold just below gives more alarms: it is the smallest within the budget
+    assert count_alarms([(c1, a1, False)], thr - 0.01, 10) > FA_BUDGET * c1.size / 1000
 
 
 # ----------------------------------------------------------------------------- SKAB time base
@@ -156,7 +150,7 @@ def test_glass_furnace_semi_synthetic_faults_are_detected():
     rec = daisy_study(spec, DATA, EXAMPLES, onsets=2, snrs=(20.0,))
     df = rec["outcomes"]
     assert len(df) == 2 * 4 * 3
-    assert rec["threshold"] in THRESHOLDS
+    assert 0.0 < rec["threshold"] < 100.0
     assert df["detected"].mean() >= 0.8
     assert df["type_right"].mean() >= 0.4
     assert rec["chance"] <= 0.5

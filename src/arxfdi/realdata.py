@@ -17,17 +17,21 @@ Real dynamics and real noise, known truth.  For each data set (one MISO subsyste
    ``m = 10``, ``warmup = 100``.
 3. **Threshold**, calibrated on the untouched estimation part only: the diagnoser runs once on
    the untouched data (its identification and its ``t`` statistics do not depend on the
-   threshold), and the decision of section 3.3 (:func:`arxfdi.decision.decide`) is replayed
-   on the recorded ``t`` rows for thresholds ``3, 3.25, ... 60``; the threshold is the
-   smallest giving at most ``FA_BUDGET = 1`` alarm per 1000 estimation samples.
+   threshold) and :func:`arxfdi.calibration.count_alarms` replays the decision of section
+   3.3 on the recorded windows; the threshold is the smallest giving at most
+   ``FA_BUDGET = 1`` alarm per 1000 evaluated windows of the estimation part (rounded up to
+   1e-3; see :func:`_calibrate` for why :func:`arxfdi.calibration.calibrate` is not used).
 4. **False alarms** are the events of the untouched data in the test part (not used for
    calibration), per 1000 samples; the count at the paper's threshold 6 is given too.
 5. **Faults.**  ``K`` onsets evenly spread over the test part; at each, every shape (outlier,
    step, drift) at every location (output, each input) and every ``SNR in {3, 5, 10, 20}``
    is injected with :func:`arxfdi.faults.inject_fault` into the real signals.  The magnitude
    follows the benchmark (:func:`arxfdi.scenarios.magnitude_for_snr`):
-   ``omega = SNR sigma_e / ||h_i(0..m)||`` with ``h_i`` the signature computed from the
-   identified ``theta`` and ``sigma_e`` the identified noise level; the sign alternates.
+   ``omega = SNR sigma_e / ||h_i(0..m)||`` with ``sigma_e`` the identified noise level and
+   ``h_i`` the signature rebuilt from the diagnoser's ``theta`` at the onset (the effect the
+   fault has on the residual the diagnoser tests; the on-line ``theta`` drifts away from the
+   batch estimate on real data); the sign alternates.  ``P(0) = P0 I`` with ``P0 = 0.01``:
+   ``theta(0)`` is the batch estimate, not unknown (the page shows ``p0 = 1e4`` as well).
    Each trial continues the diagnoser from its state just before the onset (the run is
    causal, so this equals running the faulted file from the start) for ``5m + 2`` samples.
 6. **Scoring** (:mod:`arxfdi.metrics`): alarm time ``t_D + m``; detected iff an alarm falls in
@@ -75,8 +79,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from arxfdi.calibration import count_alarms, segments_from_trace
 from arxfdi.config import config_to_toml, load_config
-from arxfdi.decision import DecisionState, decide
 from arxfdi.diagnoser import Diagnoser
 from arxfdi.faults import inject_fault
 from arxfdi.metrics import alarms_from_events, score, summarise
@@ -86,8 +90,6 @@ from arxfdi.selection import SelectionResult, _common_rows, fit_arx, select_stru
 
 __all__ = [
     "DAISY",
-    "calibrate_threshold",
-    "count_alarms",
     "daisy_study",
     "data_root",
     "main",
@@ -96,7 +98,6 @@ __all__ = [
 
 FA_BUDGET = 1.0  # alarms per 1000 samples allowed on the calibration data
 P0 = 0.01  # P(0) = P0 I: theta(0) is the batch estimate, not unknown (module docstring)
-THRESHOLDS = np.arange(3.0, 60.0 + 1e-9, 0.25)
 SHAPES = ("outlier", "step", "drift")
 
 
@@ -135,35 +136,28 @@ def data_root(repo: Path | None = None) -> Path:
 
 
 # ----------------------------------------------------------------------------- calibration
-def count_alarms(t_rows: np.ndarray, threshold: float, m: int) -> int:
-    """Detections of the section 3.3 decision on consecutive window rows ``t_rows`` (N columns).
+def _segments(trace: pd.DataFrame, lo: int, hi: int) -> list:
+    """The evaluated windows with centre in ``[lo, hi)``, as :mod:`arxfdi.calibration` wants."""
+    c, a, _ = segments_from_trace(trace)
+    keep = (c >= lo) & (c < hi)
+    return [(c[keep], a[keep], False)]
 
-    Rows with ``NaN`` (no window) are skipped, as the diagnoser skips unevaluated centres.
-    Only ``t`` matters for the count; ``omega`` is passed as zeros.
+
+def _calibrate(trace: pd.DataFrame, lo: int, hi: int, m: int) -> float:
+    """Smallest threshold with at most :data:`FA_BUDGET` alarms per 1000 evaluated windows.
+
+    Only windows with centre in ``[lo, hi)`` count.  The alarm count (replayed by
+    :func:`arxfdi.calibration.count_alarms`) changes only at recorded ``max |t|`` values and
+    a window counts when ``max |t| >= threshold``, so the candidates are the values *just
+    above* each recorded one, scanned upwards (the count is not monotone everywhere: an
+    alarm blocks the next ``2m`` centres); the result is rounded up to 1e-3.
     """
-    state = DecisionState()
-    n = 0
-    zeros = np.zeros(t_rows.shape[1])
-    for c, row in enumerate(t_rows):
-        if not np.all(np.isfinite(row)):
-            continue
-        state, dets = decide(state, c, row, zeros, threshold, m)
-        n += len(dets)
-    return n + int(state.open)
-
-
-def calibrate_threshold(t_rows: np.ndarray, m: int, budget: float = FA_BUDGET) -> float:
-    """Smallest threshold of :data:`THRESHOLDS` with at most ``budget`` alarms per 1000 rows."""
-    allowed = math.floor(budget * len(t_rows) / 1000.0)
-    for thr in THRESHOLDS:
-        if count_alarms(t_rows, float(thr), m) <= allowed:
-            return float(thr)
-    return float(THRESHOLDS[-1])
-
-
-def _t_matrix(result) -> np.ndarray:
-    cols = [f"t:{lab}" for lab in result.labels]
-    return result.trace[cols].to_numpy(dtype=float)
+    seg = _segments(trace, lo, hi)
+    allowed = FA_BUDGET * seg[0][0].size / 1000.0
+    for h in np.nextafter(np.unique(seg[0][1]), np.inf):
+        if count_alarms(seg, float(h), m) <= allowed:
+            return float(np.ceil(h * 1000.0) / 1000.0)
+    return float(np.ceil(seg[0][1].max() * 1000.0 + 1.0) / 1000.0) if seg[0][1].size else 6.0
 
 
 def _config_dict(
@@ -204,14 +198,14 @@ def daisy_study(
     # untouched run: t rows for calibration and false alarms
     diag = Diagnoser.from_config(cfg)
     res = diag.process(y, u, trace=True)
-    t_rows = _t_matrix(res)
-    thr = calibrate_threshold(t_rows[:n_est], m)
+    thr = _calibrate(res.trace, 0, n_est, m)
     cfg = _config_dict(sel, base, threshold=thr, p0=p0)
     z_sd = float(np.nanstd(res.trace["z"].to_numpy()[n_est:]))
-    fa_test = count_alarms(t_rows[n_est:], thr, m)
-    fa_test_6 = count_alarms(t_rows[n_est:], 6.0, m)
-    fa_est_6 = count_alarms(t_rows[:n_est], 6.0, m)
-    n_test_windows = int(np.isfinite(t_rows[n_est:]).all(axis=1).sum())
+    test_seg = _segments(res.trace, n_est, n)
+    fa_test = count_alarms(test_seg, thr, m)
+    fa_test_6 = count_alarms(test_seg, 6.0, m)
+    fa_est_6 = count_alarms(_segments(res.trace, 0, n_est), 6.0, m)
+    n_test_windows = int(test_seg[0][0].size)
     clean = Diagnoser.from_config(cfg).process(y, u, trace=False)
     clean_alarms = alarms_from_events(clean.events, m)
     # fault trials
@@ -324,11 +318,12 @@ def skab_study(root: Path, examples: Path) -> dict:
         cfg = _config_dict(sel, base)
         m = cfg["detection"]["half_window"]
         res = Diagnoser.from_config(cfg).process_run(run)
-        t_rows = _t_matrix(res)  # one row per data row
-        thr = calibrate_threshold(t_rows[: len(est_rows)], m)
+        # trace samples are data rows here (process_run maps them back)
+        thr = _calibrate(res.trace, 0, len(est_rows), m)
         cfg = _config_dict(sel, base, threshold=thr)
-        free_fa = count_alarms(t_rows[len(est_rows) :], thr, m)
-        free_fa_6 = count_alarms(t_rows[len(est_rows) :], 6.0, m)
+        free_seg = _segments(res.trace, len(est_rows), n_rows)
+        free_fa = count_alarms(free_seg, thr, m)
+        free_fa_6 = count_alarms(free_seg, 6.0, m)
         period = run.timebase.period
         free_hours = (n_rows - len(est_rows)) * period / 3600.0
         files = []
@@ -424,6 +419,7 @@ def _selection_block(sel: SelectionResult) -> list[str]:
         f"{sel.holdout_fit_one_step:.1f} / {sel.holdout_fit_free_run:.1f} |",
         f"| Ljung-Box ({sel.ljung_box_lags} lags) | Q = {sel.ljung_box_q:.1f}, "
         f"p = {sel.ljung_box_p:.2g} ({'white' if sel.white else 'not white'}) |",
+        *[f"| note | {line} |" for line in sel.messages],
     ]
 
 
@@ -715,6 +711,7 @@ def main(argv: list[str] | None = None) -> int:
 def _write_config(path: Path, cfg: dict, sel: SelectionResult, source: str) -> None:
     header = [f"# identified by `python -m arxfdi.realdata` from the first half of {source}"]
     header += [f"# {line}" for line in sel.summary_lines()]
+    header += [f"# note: {line}" for line in sel.messages]
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(header) + "\n" + config_to_toml(load_config(cfg)), encoding="utf-8")
 

@@ -296,6 +296,7 @@ class SelectionResult:
         """TOML text of :meth:`to_config`, headed by comments with the diagnostics."""
         header = [f"# identified by `arxfdi identify` from {source}"]
         header += [f"# {line}" for line in self.summary_lines()]
+        header += [f"# note: {line}" for line in self.messages]
         return "\n".join(header) + "\n" + config_to_toml(self.to_config(base))
 
 
@@ -446,6 +447,18 @@ def select_structure(
     sim_h = free_run(structure, theta_h, y_ho, u)
     hof = nrmse_fit(y[test], sim_h[test])
     q, h, pval = ljung_box(e, lags)
+    edge = [f"na = {best.na}"] if best.na == max_order else []
+    edge += [
+        f"nb_{name} = {best.nb[j]}" for j, name in enumerate(inputs) if best.nb[j] == max_order
+    ]
+    edge += [
+        f"nd_{name} = {best.nd[j]}" for j, name in enumerate(inputs) if best.nd[j] == max_delay
+    ]
+    if edge:
+        messages.append(
+            f"{', '.join(edge)} at the edge of the grid: the criterion may prefer larger values "
+            "(raise --max-order / --max-delay to see)"
+        )
     stable = structure.is_stable(theta)
     if not stable:
         messages.append("the identified A(q) has a pole on or outside the unit circle")
