@@ -62,7 +62,9 @@ __all__ = [
     "line_stability",
     "line_structures",
     "line_thetas",
+    "signature_norms",
     "simulate_line",
+    "snr_magnitude",
 ]
 
 #: Tension-coupling scale of the built-in line (``c = 1`` is unstable, see the module notes).
@@ -282,10 +284,65 @@ def line_config(
     cfg: dict[str, Any] = {
         "signals": line_signals(n_zones),
         "identification": {"method": method, "p0": 1e4, "sigma1": sigma1},
-        "detection": {"half_window": half_window, "threshold": 6.0, "warmup": warmup},
+        "detection": {
+            "mode": "paper",
+            "half_window": half_window,
+            "threshold": 6.0,
+            "warmup": warmup,
+        },
         "faults": {"locations": locations, "shapes": ["outlier", "step", "drift"]},
         "subsystems": subsystems,
     }
     if fusion:
         cfg["fusion"] = dict(fusion)
     return cfg
+
+
+def signature_norms(
+    location: str,
+    shape: str | FaultShape,
+    *,
+    n_zones: int = 4,
+    coupling: float = DEFAULT_COUPLING,
+    length: int = 11,
+) -> dict[str, float]:
+    """``||h_k(0..length-1)||_2`` of the true signature in every zone ``k`` the fault enters.
+
+    ``h_k`` is the impulse response of ``P_L^k(q) P_D(q)`` (eq. 8b) with the true parameters:
+    ``A`` in the zone whose output is ``location``, ``-B q^-nd`` where it is an input, ``1`` for
+    ``noise:T<i>``.  With ``length = m + 1`` the benchmark's SNR is
+    ``|omega| max_k ||h_k|| / sigma_e`` (the most sensitive subsystem).
+    """
+    from arxfdi.faults import signature
+
+    if isinstance(shape, str):
+        shape = resolve_shapes([shape])[0]
+    out: dict[str, float] = {}
+    for s, th in zip(line_structures(n_zones), line_thetas(n_zones, coupling), strict=True):
+        if location == f"{NOISE}:{s.output}":
+            loc = NOISE
+        elif location == s.output or location in s.input_names:
+            loc = location
+        else:
+            continue
+        out[s.output] = float(np.linalg.norm(signature(s, th, loc, shape, length)))
+    if not out:
+        raise ConfigError(f"fault location {location!r} enters no zone of the line")
+    return out
+
+
+def snr_magnitude(
+    location: str,
+    shape: str | FaultShape,
+    snr: float,
+    *,
+    sigma_e: float = 0.2,
+    n_zones: int = 4,
+    coupling: float = DEFAULT_COUPLING,
+    half_window: int = 10,
+) -> float:
+    """``omega = SNR sigma_e / max_k ||h_k(0..m)||`` (the benchmark's definition, issue 5)."""
+    norms = signature_norms(
+        location, shape, n_zones=n_zones, coupling=coupling, length=half_window + 1
+    )
+    return float(snr * sigma_e / max(norms.values()))

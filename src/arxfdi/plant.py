@@ -228,6 +228,14 @@ class PlantConfig(_Strict):
                             f"subsystem {sub.label!r}: none of its signals {sub.signals} is in "
                             f"[faults] locations {self.faults.locations}"
                         )
+            if section == "detection":
+                if merged.get("mode", "paper") != "paper":
+                    raise ConfigError(
+                        f"subsystem {sub.label!r}: [detection] mode = {merged['mode']!r} is not "
+                        "allowed in a plant: the fusion needs each subsystem's own residuals, so "
+                        "its procedure runs in mode 'paper' (allowed: ['paper'])"
+                    )
+                merged["mode"] = "paper"
             raw[section] = merged
         try:
             return Config.model_validate(raw)
@@ -432,14 +440,15 @@ class PlantDiagnoser:
     the signal columns (or an array ``(n, n_signals)``) and equals a loop of ``update``.
     """
 
-    def __init__(self, config: PlantConfig) -> None:
+    def __init__(self, config: PlantConfig, *, engine: str = "auto") -> None:
         self.config = config
+        self.engine = engine
         self.signals: tuple[str, ...] = tuple(config.signal_order)
         self.units = dict(config.units)
         sub_cfgs = config.subsystem_configs()
         self.names = tuple(s.label for s in config.subsystems)
         self._sub_configs = sub_cfgs
-        self.subsystems = [Diagnoser(c) for c in sub_cfgs]
+        self.subsystems = [Diagnoser(c, engine=engine) for c in sub_cfgs]
         pos = {s: i for i, s in enumerate(self.signals)}
         self._cols = [
             (pos[d.structure.output], np.array([pos[n] for n in d.structure.input_names], int))
@@ -501,9 +510,14 @@ class PlantDiagnoser:
 
     # ------------------------------------------------------------------ building
     @classmethod
-    def from_config(cls, source: str | Path | Mapping[str, Any] | PlantConfig) -> PlantDiagnoser:
-        """Build from a TOML path, a mapping or a :class:`PlantConfig`."""
-        return cls(load_plant_config(source))
+    def from_config(
+        cls, source: str | Path | Mapping[str, Any] | PlantConfig, *, engine: str = "auto"
+    ) -> PlantDiagnoser:
+        """Build from a TOML path, a mapping or a :class:`PlantConfig`.
+
+        ``engine`` is passed to every :class:`arxfdi.Diagnoser` (same results for all).
+        """
+        return cls(load_plant_config(source), engine=engine)
 
     def reset(self) -> None:
         """Back to the configured initial state (every subsystem too)."""
@@ -940,7 +954,7 @@ class PlantDiagnoser:
             np.savez(fh, **arrays)
 
     @classmethod
-    def load(cls, path: str | Path) -> PlantDiagnoser:
+    def load(cls, path: str | Path, *, engine: str = "auto") -> PlantDiagnoser:
         """Restore a diagnoser saved with :meth:`save`; it continues exactly where it stopped."""
         path = Path(path)
         if not path.is_file():
@@ -954,12 +968,12 @@ class PlantDiagnoser:
             raise ConfigError(
                 f"{path}: not an arxfdi plant checkpoint of format {CHECKPOINT_FORMAT}"
             )
-        diag = cls(load_plant_config(json.loads(str(st["config"]))))
+        diag = cls(load_plant_config(json.loads(str(st["config"]))), engine=engine)
         with tempfile.TemporaryDirectory() as tmp:
             for k in range(len(diag.subsystems)):
                 p = Path(tmp) / f"sub{k}.npz"
                 p.write_bytes(st[f"sub{k}"].tobytes())
-                diag.subsystems[k] = Diagnoser.load(p)
+                diag.subsystems[k] = Diagnoser.load(p, engine=engine)
         diag._t = int(st["t"])
         diag._z = st["z"].copy()
         diag._excl = st["excl"].copy()

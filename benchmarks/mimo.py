@@ -1,0 +1,515 @@
+"""MIMO benchmark: fused isolation on the built-in tension line, false alarms, cost; DaISy winding.
+
+Regenerates ``docs/mimo.md`` (every number on that page is printed by this script)::
+
+    .venv/bin/python benchmarks/mimo.py              # full run (about 25 min on one core)
+    .venv/bin/python benchmarks/mimo.py --quick      # small run, for a look (~3 min)
+
+Scenarios (the benchmark issue's definitions, :mod:`arxfdi.scenarios`): the 4-zone line of
+:mod:`arxfdi.line` (coupling 0.5, sigma_e = 0.2, PRBS set points), on-line robust identification
+from theta = 0; every signal x shape (4 tensions + 5 speed set points, outlier / step / drift:
+27 fault types); magnitude from SNR := |omega| max_k ||h_k(0..m)|| / sigma_e (the most
+sensitive subsystem, true signatures), random sign; onset uniform in ``PREFIX .. PREFIX + 20``.
+Each seed's fault-free stream is simulated once; the diagnoser is copied at the end of the
+fault-free prefix and each fault scenario continues its own copy (the 54 scenarios of a seed
+share the same noise).
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import os
+import platform
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from arxfdi.faults import resolve_shapes
+from arxfdi.line import (
+    DEFAULT_COUPLING,
+    line_config,
+    line_signals,
+    line_stability,
+    simulate_line,
+    snr_magnitude,
+)
+from arxfdi.plant import PlantDiagnoser
+
+ROOT = Path(__file__).resolve().parents[1]
+DOC = ROOT / "docs" / "mimo.md"
+N_ZONES = 4
+SIGMA_E = 0.2
+PREFIX = 2000
+POST = 110
+SHAPES = ("outlier", "step", "drift")
+ENGINE = os.environ.get("ARXFDI_ENGINE", "auto")  # the diagnoser engine (same results)
+ONSET_TOL = {"outlier": 1, "step": 1, "drift": 3}
+
+
+def fault_types(n_zones: int = N_ZONES) -> list[tuple[str, str]]:
+    return [(s, d) for s in line_signals(n_zones) for d in SHAPES]
+
+
+def _shape_values(shape: str, n: int) -> np.ndarray:
+    return resolve_shapes([shape])[0].response(n)
+
+
+def run_seed(args: tuple[int, tuple[float, ...]]) -> list[dict]:
+    """All fault types x SNRs on one seed's stream (module notes)."""
+    seed, snrs = args
+    rng = np.random.default_rng([20261212, seed])
+    meas, _ = simulate_line(PREFIX + POST + 20, n_zones=N_ZONES, sigma_e=SIGMA_E, rng=rng)
+    X = meas.to_numpy()
+    names = list(meas.columns)
+    base = PlantDiagnoser.from_config(line_config(N_ZONES), engine=ENGINE)
+    pre = base.process(X[:PREFIX], trace=False)
+    prefix_alarms = len(pre.events)
+    rows = []
+    for snr in snrs:
+        for loc, shape in fault_types():
+            offset = int(rng.integers(0, 21))
+            onset = PREFIX + offset
+            omega = snr_magnitude(loc, shape, snr, sigma_e=SIGMA_E, n_zones=N_ZONES)
+            omega *= 1.0 if rng.random() < 0.5 else -1.0
+            Xf = X[PREFIX : PREFIX + POST + offset].copy()
+            Xf[offset:, names.index(loc)] += omega * _shape_values(shape, Xf.shape[0] - offset)
+            diag = copy.deepcopy(base)
+            res = diag.process(Xf, trace=False)
+            first = [e for e in res.events if e.revision == 0 and e.detected_at >= onset - 10]
+            paper = [e for e in res.subsystem_events if e.detected_at >= onset - 10]
+            row = {
+                "seed": seed,
+                "snr": snr,
+                "location": loc,
+                "shape": shape,
+                "kind": "tension" if loc.startswith("T") else "speed",
+                "omega": omega,
+                "onset": onset,
+                "prefix_alarms": prefix_alarms,
+                "detected": bool(first),
+            }
+            if first:
+                ev = first[0]
+                cands = {(c["location"], c["shape"]) for c in ev.candidates}
+                row.update(
+                    best_location=ev.location,
+                    best_shape=ev.shape,
+                    exact=(ev.location == loc and ev.shape == shape),
+                    onset_err=ev.occurred_at - onset,
+                    onset_ok=abs(ev.occurred_at - onset) <= ONSET_TOL[shape],
+                    delay=ev.reported_at - onset,
+                    rel_mag_err=abs(ev.magnitude - omega) / abs(omega),
+                    in_set=(loc, shape) in cands,
+                    set_size=len(cands),
+                    set_signals=len({c[0] for c in cands}),
+                )
+            else:
+                row.update(exact=False, in_set=False)
+            if paper:
+                pe = paper[0]
+                row.update(paper_exact=(pe.location == loc and pe.shape == shape))
+            else:
+                row.update(paper_exact=False)
+            rows.append(row)
+    return rows
+
+
+def run_fault_free(args: tuple[int, int]) -> dict:
+    """A long fault-free stream: fused alarms and the per-subsystem paper procedure's alarms."""
+    seed, n = args
+    meas, _ = simulate_line(n, n_zones=N_ZONES, sigma_e=SIGMA_E, rng=[20261213, seed])
+    diag = PlantDiagnoser.from_config(line_config(N_ZONES), engine=ENGINE)
+    t0 = time.perf_counter()
+    res = diag.process(meas.to_numpy(), trace=False)
+    dt = time.perf_counter() - t0
+    start = PREFIX  # count from the same point as the fault scenarios' onsets
+    fused = [e for e in res.events if e.detected_at >= start and e.revision == 0]
+    paper = [e for e in res.subsystem_events if e.detected_at >= start]
+    return {
+        "seed": seed,
+        "samples": n - start,
+        "fused": len(fused),
+        "paper": len(paper),
+        "seconds": dt,
+        "fused_events": [f"{e.location}/{e.shape}@{e.detected_at}" for e in fused],
+    }
+
+
+def scaling(n_samples: int) -> pd.DataFrame:
+    """Time per plant sample for 2..6 zones (coupling 0.5), subsystem part and fusion part."""
+    out = []
+    for nz in (2, 3, 4, 5, 6):
+        meas, _ = simulate_line(n_samples, n_zones=nz, sigma_e=SIGMA_E, rng=[7, nz])
+        X = meas.to_numpy()
+        diag = PlantDiagnoser.from_config(line_config(nz), engine=ENGINE)
+        t0 = time.perf_counter()
+        diag.process(X, trace=False)
+        total = time.perf_counter() - t0
+        # the subsystems alone, same samples (their own paper procedure)
+        subs = copy.deepcopy(diag.subsystems)
+        for d in subs:
+            d.reset()
+        t0 = time.perf_counter()
+        cols = [diag._cols[k] for k in range(nz)]
+        for row in X:
+            for d, (oi, ii) in zip(subs, cols, strict=True):
+                d.update(row[oi], row[ii])
+        sub_t = time.perf_counter() - t0
+        out.append(
+            {
+                "zones": nz,
+                "candidates": diag.cmap.size,
+                "us_per_sample": 1e6 * total / n_samples,
+                "us_per_sample_per_zone": 1e6 * total / n_samples / nz,
+                "subsystems_us": 1e6 * sub_t / n_samples,
+                "fusion_us": 1e6 * (total - sub_t) / n_samples,
+            }
+        )
+    return pd.DataFrame(out)
+
+
+# ---------------------------------------------------------------------- report
+def _rate(s: pd.Series) -> str:
+    return f"{s.mean():.2f}" if len(s) else "-"
+
+
+def summarise(df: pd.DataFrame) -> dict[str, pd.DataFrame]:
+    out = {}
+    g = df.groupby(["snr", "kind", "shape"])
+    out["by_kind"] = g.agg(
+        runs=("exact", "size"),
+        detected=("detected", "mean"),
+        exact=("exact", "mean"),
+        coverage=("in_set", "mean"),
+        set_size=("set_size", "mean"),
+        onset_ok=("onset_ok", "mean"),
+        median_rel_mag_err=("rel_mag_err", "median"),
+        median_delay=("delay", "median"),
+        paper_exact=("paper_exact", "mean"),
+    ).reset_index()
+    out["by_type"] = (
+        df.pivot_table(index=["location", "shape"], columns="snr", values="exact", aggfunc="mean")
+        .reset_index()
+        .rename_axis(None, axis=1)
+    )
+    tot = df.groupby(["snr", "kind"]).agg(
+        runs=("exact", "size"),
+        exact=("exact", "mean"),
+        coverage=("in_set", "mean"),
+        set_size=("set_size", "mean"),
+        paper_exact=("paper_exact", "mean"),
+    )
+    out["overall"] = tot.reset_index()
+    inner = df[df["location"].isin(["df1", "df2", "df3"])]
+    out["df_pairs"] = (
+        inner.groupby(["snr", "shape"])
+        .agg(runs=("exact", "size"), exact=("exact", "mean"), paper_exact=("paper_exact", "mean"))
+        .reset_index()
+    )
+    conf = df[df["detected"] & ~df["exact"]]
+    out["confusions"] = (
+        conf.groupby(["snr", "location", "shape", "best_location", "best_shape"])
+        .size()
+        .rename("count")
+        .reset_index()
+        .sort_values("count", ascending=False)
+    )
+    return out
+
+
+def _md(df: pd.DataFrame, floatfmt: str = ".3f") -> str:
+    """A GitHub-markdown table (no extra dependency)."""
+
+    def cell(v) -> str:
+        if isinstance(v, (float, np.floating)):
+            return "-" if not np.isfinite(v) else format(float(v), floatfmt)
+        return str(v)
+
+    head = [str(c) for c in df.columns]
+    rows = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    rows += ["| " + " | ".join(cell(v) for v in r) + " |" for r in df.itertuples(index=False)]
+    return "\n".join(rows)
+
+
+def write_doc(
+    summary: dict[str, pd.DataFrame],
+    ff: list[dict],
+    scale: pd.DataFrame,
+    meta: dict,
+    winding_md: str,
+) -> None:
+    n_ff = sum(r["samples"] for r in ff)
+    fused_ff = sum(r["fused"] for r in ff)
+    paper_ff = sum(r["paper"] for r in ff)
+    per_sub = n_ff * N_ZONES
+    seen = [e for r in ff for e in r["fused_events"]]
+    lines = [
+        "# MIMO plants: several MISO subsystems, isolation by consistency across subsystems",
+        "",
+        "<!-- generated by benchmarks/mimo.py; do not edit by hand -->",
+        "",
+        f"Regenerate: `{meta['command']}` (this run: {meta['runtime']:.0f} s, "
+        f"{meta['python']}, seeds {meta['seeds']}).",
+        "",
+        _TEXT,
+        "## Stability of the built-in line",
+        "",
+        "Spectral radius of the coupled line's companion matrix (`arxfdi.line.line_stability`):",
+        "",
+        _md(meta["stability"], ".4f"),
+        "",
+        "Copies of the paper's T2 subsystem at the paper's gains (coupling 1) are unstable for "
+        "every number of zones; at coupling 0.5 the line is stable up to 6 zones. The built-in "
+        "line has 4 zones at coupling 0.5.",
+        "",
+        "## Isolation on the 4-zone line (on-line identification)",
+        "",
+        f"{meta['runs_per_type']} runs per fault type and SNR ({meta['n_seeds']} seeds x 27 "
+        "fault types x SNR in {5, 10}). `exact`: best candidate has the right signal and "
+        "shape; `coverage`: the true (signal, shape) is in the candidate set; `set_size`: "
+        "(signal, shape) pairs in the set; `onset_ok`: onset within +-1 sample (outliers, steps) "
+        "or +-3 (drifts), among detected; "
+        "`paper_exact`: the first event of the per-subsystem paper procedure (threshold 6, in "
+        "the subsystem that raised it) names the right signal and shape -- the baseline "
+        "without fusion, same runs.",
+        "",
+        "### Overall",
+        "",
+        _md(summary["overall"]),
+        "",
+        "### By kind and shape",
+        "",
+        _md(summary["by_kind"]),
+        "",
+        "### Interior speed set points (df1..df3: pairs that one subsystem cannot separate)",
+        "",
+        _md(summary["df_pairs"]),
+        "",
+        "### Exact isolation per fault type",
+        "",
+        _md(summary["by_type"], ".2f"),
+        "",
+        "### Most frequent confusions",
+        "",
+        _md(summary["confusions"].head(15), ".0f") if len(summary["confusions"]) else "none",
+        "",
+        "## False alarms (fault-free, on-line identification)",
+        "",
+        f"{len(ff)} streams, {n_ff} samples counted after sample {PREFIX} "
+        f"({per_sub} subsystem-samples). Fused threshold |chi| >= {meta['threshold']:.3f} "
+        f"(`false_alarms_per_million = 1`, Bonferroni over {meta['n_tests']} tests per sample).",
+        "",
+        "| procedure | alarms | per 10^6 samples per subsystem |",
+        "|---|---|---|",
+        f"| fused (this page) | {fused_ff} | {1e6 * fused_ff / per_sub:.2f} |",
+        f"| paper, per subsystem (threshold 6) | {paper_ff} | {1e6 * paper_ff / per_sub:.1f} |",
+        "",
+        f"Fused false alarms seen: {', '.join(seen) or 'none'}.",
+        "",
+        "## Cost against the number of subsystems",
+        "",
+        f"Microseconds per plant sample ({meta['scale_n']} samples per line, one process, the "
+        "pure-Python per-subsystem diagnoser of today):",
+        "",
+        _md(scale, ".1f"),
+        "",
+        "`us_per_sample_per_zone` stays flat: the cost is linear in the number of subsystems "
+        "(each candidate signal enters at most three zones).",
+        "",
+        winding_md,
+        "",
+        _SHORT,
+    ]
+    DOC.parent.mkdir(parents=True, exist_ok=True)
+    DOC.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+_TEXT = """A MIMO plant is configured as several MISO subsystems over named signals
+(`arxfdi.plant`, TOML with `[[subsystems]]`); `arxfdi.PlantDiagnoser` runs one
+`arxfdi.Diagnoser` per subsystem (the paper's procedure, section 3.4) and a fusion step
+(`arxfdi.fusion`) that names the faulty **signal**.
+
+## Configuration
+
+```toml
+name = "line"
+signals = ["T1", "T2", "df0", "df1", "df2"]   # optional; order of update() vectors
+units = { T1 = "kN" }                         # optional
+
+[identification]        # plant-level defaults (keys of a single-subsystem config)
+method = "robust"
+sigma1 = 0.2
+[detection]
+half_window = 10
+[faults]
+locations = ["T1", "T2", "df0", "df1", "df2"]   # plant locations (and "noise")
+shapes = ["outlier", "step", "drift"]
+[fusion]
+false_alarms_per_million = 1.0
+level = 0.05
+
+[[subsystems]]
+output = "T1"
+na = 2
+inputs = [{ name = "T2", nb = 2 }, { name = "df0", nb = 2, delay = 1 },
+          { name = "df1", nb = 2, delay = 1 }]
+
+[[subsystems]]
+output = "T2"
+na = 2
+inputs = [{ name = "T1", nb = 3 }, { name = "df1", nb = 2, delay = 1 },
+          { name = "df2", nb = 2, delay = 1 }]
+[subsystems.identification]      # optional per-subsystem override
+sigma1 = 0.3
+```
+
+Each subsystem's settings are the plant-level ones with its overrides merged key by key, and
+are validated as a single-subsystem config; plant-level `[faults] locations` are plant signals,
+each subsystem keeps those that are its own. Unknown keys are refused with one line naming the
+key and the allowed ones.
+
+```python
+import arxfdi
+from arxfdi.plant import PlantDiagnoser
+diag = PlantDiagnoser.from_config("plant.toml")
+for sample in stream:                       # {signal: value} or a vector in diag.signals order
+    for ev in diag.update(sample):
+        print(ev.location, ev.shape, ev.occurred_at, ev.magnitude, ev.other_signals)
+result = diag.process(frame)                # DataFrame with the signal columns
+diag.save("ckpt.npz"); diag = PlantDiagnoser.load("ckpt.npz")   # continues exactly
+```
+
+## The fusion step (equations)
+
+A fault belongs to a signal s (sensor or actuator) or to one subsystem's equation noise. A fault
+on s with shape P_D enters the residual of every subsystem k that s enters (paper eq. 8b):
+
+    z_k(t) = e_k(t) + omega g_ks(t - tau),   g_ks = impulse response of P_L^ks P_D
+    P_L^ks = A_k(q) (s is the output of k),  -B_kj(q) q^-nd_kj (s is input j of k),
+    P_L = 1 for subsystem k's own equation noise,
+
+with one magnitude omega (in the signal's units) and one onset tau. With robust long-run noise
+scales sigma_k (winsorised exponentially weighted variance of z_k, memory 2000 samples, residuals
+of a detection's span left out), a candidate (s, shape, tau) fitted by weighted least squares
+over a common span t = a..b-1 of all subsystems has
+
+    N = sum_k sum_t g_ks(t - tau) z_k(t) / sigma_k^2,   D = sum_k sum_t g_ks(t - tau)^2 / sigma_k^2
+    omega = N / D,   chi = N / sqrt(D)  (N(0, 1) without fault),
+    weighted RSS = sum_k sum_t z_k(t)^2 / sigma_k^2 - chi^2.
+
+All candidates are scored on the same residuals, so comparing residual sums of squares
+(likelihoods, known scales) is comparing chi^2. The best candidate maximises chi^2; the
+candidate set keeps every (signal, shape, onset) with chi_best^2 - chi^2 < chi2_1(0.95) = 3.84
+(likelihood-ratio test of two one-magnitude models, `[fusion] level = 0.05`), reported per
+(signal, shape) with its best onset.
+
+**Detection (the fusion's own confirmation test).** Every sample, chi is scanned for every
+candidate signal and shape and the onsets t - l + 1, l in `[fusion] spans` (default m+1, 2m+1,
+4m+1: steps and drifts keep accumulating evidence). Because chi uses the long-run noise scale its
+null distribution is Gaussian (not Student with 20 degrees of freedom as the paper's window t),
+so the threshold follows from `[fusion] false_alarms_per_million` (per subsystem) by a Bonferroni
+bound over the N_tests = candidates x spans tests of one sample:
+h = Phi^-1(1 - K FA 10^-6 / (2 N_tests)); for the 4-zone line h = 5.45. The per-subsystem
+paper procedure keeps running (its events are in `PlantResult.subsystem_events`) but does not
+raise fused events.
+
+**Isolation.** After a detection at scanned onset tau_D the span a = tau_D - m .. b = tau_D + m +
+isolation_span (default isolation_span = 4m + 1 - m) is awaited, then every signal, shape and
+onset tau_D - m .. tau_D + m is fitted jointly (signatures from the latest parameter estimates).
+The event names the signal (or `noise:<subsystem>`), shape, onset, magnitude and unit, the joint
+chi, every subsystem the signal enters with its own chi_k = g'z_k / (sigma_k ||g||) and whether
+|chi_k| reached the threshold, the candidate set and the other signals in it.
+
+**Accommodation and revisions.** A diagnosed step or drift is removed from the recorded signal
+from the next sample on (so identification is not corrupted), from the stored residuals, and
+from the residuals whose regressors still hold uncorrected samples; its magnitude keeps being
+re-estimated by least squares on every residual since the onset, and when the change is
+significant (|omega_new - omega_reported| sqrt(D) >= h) a revision is emitted (same `id`,
+`revision + 1`). A later detection of the same signal and shape is a revision too.
+"""
+
+_SHORT = """## What falls short, and what is left
+
+* Outliers at SNR 5 are detection-bound: with the false-alarm target the threshold is
+  |chi| >= 5.45 and an isolated outlier gives no more evidence than its own few samples, so a
+  fault with SNR 5 in its most sensitive subsystem is found only when the other subsystems add
+  enough (the neighbours of a tension sensor see it through 0.5 B_1, 0.5 B_2). See the table.
+* The false-alarm rate measured here rests on a few times 10^6 subsystem-samples (the pure-Python
+  diagnoser runs at a few thousand samples per second); the Bonferroni bound is conservative
+  for the scan, but the on-line noise scale and parameter errors are not in it.
+* The paper's "|B_1/A| + |B_2/A| about 1.7 at Nyquist" does not hold in the regression reading
+  of the parameters: it is 0.94 at Nyquist and 2.29 at the resonance of A (0.92 rad/sample);
+  the conclusion (unstable at coupling 1, stable at 0.5) holds for up to 6 zones.
+* Fault onsets are searched within +-m of the first crossing; the candidate set is a
+  likelihood-ratio set at level 0.05 and is not calibrated for coverage.
+* Single fault at a time: while one isolation is open a second fault waits for it.
+"""
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--seeds", type=int, default=None)
+    ap.add_argument("--no-winding", action="store_true")
+    args = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    n_seeds = args.seeds or (4 if args.quick else 40)
+    ff_n = (2, 20_000) if args.quick else (4, 120_000)
+    scale_n = 600 if args.quick else 3000
+    with ProcessPoolExecutor(max_workers=args.jobs) as ex:
+        parts = list(ex.map(run_seed, [(s, (5.0, 10.0)) for s in range(n_seeds)]))
+        ff = list(ex.map(run_fault_free, [(s, ff_n[1]) for s in range(ff_n[0])]))
+    df = pd.DataFrame([r for p in parts for r in p])
+    summary = summarise(df)
+    print(summary["overall"].to_string(index=False))
+    print(summary["df_pairs"].to_string(index=False))
+    for r in ff:
+        print("fault-free", r)
+    scale = scaling(scale_n)
+    print(scale.to_string(index=False))
+    diag = PlantDiagnoser.from_config(line_config(N_ZONES), engine=ENGINE)
+    stab = pd.DataFrame(
+        [
+            {
+                "zones": n,
+                **{f"coupling {c:g}": line_stability(n, c).spectral_radius for c in (1.0, 0.5)},
+            }
+            for n in (2, 3, 4, 5, 6, 7, 8)
+        ]
+    )
+    winding_md = "## Real data: DaISy winding process\n\n(not run: --no-winding)\n"
+    if not args.no_winding:
+        try:
+            sys.path.insert(0, str(Path(__file__).resolve().parent))
+            from mimo_winding import winding_section
+
+            winding_md = winding_section(quick=args.quick)
+        except FileNotFoundError as exc:
+            winding_md = f"## Real data: DaISy winding process\n\n(not run: {exc})\n"
+    cmd = "python benchmarks/mimo.py" + (" --quick" if args.quick else "")
+    meta = {
+        "command": cmd,
+        "runtime": time.perf_counter() - t0,
+        "python": platform.python_version(),
+        "seeds": f"0..{n_seeds - 1}",
+        "n_seeds": n_seeds,
+        "runs_per_type": n_seeds,
+        "threshold": diag.threshold,
+        "n_tests": diag.cmap.size * len(diag.spans),
+        "scale_n": scale_n,
+        "stability": stab,
+        "coupling": DEFAULT_COUPLING,
+    }
+    write_doc(summary, ff, scale, meta, winding_md)
+    print(f"wrote {DOC} in {meta['runtime']:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
