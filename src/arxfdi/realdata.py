@@ -582,6 +582,24 @@ def write_page(daisy: list[dict], skab: dict | None, out: Path, elapsed: float) 
         "centred on the means of its leading normal part; detection and false alarms against "
         "the `anomaly` labels.",
         "",
+        "## On your own data",
+        "",
+        "```sh",
+        "arxfdi identify normal.csv --config start.toml --out model.toml   # na, nb, nd by BIC",
+        "arxfdi calibrate normal.csv --config model.toml --false-alarms-per-million 1000 \\",
+        "    --out tuned.toml",
+        "arxfdi diagnose new.csv --config tuned.toml --events events.jsonl",
+        "```",
+        "",
+        "`start.toml` names the output and inputs (and `[data] time` if there is a time "
+        "column); its orders are only the starting point of the search. `identify` prints the "
+        "fits, the Ljung-Box test and the noise level, and writes them as comments into the "
+        "new config. The configs used below are in `examples/real/` (starting points) and "
+        "`examples/real/identified/` (results). `identify` keeps the start config's "
+        "`[identification] p0`; since `theta(0)` is then the batch estimate, a small `p0` "
+        "(the study uses 0.01) keeps the on-line estimate from jumping away from it in the "
+        "first samples (see *Sensitivity to P(0)* below).",
+        "",
         "## DaISy data sets",
         "",
     ]
