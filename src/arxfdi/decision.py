@@ -31,13 +31,21 @@ __all__ = ["DecisionState", "Detection", "close_open", "decide", "scan"]
 
 @dataclass(frozen=True)
 class Detection:
-    """A completed diagnosis of the paper's procedure (indices are window centres)."""
+    """A completed diagnosis (indices are window centres, i.e. onsets).
+
+    The paper's procedure fills the first five fields.  The default mode
+    (:mod:`arxfdi.default_engine`) also gives the candidate set, and numbers its faults itself
+    (``event_id >= 0``) so that a later ``revision`` of the same fault keeps its id.
+    """
 
     detected_at: int
     occurred_at: int
     index: int
     magnitude: float
     t_statistic: float
+    candidates: tuple = ()
+    event_id: int = -1
+    revision: int = 0
 
 
 @dataclass(frozen=True)

@@ -32,6 +32,7 @@ import pandas as pd
 from arxfdi.config import Config, load_config
 from arxfdi.data import signals_from_frame
 from arxfdi.decision import Detection
+from arxfdi.default_engine import DefaultEngine
 from arxfdi.errors import ConfigError, ShapeError
 from arxfdi.faults import FaultShape, SignatureBank, resolve_shapes
 from arxfdi.identification import init_state
@@ -41,6 +42,7 @@ from arxfdi.structure import ARXStructure
 __all__ = ["Diagnoser", "DiagnosisResult", "FaultEvent", "StepRecord"]
 
 CHECKPOINT_FORMAT = 1
+PAPER_THRESHOLD = 6.0  # [detection] threshold of the paper mode when none is given
 
 
 @dataclass(frozen=True)
@@ -177,9 +179,11 @@ class Diagnoser:
                     f"{self.structure.n_params} for {list(self.structure.param_names)}"
                 )
             theta0 = np.array(ic.theta, dtype=float)
-        self.m = config.detection.half_window
-        self.threshold = config.detection.threshold
-        self.warmup = config.detection.warmup
+        dc = config.detection
+        self.m = dc.half_window
+        self.mode = dc.mode
+        self.threshold = dc.threshold if dc.threshold is not None else PAPER_THRESHOLD
+        self.warmup = dc.warmup
         self.spec = EngineSpec(
             structure=self.structure,
             bank=self.bank,
@@ -195,7 +199,21 @@ class Diagnoser:
                 else None
             ),
         )
-        self._engine = _make_engine(self.spec, engine)
+        if self.mode == "default":
+            if engine == "kernel":
+                raise ConfigError(
+                    "the compiled kernel does not yet support [detection] mode = 'default'"
+                )
+            self._engine = DefaultEngine(
+                self.spec,
+                rate_per_million=dc.false_alarms_per_million,
+                candidate_level=dc.candidate_level,
+                scale_memory=dc.scale_memory,
+                threshold=dc.threshold,
+                sigma1=ic.sigma1,
+            )
+        else:
+            self._engine = _make_engine(self.spec, engine)
         self.engine = type(self._engine).__name__
         self.reset()
 
@@ -233,6 +251,19 @@ class Diagnoser:
         return np.array(self._engine.theta, copy=True)
 
     @property
+    def detection_threshold(self) -> float:
+        """The detection threshold in force: configured, or derived from the false-alarm target."""
+        eng = self._engine
+        return (
+            float(eng.threshold()) if callable(getattr(eng, "threshold", None)) else self.threshold
+        )
+
+    @property
+    def noise_scale(self) -> float | None:
+        """The robust long-run noise scale ``s`` of the default mode (``None`` in paper mode)."""
+        return getattr(self._engine, "scale", None)
+
+    @property
     def n_samples(self) -> int:
         """Number of samples seen."""
         return self._engine.t
@@ -261,8 +292,9 @@ class Diagnoser:
     # ---------------------------------------------------------------- streaming
     def _event(self, det: Detection, reported_at: int) -> FaultEvent:
         loc, shape = self.bank.pair(det.index)
+        event_id = det.event_id if det.event_id >= 0 else self._next_id
         ev = FaultEvent(
-            id=self._next_id,
+            id=event_id,
             output=self.structure.output,
             detected_at=det.detected_at,
             occurred_at=det.occurred_at,
@@ -271,8 +303,10 @@ class Diagnoser:
             magnitude=det.magnitude,
             t_statistic=det.t_statistic,
             reported_at=reported_at,
+            revision=det.revision,
+            candidates=det.candidates,
         )
-        self._next_id += 1
+        self._next_id = max(self._next_id, event_id + 1)
         return ev
 
     def update(self, y: float, u: Sequence[float] | np.ndarray = ()) -> list[FaultEvent]:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from scipy import signal
@@ -166,14 +167,34 @@ class SignatureBank:
         return self.locations[i // n_d], self.shapes[i % n_d].name
 
     def matrix(self, structure: ARXStructure, theta: np.ndarray, length: int) -> np.ndarray:
-        """Signatures as rows: shape ``(N, length)``, ``h_i(0..length-1)``."""
-        return np.array(
-            [
-                signature(structure, theta, loc, sh, length)
-                for loc in self.locations
-                for sh in self.shapes
-            ]
-        ).reshape(self.size, length)
+        """Signatures as rows: shape ``(N, length)``, ``h_i(0..length-1)``.
+
+        Row ``i`` is :func:`signature` of pair ``i``, computed as ``P_L * r_D`` (the convolution
+        of the location polynomial with the shape's impulse response, cached per length).
+        """
+        theta = structure.check_theta(theta)
+        n_d = len(self.shapes)
+        out = np.empty((self.size, length))
+        responses = [_shape_response(sh.num, sh.den, length) for sh in self.shapes]
+        for l_idx, loc in enumerate(self.locations):
+            p_l = location_polynomial(structure, theta, loc)
+            for s_idx, r in enumerate(responses):
+                out[l_idx * n_d + s_idx] = np.convolve(p_l, r)[:length]
+        return out
+
+
+@lru_cache(maxsize=256)
+def _shape_response_cached(num: tuple, den: tuple, length: int) -> np.ndarray:
+    impulse = np.zeros(length)
+    if length:
+        impulse[0] = 1.0
+    r = signal.lfilter(num, den, impulse)
+    r.flags.writeable = False
+    return r
+
+
+def _shape_response(num: tuple, den: tuple, length: int) -> np.ndarray:
+    return _shape_response_cached(tuple(num), tuple(den), int(length))
 
 
 def fault_signal(shape: FaultShape, n: int, onset: int, omega: float) -> np.ndarray:

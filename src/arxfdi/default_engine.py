@@ -1,0 +1,611 @@
+"""The default detection mode: calibrated false alarms, candidate sets, accommodation.
+
+The paper's procedure (``[detection] mode = "paper"``, :mod:`arxfdi.reference`) tests each
+window with a Student statistic whose variance is estimated from the same 21 residuals: heavy
+tails, hence a hand-tuned threshold and many false alarms; it isolates one signature although
+some are indistinguishable on one subsystem; and a persistent fault keeps disturbing the
+residual and the identification.  The default mode keeps the paper's model, signatures and
+robust identification and changes the decision around them.
+
+**Residual and identification.**  ``z(t) = Y_c(t) - phi_c(t)' theta`` on measurements *corrected*
+for the faults already diagnosed (accommodation, below).  Identification (eqs. 12-13, RLS or
+fixed, as configured) runs ``D = 4m + 1`` samples behind: at real time ``t`` it consumes sample
+``t - D``.  Every diagnosis is complete before identification reaches the samples it concerns,
+so identification never sees an undiagnosed fault's onset; the diagnosed span
+``[d - m, d + 3m]`` of every event is excluded from identification altogether (*freeze*), which
+is how an outlier never disturbs the parameters.
+
+**Noise scale.**  ``s^2`` is a clipped running mean of identification's a-priori errors:
+``s^2 += (min(e^2, 9 s^2) / kappa - s^2) / min(k, K)`` with ``kappa = E[min(Z^2, 9)] = 0.9950``
+for Gaussian ``Z`` (unbiased under H0), ``K = scale_memory``, over samples not frozen.
+
+**Detection** (generalised likelihood ratio with known variance).  For signature ``h_i`` and
+onset ``d``, over ``L`` samples: ``g_i(d, L) = sum_k h_i(k) z(d + k) / (s ||h_i[0:L]||)``.  At
+each real time ``t`` the statistics of onset ``d = t - L + 1`` are formed for ``L = m + 1``
+(every signature) and ``L = 3m + 1`` (signatures that persist beyond ``m + 1`` samples: their
+evidence keeps accumulating).  Under H0 each is Student with the scale's degrees of freedom
+(Gaussian in the long run): with ``N_h`` statistics per sample the threshold is
+``c = t_{dof}^{-1}(1 - r / (2 N_h))`` for ``r = false_alarms_per_million * 1e-6`` per sample
+(Bonferroni: conservative, since the statistics are correlated and exceedances cluster).  An
+explicit ``[detection] threshold`` replaces ``c`` (for example from ``arxfdi calibrate``).
+
+**Isolation with candidate sets.**  Detection at ``(i*, d*)`` opens a common span
+``S = [d* - m, d* + 3m]``; at its end every pair ``(i, d)``, ``d`` in ``[d* - m, d* + m]``, is
+fitted on the same span: ``omega = H'Z / H'H``, ``chi2 = (H'Z)^2 / (s^2 H'H)`` (``H`` zero before
+``d``).  The best pair gives location, shape, onset and magnitude; for every signature its best
+onset is a *candidate* when ``chi2_best - chi2_i <= chi2_1^{-1}(1 - candidate_level)`` (the
+likelihood-ratio test of the two explanations with known variance).
+
+**Accommodation.**  The diagnosed fault ``omega P_D(q) xi^d`` is subtracted from its measured
+signal (the output or an input; for the equation noise, from the regressand) from its onset on,
+the stored residuals are corrected, and its magnitude keeps being re-estimated by recursive
+least squares on the corrected residual with regressor ``h(t - d)``.  When the number of samples
+since the onset doubles, a significant change (more than 3 standard errors) is emitted as a
+revision: same ``id``, ``revision + 1``.  A second, different fault is detected on the corrected
+residual as usual.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import stats
+
+from arxfdi.decision import Detection
+from arxfdi.faults import NOISE
+from arxfdi.identification import IdentificationState, update
+from arxfdi.reference import EngineSpec, RunOutput
+
+__all__ = ["DefaultEngine", "default_threshold", "persistent_signatures"]
+
+#: E[min(Z^2, 9)] for standard normal Z: the clipped second moment.
+KAPPA = float(
+    stats.chi2.cdf(9.0, 3) + 9.0 * 2.0 * stats.norm.sf(3.0)
+)  # E[Z^2 1{|Z|<3}] = P(chi2_3 < 9)
+
+
+def persistent_signatures(spec: EngineSpec, theta: np.ndarray | None = None) -> np.ndarray:
+    """Signatures whose shape still acts after ``m + 1`` samples (steps, drifts, ...)."""
+    m = spec.m
+    out = []
+    for sh in spec.bank.shapes:
+        r = sh.response(3 * m + 1)
+        out.append(bool(np.any(np.abs(r[m + 1 :]) > 1e-9 * max(1.0, np.abs(r).max()))))
+    n_d = len(spec.bank.shapes)
+    return np.array([out[i % n_d] for i in range(spec.bank.size)])
+
+
+def default_threshold(rate_per_million: float, n_stats: int, dof: float | None = None) -> float:
+    """Detection threshold ``c`` with ``n_stats`` statistics per sample (Bonferroni)."""
+    p = rate_per_million * 1e-6 / (2.0 * n_stats)
+    if dof is None or not np.isfinite(dof):
+        return float(stats.norm.isf(p))
+    return float(stats.t.isf(p, dof))
+
+
+class _ShapeClock:
+    """The impulse response ``r(k)`` of ``P_D`` over a sliding range of lags (O(1) memory)."""
+
+    def __init__(self, num: tuple, den: tuple, window: int) -> None:
+        self.num = np.asarray(num, float)
+        self.den = np.asarray(den, float)
+        self.window = window
+        self.values = np.zeros(window)  # r(age - window + 1 .. age)
+        self.age = -1
+
+    def advance_to(self, age: int) -> None:
+        while self.age < age:
+            k = self.age + 1
+            acc = self.num[k] if k < self.num.size else 0.0
+            for j in range(1, self.den.size):
+                if k - j >= 0 and j <= self.window:
+                    acc -= self.den[j] * self.values[-j]
+            self.values = np.append(self.values[1:], acc / self.den[0])
+            self.age = k
+
+    def at(self, lag: int) -> float:
+        if lag < 0 or lag > self.age or lag <= self.age - self.window:
+            return 0.0
+        return float(self.values[lag - self.age - 1])
+
+
+@dataclass
+class _ActiveFault:
+    event_id: int
+    revision: int
+    index: int
+    onset: int
+    omega: float
+    p_omega: float  # variance factor of omega (times s^2)
+    reported: float
+    checkpoint: int
+    clock: _ShapeClock
+    candidates: tuple = field(default=())
+
+
+class DefaultEngine:
+    """Per-sample engine of the default mode (see the module docstring)."""
+
+    def __init__(self, spec: EngineSpec, *, rate_per_million: float, candidate_level: float,
+                 scale_memory: int, threshold: float | None, sigma1: float) -> None:  # fmt: skip
+        self.spec = spec
+        self.m = spec.m
+        self.D = 4 * spec.m + 1
+        self.span = 4 * spec.m + 1
+        self.rate = rate_per_million
+        self.level = candidate_level
+        self.K = scale_memory
+        self.fixed_threshold = threshold
+        self.sigma1 = sigma1
+        self.persistent = persistent_signatures(spec)
+        self.n_stats = spec.bank.size + int(self.persistent.sum())
+        self.chi2_margin = float(stats.chi2.isf(candidate_level, 1))
+        # threshold per degrees of freedom of the scale, 1 .. 2K - 1 (then constant)
+        p_tail = rate_per_million * 1e-6 / (2.0 * self.n_stats)
+        self._thr_table = stats.t.isf(p_tail, np.arange(1, 2 * scale_memory))
+        s = spec.structure
+        self._loc_kind = []  # per location: ("y", -1) | ("u", j) | ("e", -1)
+        for loc in spec.bank.locations:
+            if loc == s.output:
+                self._loc_kind.append(("y", -1))
+            elif loc == NOISE:
+                self._loc_kind.append(("e", -1))
+            else:
+                self._loc_kind.append(("u", s.input_index(loc)))
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        s = self.spec.structure
+        self.W = self.D + s.max_lag + 1
+        self.t = 0
+        self.raw_y = np.full(self.W, np.nan)  # samples t-W+1 .. t
+        self.raw_u = np.full((self.W, s.p), np.nan)
+        self.zbuf = np.full(self.span, np.nan)  # z(t-span+1 .. t)
+        self.seg_start = 0
+        self.seg_updates = 0  # identification updates in this segment
+        self.first_ever = -1
+        self.ident = self.spec.ident0.copy()
+        self.scale2 = self.sigma1**2
+        self.scale_n = 0
+        self.n_skipped = 0
+        self.next_id = 0
+        self.active: list[_ActiveFault] = []
+        self.frozen: list[tuple[int, int]] = []  # identification excluded on [a, b]
+        self.resume_at = 0
+        self.open = False
+        self.open_onset = -1
+        self.open_detect = -1
+        self.open_decide = -1
+        self.last_z = np.nan
+        self.last_t_row: np.ndarray | None = None
+
+    @property
+    def theta(self) -> np.ndarray:
+        return self.ident.theta
+
+    @property
+    def scale(self) -> float:
+        return float(np.sqrt(self.scale2))
+
+    def threshold(self) -> float:
+        if self.fixed_threshold is not None:
+            return self.fixed_threshold
+        dof = min(max(self.scale_n - 1, 1), 2 * self.K - 1)
+        return float(self._thr_table[dof - 1])
+
+    # -------------------------------------------------------------- corrections
+    def _correction(self, loc_index: int, sample: int) -> float:
+        """Sum of the diagnosed faults at location ``loc_index`` at ``sample``."""
+        total = 0.0
+        n_d = len(self.spec.bank.shapes)
+        for f in self.active:
+            if f.index // n_d == loc_index and sample >= f.onset:
+                total += f.omega * f.clock.at(sample - f.onset)
+        return total
+
+    def _corrected(self, sample: int) -> tuple[np.ndarray, np.ndarray, float] | None:
+        """Corrected ``(phi, y, regressand)`` of ``sample`` from the raw buffers, or None."""
+        s = self.spec.structure
+        L = s.max_lag
+        first = self.t - self.W  # the buffers hold samples first .. self.t - 1
+        k = sample - first
+        if k - L < 0 or sample - L < self.seg_start:
+            return None
+        ys = self.raw_y[k - L : k + 1].copy()  # samples sample-L .. sample
+        us = self.raw_u[k - L : k + 1].copy()
+        reg_corr = 0.0
+        for li, (kind, j) in enumerate(self._loc_kind):
+            if not self.active:
+                break
+            if kind == "y":
+                ys -= [self._correction(li, q) for q in range(sample - L, sample + 1)]
+            elif kind == "u":
+                us[:, j] -= [self._correction(li, q) for q in range(sample - L, sample + 1)]
+            else:
+                reg_corr += self._correction(li, sample)
+        parts = [ys[L - s.na : L][::-1]]
+        for j, sp in enumerate(s.inputs):
+            parts.append(us[L - np.arange(sp.delay, sp.delay + sp.nb), j])
+        phi = np.concatenate(parts)
+        y = ys[L]
+        if not (np.isfinite(y) and np.all(np.isfinite(phi))):
+            return None
+        return phi, y, y - reg_corr
+
+    def _is_frozen(self, sample: int) -> bool:
+        if self.open and sample >= self.open_onset - self.m:
+            return True
+        return any(a <= sample <= b for a, b in self.frozen)
+
+    # --------------------------------------------------------------- segments
+    def new_segment(self) -> list[tuple[Detection, int]]:
+        out = self._decide(self.t - 1) if self.open else []  # close with what it has
+        self.raw_y[:] = np.nan
+        self.raw_u[:] = np.nan
+        self.zbuf[:] = np.nan
+        self.seg_start = self.t
+        self.seg_updates = 0
+        return out
+
+    # -------------------------------------------------------------- signatures
+    def _signatures(self, length: int) -> np.ndarray:
+        spec = self.spec
+        theta = spec.ident0.theta if spec.fixed_h is not None else self.ident.theta
+        return spec.bank.matrix(spec.structure, theta, length)
+
+    # ------------------------------------------------------------------- step
+    def step(self, y: float, u: np.ndarray) -> list[tuple[Detection, int]]:
+        spec, m = self.spec, self.m
+        if not (np.isfinite(y) and np.all(np.isfinite(u))):
+            self.n_skipped += 1
+        t = self.t
+        self.t = t + 1  # buffers now end at sample t
+        self.raw_y = np.append(self.raw_y[1:], y)
+        self.raw_u = np.vstack((self.raw_u[1:], u[None, :]))
+        for f in self.active:
+            f.clock.advance_to(t - f.onset)
+        out: list[tuple[Detection, int]] = []
+        # 1. detection residual on corrected data
+        cur = self._corrected(t)
+        z = np.nan
+        if cur is not None:
+            phi, _, yr = cur
+            z = float(yr - phi @ self.ident.theta)
+        self.zbuf = np.append(self.zbuf[1:], z)
+        self.last_z = z
+        # 2. magnitude tracking of accommodated faults (not while a new detection is open)
+        if np.isfinite(z) and not self.open and self.active:
+            self._track(t, z)
+        # 3. delayed identification of sample t - D, and the noise scale
+        self._identify(t - self.D)
+        # 4. detection statistics for onsets completed now
+        self.last_t_row = None
+        enabled = self.seg_updates >= spec.warmup and self.scale_n >= max(2, spec.warmup // 2)
+        if enabled:
+            H = self._signatures(3 * m + 1)
+            short = self._glr(H, t - m, m + 1)
+            self.last_t_row = short
+            if not self.open:
+                best_abs, best_d = -1.0, -1
+                cand = [(short, t - m)]
+                if self.persistent.any():
+                    long_ = self._glr(H, t - 3 * m, 3 * m + 1)
+                    long_[~self.persistent] = 0.0
+                    cand.append((long_, t - 3 * m))
+                for g, d in cand:
+                    if d < self.resume_at or not np.all(np.isfinite(g)):
+                        continue
+                    a = float(np.max(np.abs(g)))
+                    if a > best_abs:
+                        best_abs, best_d = a, d
+                if best_d >= 0 and best_abs >= self.threshold():
+                    self.open = True
+                    self.open_onset = best_d
+                    self.open_detect = best_d
+                    self.open_decide = max(t, best_d + 3 * m)
+        # 5. isolation at the end of the common span
+        if self.open and t >= self.open_decide:
+            out.extend(self._decide(t))
+        # 6. revisions of accommodated faults; forget those whose shape no longer acts
+        out.extend(self._revisions(t))
+        if self.active:
+            self._prune(t)
+        return out
+
+    def _glr(self, H: np.ndarray, onset: int, length: int) -> np.ndarray:
+        """``g_i(onset, length)`` for every signature (``NaN`` if residuals are missing)."""
+        t = self.t - 1
+        first = t - self.span + 1
+        a = onset - first
+        if a < 0:
+            return np.full(H.shape[0], np.nan)
+        Z = self.zbuf[a : a + length]
+        if Z.size < length or not np.all(np.isfinite(Z)):
+            return np.full(H.shape[0], np.nan)
+        h = H[:, :length]
+        hh = np.einsum("ij,ij->i", h, h)
+        hz = h @ Z
+        s = self.scale
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(hh > 0, hz / (s * np.sqrt(np.where(hh > 0, hh, 1.0))), 0.0)
+
+    def _identify(self, sample: int) -> None:
+        if sample < self.seg_start or self._is_frozen(sample):
+            return
+        cur = self._corrected(sample)
+        if cur is None:
+            return
+        phi, _, yr = cur
+        self.ident, e, ok = update(
+            self.ident, phi, yr, method=self.spec.method, forgetting=self.spec.forgetting
+        )
+        if not ok:
+            return
+        if self.first_ever < 0:
+            self.first_ever = self.t - 1
+        self.seg_updates += 1
+        if self.seg_updates > self.spec.warmup // 2 or self.scale_n > 0:
+            c2 = 9.0 * self.scale2
+            self.scale_n += 1
+            gain = 1.0 / min(self.scale_n, self.K)
+            self.scale2 += (min(e * e, c2) / KAPPA - self.scale2) * gain
+
+    # --------------------------------------------------------------- isolation
+    def _decide(self, t: int) -> list[tuple[Detection, int]]:
+        spec, m = self.spec, self.m
+        d0 = self.open_onset
+        self.open = False
+        first = t - self.span + 1  # zbuf holds samples first .. t
+        a, b = max(d0 - m, first), min(d0 + 3 * m, t)
+        Z = self.zbuf[a - first : b - first + 1]
+        ok = np.isfinite(Z)
+        Zc = np.where(ok, Z, 0.0)
+        H = self._signatures(b - a + 1)
+        N = spec.bank.size
+        onsets = [d for d in range(d0 - m, d0 + m + 1) if a <= d <= b and d >= self.resume_at]
+        if not onsets:
+            onsets = [d0]
+        chi = np.full((N, len(onsets)), -np.inf)
+        om = np.zeros((N, len(onsets)))
+        hhs = np.zeros((N, len(onsets)))
+        s2 = self.scale2
+        for k, d in enumerate(onsets):
+            Hd = np.zeros((N, b - a + 1))
+            Hd[:, d - a :] = H[:, : b - d + 1]
+            Hd[:, ~ok] = 0.0
+            hh = np.einsum("ij,ij->i", Hd, Hd)
+            hz = Hd @ Zc
+            good = hh > 0
+            om[good, k] = hz[good] / hh[good]
+            chi[good, k] = hz[good] ** 2 / (s2 * hh[good])
+            hhs[:, k] = hh
+        best_k = np.argmax(chi, axis=1)
+        chi_i = chi[np.arange(N), best_k]
+        order = np.argsort(-chi_i, kind="stable")
+        i_star = int(order[0])
+        k_star = int(best_k[i_star])
+        best_chi = float(chi_i[i_star])
+        cands = []
+        for i in order:
+            if best_chi - chi_i[i] > self.chi2_margin or not np.isfinite(chi_i[i]):
+                break
+            loc, shape = spec.bank.pair(int(i))
+            k = int(best_k[i])
+            stat = float(np.sign(om[i, k]) * np.sqrt(max(chi_i[i], 0.0)))
+            cands.append(
+                {
+                    "location": loc,
+                    "shape": shape,
+                    "occurred_at": int(onsets[k]),
+                    "magnitude": float(om[i, k]),
+                    "statistic": stat,
+                    "delta_chi2": float(best_chi - chi_i[i]),
+                }
+            )
+        onset = int(onsets[k_star])
+        omega = float(om[i_star, k_star])
+        stat = float(np.sign(omega) * np.sqrt(max(best_chi, 0.0)))
+        det = Detection(
+            detected_at=self.open_detect,
+            occurred_at=onset,
+            index=i_star,
+            magnitude=omega,
+            t_statistic=stat,
+            candidates=tuple(cands),
+            event_id=self.next_id,
+            revision=0,
+        )
+        # accommodation: subtract the fault from its signal; correct the stored residuals
+        shape = spec.bank.shapes[i_star % len(spec.bank.shapes)]
+        clock = _ShapeClock(shape.num, shape.den, self.W)
+        clock.advance_to(t - onset)
+        fault = _ActiveFault(
+            event_id=self.next_id,
+            revision=0,
+            index=i_star,
+            onset=onset,
+            omega=omega,
+            p_omega=1.0 / hhs[i_star, k_star] if hhs[i_star, k_star] > 0 else np.inf,
+            reported=omega,
+            checkpoint=2 * (b - onset + 1),
+            clock=clock,
+            candidates=tuple(cands),
+        )
+        self.active.append(fault)
+        self.next_id += 1
+        h_full = H[i_star]
+        for q in range(max(onset, first), t + 1):
+            if np.isfinite(self.zbuf[q - first]):
+                self.zbuf[q - first] -= (
+                    omega * h_full[q - onset] if q - onset < h_full.size else 0.0
+                )
+        self.frozen.append((d0 - m, d0 + 3 * m))
+        self.frozen = [(p, q) for p, q in self.frozen if q >= t - self.D - 1]
+        self.resume_at = onset + 1
+        return [(det, t)]
+
+    def _prune(self, t: int) -> None:
+        """Forget faults whose shape no longer acts (outliers, decayed custom shapes)."""
+        keep = []
+        for f in self.active:
+            done = f.clock.age > self.W and np.all(np.abs(f.clock.values) < 1e-12)
+            if not done:
+                keep.append(f)
+        self.active = keep
+
+    def _signature_at(self, f: _ActiveFault, lag: int, p_l: np.ndarray) -> float:
+        return float(sum(p_l[j] * f.clock.at(lag - j) for j in range(p_l.size)))
+
+    def _track(self, t: int, z: float) -> None:
+        """Recursive least squares on each accommodated magnitude (innovation: ``z``)."""
+        from arxfdi.faults import location_polynomial
+
+        spec = self.spec
+        theta = spec.ident0.theta if spec.fixed_h is not None else self.ident.theta
+        for f in self.active:
+            loc, _ = spec.bank.pair(f.index)
+            p_l = location_polynomial(spec.structure, theta, loc)
+            g = self._signature_at(f, t - f.onset, p_l)
+            if g == 0.0 or not np.isfinite(f.p_omega):
+                continue
+            k = f.p_omega * g / (1.0 + g * g * f.p_omega)
+            f.omega += k * z
+            f.p_omega -= k * g * f.p_omega
+
+    def _revisions(self, t: int) -> list[tuple[Detection, int]]:
+        out = []
+        for f in self.active:
+            age = t - f.onset + 1
+            if age < f.checkpoint:
+                continue
+            f.checkpoint *= 2
+            se = np.sqrt(f.p_omega * self.scale2)
+            if abs(f.omega - f.reported) > 3.0 * se:
+                f.revision += 1
+                f.reported = f.omega
+                out.append(
+                    (
+                        Detection(
+                            detected_at=f.onset,
+                            occurred_at=f.onset,
+                            index=f.index,
+                            magnitude=float(f.omega),
+                            t_statistic=f.omega / se if se > 0 else np.inf,
+                            candidates=f.candidates,
+                            event_id=f.event_id,
+                            revision=f.revision,
+                        ),
+                        t,
+                    )
+                )
+        return out
+
+    # -------------------------------------------------------------------- run
+    def run(self, y: np.ndarray, u: np.ndarray, record: bool) -> RunOutput:
+        n, N, n_par = len(y), self.spec.bank.size, self.spec.structure.n_params
+        out = RunOutput(detections=[])
+        if record:
+            out.z = np.empty(n)
+            out.theta = np.empty((n, n_par))
+            out.t_rows = np.full((n, N), np.nan)
+        for k in range(n):
+            out.detections.extend(self.step(float(y[k]), u[k]))
+            if record:
+                out.z[k] = self.last_z
+                out.theta[k] = self.ident.theta
+                if self.last_t_row is not None:
+                    out.t_rows[k] = self.last_t_row
+        return out
+
+    # --------------------------------------------------------------- checkpoint
+    def state_dict(self) -> dict[str, np.ndarray]:
+        fi = np.array(
+            [
+                [f.event_id, f.revision, f.index, f.onset, f.checkpoint, f.clock.age]
+                for f in self.active
+            ],
+            dtype=np.int64,
+        ).reshape(-1, 6)
+        ff = np.array([[f.omega, f.p_omega, f.reported] for f in self.active]).reshape(-1, 3)
+        fc = np.array([f.clock.values for f in self.active]).reshape(-1, self.W)
+        import json
+
+        cands = np.array(json.dumps([list(f.candidates) for f in self.active]))
+        return {
+            "mode": np.array("default"),
+            "t": np.array(self.t),
+            "raw_y": self.raw_y.copy(),
+            "raw_u": self.raw_u.copy(),
+            "zbuf": self.zbuf.copy(),
+            "ints": np.array(
+                [
+                    self.seg_start,
+                    self.seg_updates,
+                    self.first_ever,
+                    self.scale_n,
+                    self.n_skipped,
+                    self.next_id,
+                    self.resume_at,
+                    int(self.open),
+                    self.open_onset,
+                    self.open_detect,
+                    self.open_decide,
+                    self.ident.tau,
+                    self.ident.t,
+                    self.ident.n_rejected,
+                ],
+                dtype=np.int64,
+            ),
+            "floats": np.array([self.scale2, self.ident.s1, self.ident.s2]),
+            "theta": self.ident.theta.copy(),
+            "P": self.ident.P.copy(),
+            "frozen": np.array(self.frozen, dtype=np.int64).reshape(-1, 2),
+            "fault_int": fi,
+            "fault_float": ff,
+            "fault_clock": fc,
+            "fault_candidates": cands,
+            "n_skipped": np.array(self.n_skipped),
+            "first_ever": np.array(self.first_ever),
+        }
+
+    def load_state_dict(self, st: dict[str, np.ndarray]) -> None:
+        import json
+
+        self.t = int(st["t"])
+        self.raw_y = np.array(st["raw_y"], float)
+        self.raw_u = np.array(st["raw_u"], float)
+        self.zbuf = np.array(st["zbuf"], float)
+        iv = [int(x) for x in st["ints"]]
+        (self.seg_start, self.seg_updates, self.first_ever, self.scale_n, self.n_skipped,
+         self.next_id, self.resume_at, op, self.open_onset, self.open_detect,
+         self.open_decide, tau, t_upd, n_rej) = iv  # fmt: skip
+        self.open = bool(op)
+        scale2, s1, s2 = (float(x) for x in st["floats"])
+        self.scale2 = scale2
+        self.ident = IdentificationState(
+            np.array(st["theta"], float), np.array(st["P"], float), s1, s2, tau, t_upd, n_rej
+        )
+        self.frozen = [(int(a), int(b)) for a, b in st["frozen"]]
+        cands = json.loads(str(st["fault_candidates"]))
+        self.active = []
+        for k, (fi, ff) in enumerate(zip(st["fault_int"], st["fault_float"], strict=True)):
+            shape = self.spec.bank.shapes[int(fi[2]) % len(self.spec.bank.shapes)]
+            clock = _ShapeClock(shape.num, shape.den, self.W)
+            clock.values = np.array(st["fault_clock"][k], float)
+            clock.age = int(fi[5])
+            self.active.append(
+                _ActiveFault(
+                    event_id=int(fi[0]),
+                    revision=int(fi[1]),
+                    index=int(fi[2]),
+                    onset=int(fi[3]),
+                    omega=float(ff[0]),
+                    p_omega=float(ff[1]),
+                    reported=float(ff[2]),
+                    checkpoint=int(fi[4]),
+                    clock=clock,
+                    candidates=tuple(cands[k]),
+                )
+            )

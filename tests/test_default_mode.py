@@ -1,0 +1,126 @@
+"""The default detection mode (issue 9): calibrated threshold, candidate sets, accommodation."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from arxfdi import Diagnoser
+from arxfdi.default_engine import KAPPA, default_threshold
+from arxfdi.faults import inject_fault
+from arxfdi.plants import ANNEALING_STRUCTURE as S
+from arxfdi.plants import ANNEALING_THETA as TH
+from arxfdi.plants import annealing_config, simulate_annealing
+
+
+def _cfg(sigma1=0.2, **detection):
+    cfg = annealing_config(sigma1=sigma1)
+    cfg["detection"].pop("threshold")
+    cfg["detection"].update(mode="default", **detection)
+    return cfg
+
+
+@pytest.fixture(scope="module")
+def stream():
+    return simulate_annealing(4000, sigma_e=0.2, rng=11)
+
+
+def test_threshold_follows_the_false_alarm_target():
+    # 15 short-span + 10 long-span statistics per sample; Gaussian tails in the long run
+    assert default_threshold(1.0, 25) == pytest.approx(5.4909, abs=1e-3)  # norm.isf(2e-8)
+    assert default_threshold(10.0, 25) < default_threshold(1.0, 25)
+    assert default_threshold(1.0, 25, dof=30) > default_threshold(1.0, 25)
+    assert KAPPA == pytest.approx(0.99501, abs=1e-5)  # E[min(Z^2, 9)]
+    diag = Diagnoser.from_config(_cfg())
+    assert diag.detection_threshold > 5.5  # before the scale has data: Student, conservative
+
+
+def test_no_alarm_on_fault_free_data_and_scale_is_right(stream):
+    y, u = stream
+    diag = Diagnoser.from_config(_cfg(sigma1=0.05))  # a wrong initial sigma_1 on purpose
+    res = diag.process(y, u, trace=False)
+    assert res.events == []
+    assert diag.noise_scale == pytest.approx(0.2, rel=0.08)
+    assert diag.detection_threshold == pytest.approx(5.49, abs=0.05)
+
+
+@pytest.mark.parametrize(
+    ("location", "shape", "omega"),
+    [("T2", "step", 2.0), ("T3", "step", 2.0), ("T1", "outlier", 3.0), ("df2", "step", 40.0)],
+)
+def test_diagnosis_with_candidates_and_accommodation(stream, location, shape, omega):
+    y, u = stream
+    Y, U = inject_fault(S, y, u, location=location, shape=shape, onset=700, omega=omega)
+    free = Diagnoser.from_config(_cfg())
+    free.process(y, u, trace=False)
+    diag = Diagnoser.from_config(_cfg())
+    events = diag.process(Y, U, trace=False).events
+    assert events, "not detected"
+    assert {e.id for e in events} == {0}, events  # one fault, revisions keep the id
+    assert [e.revision for e in events] == list(range(len(events)))
+    first = events[0]
+    cands = [(c["location"], c["shape"]) for c in first.candidates]
+    assert (location, shape) in cands
+    assert cands[0] == (first.location, first.shape)  # best first
+    assert all(c["delta_chi2"] <= 3.85 for c in first.candidates)
+    # isolable on this subsystem: T2 steps and T1 outliers; T3 steps resemble df steps once a
+    # time shift is allowed, and df1/df2 signatures are collinear (isolability analysis)
+    if location in ("T2", "T1"):
+        assert (first.location, first.shape, first.occurred_at) == (location, shape, 700)
+        tol = 0.05 * omega if shape == "step" else 0.3  # outlier: one sample, SE about 0.17
+        assert events[-1].magnitude == pytest.approx(omega, abs=tol)
+    if location == "df2":
+        assert ("df1", "step") in cands
+    err = np.linalg.norm(diag.theta - TH)
+    assert err <= 2 * np.linalg.norm(free.theta - TH) + 1e-3
+
+
+def test_outlier_never_disturbs_the_parameters(stream):
+    y, u = stream
+    Y, U = inject_fault(S, y, u, location="T2", shape="outlier", onset=900, omega=8.0)
+    paths = {}
+    for name, data in (("free", (y, u)), ("outlier", (Y, U))):
+        diag = Diagnoser.from_config(_cfg())
+        tr = diag.process(*data).trace
+        paths[name] = tr[list(S.param_names)].to_numpy()
+    # detection at real time 900 (a window of onset 890 sees the outlier at its end), so the
+    # frozen span is [880, 920]; identification (4m + 1 = 41 behind) reaches 880 at time 921
+    np.testing.assert_array_equal(paths["free"][:921], paths["outlier"][:921])
+    shift = np.abs(paths["free"][-1] - paths["outlier"][-1]).max()
+    assert shift < 0.02, shift  # only the frozen span's 41 samples are missing
+
+
+def test_second_fault_is_diagnosed_normally(stream):
+    y, u = stream
+    Y, U = inject_fault(S, y, u, location="T2", shape="step", onset=600, omega=2.0)
+    Y, U = inject_fault(S, Y, U, location="T1", shape="outlier", onset=2000, omega=-3.0)
+    events = Diagnoser.from_config(_cfg()).process(Y, U, trace=False).events
+    firsts = [e for e in events if e.revision == 0]
+    assert [(e.id, e.location, e.shape, e.occurred_at) for e in firsts] == [
+        (0, "T2", "step", 600),
+        (1, "T1", "outlier", 2000),
+    ]
+
+
+def test_default_mode_streaming_and_checkpoints(stream, tmp_path):
+    y, u = stream
+    Y, U = inject_fault(S, y[:1500], u[:1500], location="T3", shape="step", onset=500, omega=2.0)
+    cfg = _cfg()
+    full = Diagnoser.from_config(cfg).process(Y, U)
+    diag = Diagnoser.from_config(cfg)
+    looped = []
+    for k in range(len(Y)):
+        looped += diag.update(Y[k], U[k])
+    assert looped == full.events and full.events
+    for splits in ([300], [505, 530, 545], [700, 1100]):
+        diag = Diagnoser.from_config(cfg)
+        events, traces, start = [], [], 0
+        for k, stop in enumerate([*splits, len(Y)]):
+            res = diag.process(Y[start:stop], U[start:stop])
+            events += res.events
+            traces.append(res.trace)
+            diag.save(tmp_path / f"c{k}.npz")
+            diag = Diagnoser.load(tmp_path / f"c{k}.npz")
+            start = stop
+        assert events == full.events, splits
+        joined = pd.concat(traces).drop_duplicates("sample", keep="last").reset_index(drop=True)
+        pd.testing.assert_frame_equal(joined, full.trace)
