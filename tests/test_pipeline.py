@@ -47,6 +47,7 @@ def test_gaps_and_missing_rows_map_back_to_data_rows(tmp_path):
     assert run.timebase.segment_starts == [0, 340]
     assert any("1 gap(s)" in m for m in run.messages)
     res = diag.process_run(run)
+    assert res.n_skipped == 0  # missing grid samples and gaps are not skipped data rows
     assert len(res.trace) == len(df)
     np.testing.assert_array_equal(res.trace["sample"], np.arange(len(df)))
     ev = [e for e in res.events if e.location == "T2" and e.shape == "step"][0]
@@ -75,3 +76,10 @@ def test_short_data_and_bad_time_are_named(tmp_path):
     df.to_csv(tmp_path / "d.csv", index=False)
     with pytest.raises(DataError, match=r"row 5, column 'time': 'yesterday' is not a time"):
         load_run_data(tmp_path / "d.csv", Diagnoser.from_config(cfg))
+
+
+def test_column_names_with_spaces_are_allowed():
+    from arxfdi.structure import ARXStructure
+
+    s = ARXStructure("Volume Flow RateRMS", 1, [{"name": "Current", "nb": 1}])
+    assert s.param_names == ("a1", "b_Current_0")

@@ -223,7 +223,13 @@ class Diagnoser:
         cls, source: str | Path | dict[str, Any] | Config, *, engine: str = "auto"
     ) -> Diagnoser:
         """Build a diagnoser from a TOML path, a mapping or a :class:`~arxfdi.config.Config`."""
-        return cls(load_config(source), engine=engine)
+        config = load_config(source)
+        try:
+            return cls(config, engine=engine)
+        except ConfigError as exc:
+            if isinstance(source, (str, Path)):
+                raise ConfigError(f"{source}: {exc}") from None
+            raise
 
     def reset(self) -> None:
         """Forget everything learned: back to the configured initial state."""
@@ -435,7 +441,7 @@ class Diagnoser:
             events=events,
             trace=trace.reset_index(drop=True),
             config=self.config,
-            n_skipped=skipped - tb.missing,
+            n_skipped=skipped - (tb.n_grid - len(tb.grid_of_row) - tb.filled),  # grid-only samples
             labels=tuple(self.bank.labels),
         )
 

@@ -28,15 +28,15 @@ from arxfdi.errors import ConfigError, ShapeError
 
 __all__ = ["ARXStructure", "InputSpec"]
 
-_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_.\-]*$")
+_NAME = re.compile(r"^[^\s/:,\[\]](?:[^/:,\[\]\n\t]*[^\s/:,\[\]])?$")
 _RESERVED = {"noise"}
 
 
 def _check_name(name: object, what: str) -> str:
     if not isinstance(name, str) or not _NAME.match(name):
         raise ConfigError(
-            f"{what} name {name!r} is not valid: use letters, digits, '_', '.', '-', "
-            "starting with a letter or '_'"
+            f"{what} name {name!r} is not valid: a column name without '/', ':', ',', '[', ']', "
+            "tabs or leading/trailing spaces"
         )
     if name in _RESERVED:
         raise ConfigError(
