@@ -9,7 +9,8 @@ record of the T2 subsystem and diagnoses both experiments of the paper on it
 (:func:`arxfdi.demo.study_task`, scored by :func:`arxfdi.demo.score`).  It writes
 
 * ``docs/reproduction.md`` (the page, every number on it computed here),
-* ``docs/figures/reproduction_sensitivity.png`` (its figure),
+* ``docs/figures/reproduction_sensitivity.png`` (its figure) and two figures of the demo
+  (``docs/figures/annealing_*.png``, also shown in README.md),
 * ``docs/reproduction_runs.csv`` (one row per run, the data behind the page).
 
 The study is deterministic: the rows are sorted and do not depend on the number of workers.
@@ -204,6 +205,30 @@ def draw_figure(df: pd.DataFrame, summary: pd.DataFrame, path: Path) -> None:
         fig.savefig(path, dpi=90)
 
 
+#: Demo figures copied into docs/figures: (glob in the demo's figures/, name in docs/figures).
+DEMO_FIGURES = (
+    ("experiment1_event*_t.png", "annealing_experiment1_t.png"),
+    ("experiment2_max_t.png", "annealing_experiment2_max_t.png"),
+)
+
+
+def demo_figures(target: Path) -> None:
+    """Run the demo into a temporary folder and copy :data:`DEMO_FIGURES` into ``target``."""
+    import shutil
+    import tempfile
+
+    from arxfdi.demo import run_annealing
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "annealing"
+        run_annealing(out)
+        for pattern, name in DEMO_FIGURES:
+            found = sorted((out / "figures").glob(pattern))
+            if not found:
+                raise FileNotFoundError(out / "figures" / pattern)
+            shutil.copyfile(found[0], target / name)
+
+
 def signature_similarity(targets: Sequence[str]) -> dict[str, dict[str, float]]:
     """Cosine between window signatures ``H_i`` and ``H_target`` (true theta, same centre)."""
     from arxfdi.diagnoser import Diagnoser
@@ -221,6 +246,30 @@ def signature_similarity(targets: Sequence[str]) -> dict[str, dict[str, float]]:
         cos = np.abs(H @ ref) / (norms * np.linalg.norm(ref))
         out[target] = {lab: float(c) for lab, c in zip(labels, cos, strict=True)}
     return out
+
+
+def _prbs_paragraph() -> list[str]:
+    """Why the PRBS amplitudes and holds are what they are (numbers from arxfdi.plants)."""
+    from arxfdi.plants import ANNEALING_PRBS, ANNEALING_STRUCTURE, ANNEALING_THETA
+
+    s, th = ANNEALING_STRUCTURE, ANNEALING_THETA
+    radius = float(np.max(np.abs(s.poles(th))))
+    gain = {
+        name: float(np.sum(s.b_poly(th, name)) / np.sum(s.a_poly(th))) for name in s.input_names
+    }
+    holds = sorted({(int(v["min_hold"]), int(v["max_hold"])) for v in ANNEALING_PRBS.values()})
+    return [
+        '**Excitation.** The paper uses PRBS ("positive and negative steps around the mean',
+        "value\", durations chosen for the band of the plant's dynamics) without giving",
+        "amplitudes or durations. Here the tension inputs T1 and T3 swing +-"
+        f"{ANNEALING_PRBS['T1']['amplitude']:g} and the speed set points df1, df2 +-"
+        f"{ANNEALING_PRBS['df1']['amplitude']:g}, because their static gains to T2 are much",
+        "smaller ("
+        + ", ".join(f"{k}: {v:+.3f}" for k, v in gain.items())
+        + ", from the true parameters); each input then moves T2 by a comparable amount.",
+        f"Holds of {holds[0][0]}-{holds[0][1]} samples excite the band of the poles "
+        f"(|p| = {radius:.2f}).",
+    ]
 
 
 def _pct(v: float) -> str:
@@ -283,6 +332,12 @@ def render(df: pd.DataFrame, seeds: int, sigmas: Sequence[float], fig_rel: str) 
         "",
         *_demo_rows(df),
         "",
+        "![Experiment 1: |t_i| of the 15 signatures around the fault (the paper's Fig. 9)]"
+        "(figures/annealing_experiment1_t.png)",
+        "",
+        "![Experiment 2: max |t_i| against the threshold (the paper's Fig. 12)]"
+        "(figures/annealing_experiment2_max_t.png)",
+        "",
         f"Seed {DEMO_SEED} is the first seed, not picked among others; **one seed is one draw**.",
         "The sensitivity study below is the whole picture: at the demo's noise level experiment 2",
         "is diagnosed right (location, shape and onset) in "
@@ -305,8 +360,9 @@ def render(df: pd.DataFrame, seeds: int, sigmas: Sequence[float], fig_rel: str) 
         + ".",
         "",
         "Detection times are window centres t_D (the window centred at t uses data up to",
-        "t + m, so a detection is *reported* m = 10 samples later); the paper's 347 for",
-        "experiment 1 is a centre too, three samples before the onset.",
+        "t + m, so a detection is *reported* m = 10 samples later). We read the paper's 347",
+        "for experiment 1 as a window centre too: it lies three samples before the onset,",
+        "which only a centred window allows.",
         "",
         "## Settings",
         "",
@@ -329,6 +385,8 @@ def render(df: pd.DataFrame, seeds: int, sigmas: Sequence[float], fig_rel: str) 
         "| signatures | N = 15: locations T2, T1, T3, df1, df2 x shapes outlier, step, drift |",
         "| window | n = 2m + 1 = 21 (m = 10), threshold 6 on max_i abs(t_i), first window "
         "after a warm-up of 100 samples |",
+        "",
+        *_prbs_paragraph(),
         "",
         "**Scoring.** The event answering the fault is the first one detected at a window",
         "centre t_D in [onset - 3m, onset + m] (its isolation span t_D .. t_D + 2m then reaches",
@@ -416,8 +474,9 @@ def render(df: pd.DataFrame, seeds: int, sigmas: Sequence[float], fig_rel: str) 
     L += [
         "",
         "* The magnitudes of the right runs of experiment 2 are biased upwards at high noise "
-        f"(median error {e2['err_median'].iloc[-1]:+.3f} at sigma_e = {hi.sigma_e:g}): a run "
-        "is detected mainly when the noise adds to the fault's signature.",
+        f"(median error {e2['err_median'].iloc[-1]:+.3f} at sigma_e = {hi.sigma_e:g}), as "
+        "expected from selection: at high noise the runs detected and isolated right are "
+        "mostly those in which the noise adds to the fault's signature.",
         "* A persistent bias keeps disturbing the residual: after the answering event the "
         "procedure reports further events (*later events* per run; the robust identification "
         "slowly absorbs the bias). The paper's procedure is written for one fault and says "
@@ -468,6 +527,8 @@ def regenerate(seeds: int, *, workers: int = 2, docs: Path | None = None, consol
         f"on {workers} worker(s)"
     )
     df = run_study(seeds, SIGMAS, workers=workers, progress=progress)
+    say("[reproduction] running the demo for the figures shown in README.md and on the page")
+    demo_figures(docs / "figures")
     fig = docs / "figures" / "reproduction_sensitivity.png"
     draw_figure(df, summarise(df), fig)
     page = render(df, seeds, SIGMAS, "figures/reproduction_sensitivity.png")

@@ -68,7 +68,7 @@ def test_demo_writes_every_output(demo_dir):
 
 
 @pytest.mark.parametrize("exp", EXPERIMENTS, ids=lambda e: e.name)
-def test_cli_diagnose_reproduces_the_events(demo_dir, exp, tmp_path):
+def test_cli_diagnose_reproduces_events_and_trace(demo_dir, exp, tmp_path):
     folder = demo_dir / exp.name
     target = tmp_path / "events.jsonl"
     res = CliRunner().invoke(
@@ -80,10 +80,13 @@ def test_cli_diagnose_reproduces_the_events(demo_dir, exp, tmp_path):
             str(folder / "config.toml"),
             "--events",
             str(target),
+            "--trace",
+            str(tmp_path / "trace.csv"),
         ],
     )
     assert res.exit_code == 0, res.output
     assert target.read_bytes() == (folder / "events.jsonl").read_bytes()
+    assert (tmp_path / "trace.csv").read_bytes() == (folder / "trace.csv").read_bytes()
 
 
 def test_demo_is_deterministic_and_refuses_to_overwrite(demo_dir, tmp_path):
