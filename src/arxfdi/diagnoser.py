@@ -130,6 +130,7 @@ class DiagnosisResult:
     config: Config
     n_skipped: int = 0
     labels: tuple[str, ...] = ()
+    threshold: float | None = None  # the detection threshold in force at the end of the run
 
     def to_frame(self) -> pd.DataFrame:
         """Events as a DataFrame, one row per event."""
@@ -371,6 +372,7 @@ class Diagnoser:
             config=self.config,
             n_skipped=self._engine.n_skipped - skipped0,
             labels=tuple(self.bank.labels),
+            threshold=self.detection_threshold,
         )
 
     def _trace_frame(self, t0: int, out) -> pd.DataFrame:
@@ -443,6 +445,7 @@ class Diagnoser:
             config=self.config,
             n_skipped=skipped - (tb.n_grid - len(tb.grid_of_row) - tb.filled),  # grid-only samples
             labels=tuple(self.bank.labels),
+            threshold=self.detection_threshold,
         )
 
     @staticmethod
