@@ -620,7 +620,7 @@ class PlantDiagnoser:
                 add[k] += back - w_prev * g
             c.A += dA
             c.B += dB
-            if abs(c.omega - c.omega_reported) * np.sqrt(c.B) >= self.threshold:
+            if not self._open and abs(c.omega - c.omega_reported) * np.sqrt(c.B) >= self.threshold:
                 c.revision += 1
                 c.omega_reported = c.omega
                 ev = dict(c.event)
@@ -809,6 +809,7 @@ class PlantDiagnoser:
                 other_signals=others,
             )
             self._shift_residuals(cand, d_i, tau, omega, t, Gs)
+            self._uncross(cand, d_i, tau, omega, t, Gs, skip=comp)
             return FusedEvent.from_dict(ev)
         fault_id = self._next_id
         self._next_id += 1
@@ -831,6 +832,7 @@ class PlantDiagnoser:
         )
         if self.config.fusion.accommodate:
             self._shift_residuals(cand, d_i, tau, omega, t, Gs)
+            self._uncross(cand, d_i, tau, omega, t, Gs)
             if shape.name != "outlier":
                 comp = _Component(
                     fault_id=fault_id,
@@ -863,6 +865,35 @@ class PlantDiagnoser:
             j = int(np.flatnonzero(self.cmap.local_index[k] == loc_i)[0])
             g = Gs[k][j, d_i]
             self._z[k, L - n :] -= omega * g[t - tau + 1 - n : t - tau + 1]
+
+    def _uncross(self, cand, d_i, tau, omega, t, Gs, skip=None) -> None:
+        """Remove a new fault's share from the older components' re-estimation sums.
+
+        Between its onset and its isolation a new fault ``omega g_new`` sat in the residuals
+        that the older components accumulated (``A += g_c z / sigma^2``); subtract
+        ``sum g_c(t') omega g_new(t' - tau) / sigma_k^2`` over those samples.
+        """
+        loc_i = self.cmap.locations.index(cand)
+        sig2 = self.sigmas**2
+        for c in self._components:
+            if c is skip:
+                continue
+            shape = self.cmap.shapes[c.shape]
+            for k, _ in cand.entries:
+                p = c.polys.get(k)
+                if p is None:
+                    continue
+                j = int(np.flatnonzero(self.cmap.local_index[k] == loc_i)[0])
+                g_new = Gs[k][j, d_i]
+                corr = 0.0
+                for tp in range(max(tau, c.t_r), t + 1):
+                    g_c = sum(
+                        coef * _shape_value(shape, tp - lag - c.tau, self._shape_cache)
+                        for lag, coef in enumerate(p)
+                        if coef != 0.0
+                    )
+                    corr += g_c * omega * g_new[tp - tau]
+                c.A -= corr / sig2[k]
 
     # ------------------------------------------------------------------ batch
     def _as_matrix(self, data: Any) -> np.ndarray:

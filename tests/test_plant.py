@@ -1,0 +1,222 @@
+"""Plant configuration and the PlantDiagnoser's streaming contract."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from arxfdi.errors import ConfigError, DataError, ShapeError
+from arxfdi.line import LineFault, line_config, simulate_line
+from arxfdi.plant import PlantDiagnoser, load_plant_config, plant_config_to_toml
+
+ENGINE = "reference"  # the compiled kernel gives the same results (tested in the diagnoser tests)
+
+TOML = """
+name = "two-tanks"
+units = { y1 = "m", u = "V" }
+
+[identification]
+method = "robust"
+sigma1 = 0.5
+p0 = 100.0
+
+[detection]
+half_window = 5
+warmup = 20
+
+[faults]
+locations = ["y1", "y2", "u"]
+
+[fusion]
+warmup = 50
+
+[[subsystems]]
+output = "y1"
+na = 1
+inputs = [{ name = "u", nb = 1, delay = 1 }, { name = "y2", nb = 1 }]
+
+[[subsystems]]
+name = "second"
+output = "y2"
+na = 1
+inputs = [{ name = "u", nb = 2, delay = 1 }]
+[subsystems.identification]
+sigma1 = 0.1
+[subsystems.faults]
+locations = ["y2", "noise"]
+"""
+
+
+def _write(tmp_path, text, name="plant.toml"):
+    p = tmp_path / name
+    p.write_text(text, encoding="utf-8")
+    return p
+
+
+def test_toml_inheritance_and_overrides(tmp_path):
+    cfg = load_plant_config(_write(tmp_path, TOML))
+    assert cfg.signal_order == ["y1", "u", "y2"]  # first appearance
+    first, second = cfg.subsystem_configs()
+    assert first.identification.sigma1 == 0.5 and first.identification.p0 == 100.0
+    assert second.identification.sigma1 == 0.1 and second.identification.p0 == 100.0
+    assert first.detection.half_window == 5 and second.detection.warmup == 20
+    assert first.faults.locations == ["y1", "u", "y2"]  # plant locations that are its own
+    assert second.faults.locations == ["y2", "noise"]  # its own override
+    diag = PlantDiagnoser.from_config(cfg, engine=ENGINE)
+    assert diag.names == ("y1", "second")
+    assert [c.label for c in diag.cmap.locations] == ["y1", "u", "y2", "noise:second"]
+    u = diag.cmap.locations[1]
+    assert u.kind == "input" and [k for k, _ in u.entries] == [0, 1]
+
+
+def test_config_round_trips_through_toml(tmp_path):
+    cfg = load_plant_config(_write(tmp_path, TOML))
+    again = load_plant_config(_write(tmp_path, plant_config_to_toml(cfg), "again.toml"))
+    assert again == cfg
+    assert again.subsystem_configs() == cfg.subsystem_configs()
+
+
+@pytest.mark.parametrize(
+    ("edit", "expect"),
+    [
+        (("[fusion]", "[fusion]\nbogus = 1"), r"unknown key \[fusion\] 'bogus'; allowed: \["),
+        (('name = "two-tanks"', "nmae = 1"), r"unknown key 'nmae'; allowed: \[.*'subsystems'"),
+        (
+            ("[subsystems.identification]\nsigma1 = 0.1", "[subsystems.identification]\nsgma = 1"),
+            r"unknown key \[subsystems\[1\]\.identification\] 'sgma'; allowed: \[.*'sigma1'",
+        ),
+        (('name = "second"\noutput = "y2"', 'name = "s"\noutput = "y1"'), "output of more"),
+        (('units = { y1 = "m", u = "V" }', 'units = { zz = "m" }'), "unknown signal"),
+        (("sigma1 = 0.5", "sigma1 = 0.5\ntheta = [1.0]"), "theta belongs to a subsystem"),
+        (("[detection]", '[detection]\nmode = "paper"\nthreshold = -1'), "detection.threshold"),
+        (('locations = ["y1", "y2", "u"]', 'locations = ["y1", "q"]'), "not plant"),
+        (("[fusion]", "[fusion]\nlevel = 2"), r"key 'fusion\.level'"),
+        (('na = 1\ninputs = [{ name = "u", nb = 2', 'inputs = [{ name = "u", nb = 2'), "na"),
+    ],
+)
+def test_config_errors_are_one_line_naming_the_key(tmp_path, edit, expect):
+    old, new = edit
+    assert old in TOML
+    p = _write(tmp_path, TOML.replace(old, new, 1))
+    with pytest.raises(ConfigError, match=expect) as info:
+        load_plant_config(p)
+    assert "\n" not in str(info.value)
+    assert str(p) in str(info.value)
+
+
+def test_signals_list_must_match_the_subsystems(tmp_path):
+    with pytest.raises(ConfigError, match=r"not listed in signals"):
+        load_plant_config(_write(tmp_path, 'signals = ["y1", "u"]\n' + TOML))
+    with pytest.raises(ConfigError, match=r"which no subsystem uses"):
+        load_plant_config(_write(tmp_path, 'signals = ["y1", "u", "y2", "w"]\n' + TOML))
+    cfg = load_plant_config(_write(tmp_path, 'signals = ["u", "y2", "y1"]\n' + TOML))
+    assert cfg.signal_order == ["u", "y2", "y1"]
+
+
+def test_subsystem_mode_other_than_paper_is_refused():
+    cfg = line_config(2)
+    cfg["subsystems"][0]["detection"] = {"mode": "default"}
+    with pytest.raises(ConfigError, match="mode"):
+        load_plant_config(cfg)
+
+
+def test_missing_file_and_bad_toml(tmp_path):
+    with pytest.raises(ConfigError, match="not found"):
+        load_plant_config(tmp_path / "none.toml")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_plant_config(_write(tmp_path, "[[subsystems]\n"))
+
+
+# ---------------------------------------------------------------------- streaming
+def _line_data(n=1600, faults=(), seed=11):
+    meas, _ = simulate_line(n, n_zones=3, sigma_e=0.2, rng=seed, faults=list(faults))
+    return meas
+
+
+def _diag():
+    return PlantDiagnoser.from_config(
+        line_config(3, warmup=100, fusion={"warmup": 300, "noise_window": 500}), engine=ENGINE
+    )
+
+
+FAULTS = (LineFault("T2", "step", 900, 1.2), LineFault("df1", "drift", 1250, 0.6))
+
+
+@pytest.fixture(scope="module")
+def full_run():
+    data = _line_data(faults=FAULTS)
+    diag = _diag()
+    return data, diag.process(data)
+
+
+def test_faults_are_isolated_with_their_signal_and_shape(full_run):
+    _, res = full_run
+    firsts = [e for e in res.events if e.revision == 0]
+    assert [(e.location, e.shape) for e in firsts] == [("T2", "step"), ("df1", "drift")]
+    bias, drift = firsts
+    assert abs(bias.occurred_at - 900) <= 1
+    assert bias.magnitude == pytest.approx(1.2, rel=0.15)
+    assert abs(drift.occurred_at - 1250) <= 3
+    assert drift.magnitude == pytest.approx(0.6, rel=0.15)
+    assert {s["name"] for s in bias.subsystems} == {"T1", "T2", "T3"}
+    assert {s["name"] for s in drift.subsystems} == {"T1", "T2"}
+    assert bias.kind == "sensor" and drift.kind == "input"
+    assert bias.candidates[0]["location"] == "T2"
+    # revisions keep the id of their fault; the re-estimated magnitudes stay right
+    for ev in res.events:
+        assert ev.id in (bias.id, drift.id)
+    assert [e for e in res.events if e.id == bias.id][-1].magnitude == pytest.approx(1.2, rel=0.05)
+    assert [e for e in res.events if e.id == drift.id][-1].magnitude == pytest.approx(0.6, rel=0.05)
+
+
+def test_process_equals_a_loop_of_update(full_run):
+    data, res = full_run
+    diag = _diag()
+    events = []
+    for i, row in enumerate(data.to_numpy()):
+        sample = dict(zip(data.columns, row, strict=True)) if i % 2 else row
+        events.extend(diag.update(sample))
+    assert events == res.events
+    assert diag.last_row["sample"] == len(data) - 1
+
+
+@pytest.mark.parametrize("split", [700, 925, 1400])  # before, during an isolation, accommodated
+def test_checkpoint_continues_exactly(full_run, tmp_path, split):
+    data, res = full_run
+    diag = _diag()
+    a = diag.process(data.iloc[:split])
+    path = tmp_path / "ckpt.npz"
+    diag.save(path)
+    again = PlantDiagnoser.load(path, engine=ENGINE)
+    b = again.process(data.iloc[split:])
+    assert a.events + b.events == res.events
+    trace = pd.concat([a.trace, b.trace], ignore_index=True)
+    pd.testing.assert_frame_equal(trace, res.trace)
+
+
+def test_trace_columns(full_run):
+    data, res = full_run
+    tr = res.trace
+    assert len(tr) == len(data)
+    for name in ("T1", "T2", "T3"):
+        assert {f"z:{name}", f"sigma:{name}", f"paper_t:{name}", f"{name}:a1"} <= set(tr)
+    assert tr["stat"].max() >= res.threshold
+    assert np.isnan(tr["stat"].iloc[0])  # no scan before the warm-ups
+
+
+def test_fault_free_stream_gives_no_fused_event():
+    res = _diag().process(_line_data(n=2500, seed=12))
+    assert res.events == []
+
+
+def test_bad_samples_name_the_signals():
+    diag = _diag()
+    with pytest.raises(ShapeError, match="expected 7"):
+        diag.update([1.0, 2.0])
+    with pytest.raises(ShapeError, match=r"lacks signal\(s\) \['df3'\]"):
+        diag.update({"T1": 0, "T2": 0, "T3": 0, "df0": 0, "df1": 0, "df2": 0})
+    with pytest.raises(DataError, match="missing column"):
+        diag.process(pd.DataFrame({"T1": [0.0]}))
+    with pytest.raises(ConfigError, match="not found"):
+        PlantDiagnoser.load("/nonexistent/ckpt.npz")
