@@ -69,6 +69,7 @@ def _diagnose(
     for line in run.messages:
         err_console.print(escape(line), highlight=False)
     result = diag.process_run(run)
+    err_console.print(escape(_threshold_line(diag)), highlight=False)
     if result.n_skipped:
         err_console.print(
             f"{data}: {result.n_skipped} row(s) with non-finite values were skipped "
@@ -95,6 +96,17 @@ def _diagnose(
             overwrite=force,
         )
         err_console.print(f"wrote report to {path}", highlight=False)
+
+
+def _threshold_line(diag) -> str:
+    dc = diag.config.detection
+    if diag.mode == "default" and dc.threshold is None:
+        return (
+            f"detection threshold {diag.detection_threshold:.3f} for "
+            f"{dc.false_alarms_per_million:g} false alarm(s) per 1e6 samples; "
+            f"robust noise scale {diag.noise_scale:.4g}"
+        )
+    return f"detection threshold {diag.detection_threshold:g} ({dc.mode} mode)"
 
 
 @app.command()
