@@ -113,7 +113,7 @@ def test_too_few_rows(case):
         (lambda t: t + "\n[extra]\nx = 1\n", ["unknown key 'extra'", "allowed"]),
         (
             lambda t: t.replace("warmup = 100", "warmup = 100\nwarm_up = 3"),
-            ["unknown key [detection] 'warm_up'", "allowed: ['half_window'"],
+            ["unknown key [detection] 'warm_up'", "allowed: ['candidate_level'", "'warmup'"],
         ),
         (
             lambda t: t.replace('method = "robust"', 'method = "lms"'),
