@@ -137,3 +137,33 @@ def test_line_config_builds_a_plant_diagnoser():
     assert diag.cmap.size == 27  # 9 signals x 3 shapes
     df2 = diag.cmap.locations[diag.cmap.index_of("df2")]
     assert [k for k, _ in df2.entries] == [1, 2]  # zones T2 (as B_4) and T3 (as B_3)
+
+
+def test_demo_line_diagnoses_the_three_faults(tmp_path):
+    """``arxfdi demo line``: every fault right, no false alarm, files that reproduce it."""
+    import json
+
+    import pandas as pd
+    from typer.testing import CliRunner
+
+    from arxfdi.cli import app
+    from arxfdi.demo_line import LINE_FAULTS, run_line, score_line
+    from arxfdi.fusion import FusedEvent
+
+    out = tmp_path / "line"
+    assert run_line(out, engine="reference") == 0
+    for name in ("data.csv", "config.toml", "events.jsonl", "trace.csv", "report.html"):
+        assert (out / name).is_file()
+    assert len(list((out / "figures").glob("*.png"))) >= 5
+    events = [FusedEvent.from_dict(json.loads(x)) for x in (out / "events.jsonl").open()]
+    scores, false = score_line(events)
+    assert all(s.right for s in scores) and not false
+    assert len(scores) == len(LINE_FAULTS)
+    again = PlantDiagnoser.from_config(out / "config.toml", engine="reference")
+    redo = again.process(pd.read_csv(out / "data.csv"), trace=False)
+    assert [e.to_dict() for e in redo.events] == [
+        json.loads(x) for x in (out / "events.jsonl").open()
+    ]
+    res = CliRunner().invoke(app, ["demo", "line", "--out", str(out)])
+    assert res.exit_code == 2
+    assert "not empty" in res.output
