@@ -187,6 +187,18 @@ def demo_annealing(
     raise typer.Exit(code or 0)
 
 
+@demo_app.command("line")
+def demo_line(
+    out: Path = typer.Option(Path("out/line"), "--out", help="Output folder."),
+    force: bool = typer.Option(False, "--force", help="Overwrite an existing output folder."),
+) -> None:
+    """A 4-zone strip-tension line (MIMO): sensor bias, set-point drift, outlier; fused report."""
+    from arxfdi.demo_line import run_line
+
+    code = guarded(run_line, out, force=force, console=console)
+    raise typer.Exit(code or 0)
+
+
 @bench_app.command("reproduction")
 def bench_reproduction(
     seeds: int = typer.Option(100, "--seeds", help="Seeds per noise level."),
