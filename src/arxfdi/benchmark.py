@@ -43,6 +43,7 @@ import pandas as pd
 from arxfdi.baselines import cusum_alarms, glr_alarms, river_alarms, river_available
 from arxfdi.calibration import (
     Calibration,
+    Recording,
     alarm_centres,
     calibrate,
     choose_threshold,
@@ -97,13 +98,13 @@ class QualitySettings:
     onset_range: tuple[int, int] = (400, 600)
     tail: int = 300
     #: annealing plant: scenarios per fault type x SNR (18 types)
-    per_cell: int = 50
+    per_cell: int = 100
     #: annealing plant: fault-free samples in streams of ``ff_stream`` samples
     ff_total: int = 1_000_000
     ff_stream: int = 50_000
     #: random MISO plants (plant seeds 0..n-1): scenarios per type x SNR per plant
     n_random: int = 20
-    random_per_cell: int = 1
+    random_per_cell: int = 2
     random_ff_per_plant: int = 50_000
     #: threshold sweeps (diagnosers: max |t_i|; CUSUM and GLR: their h)
     sweep: tuple[float, ...] = (3.0, 3.5, 4.0, 4.5, 5.0, 5.5, 6.0, 7.0, 8.0, 9.0, 10.0, 12.0)
@@ -240,8 +241,9 @@ def _fault_job(args: tuple) -> list[dict[str, Any]]:
         diag = Diagnoser.from_config(_config(plant, method, s))
         res = diag.process(sc.y, sc.u, trace=True)
         add(name, "default", s.threshold, alarms_from_events(res.events, m))
+        rec = Recording.from_trace(diag, res.trace)
         for setting, h in thresholds.get(name, []):
-            dets = replay(diag, res.trace, h)
+            dets = replay(diag, rec, h)
             alarms = [
                 Alarm(d.detected_at + m, *lab.split("/"), d.occurred_at, d.magnitude)
                 for d, lab in dets

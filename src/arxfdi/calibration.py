@@ -47,9 +47,11 @@ import pandas as pd
 from arxfdi.decision import DecisionState, Detection, close_open, decide
 from arxfdi.errors import ArxfdiError, ConfigError, DataError
 from arxfdi.estimation import window_statistics
+from arxfdi.faults import signature
 
 __all__ = [
     "Calibration",
+    "Recording",
     "alarm_centres",
     "calibrate",
     "calibrate_config",
@@ -73,9 +75,38 @@ def window_rows(trace: pd.DataFrame, labels: Sequence[str]) -> tuple[np.ndarray,
     return trace["sample"].to_numpy(dtype=np.int64)[ok], t[ok]
 
 
+@dataclass(frozen=True)
+class Recording:
+    """The arrays of one recorded run that :func:`replay` needs (extracted once).
+
+    ``first`` is the sample of the trace's first row; ``z`` and ``theta`` are per row;
+    ``centres`` and ``t`` are the evaluated windows (all labels of the bank, bank order).
+    """
+
+    first: int
+    z: np.ndarray
+    theta: np.ndarray
+    centres: np.ndarray
+    t: np.ndarray
+
+    @classmethod
+    def from_trace(cls, diag, trace: pd.DataFrame) -> Recording:
+        samples = trace["sample"].to_numpy(dtype=np.int64)
+        if samples.size and np.any(np.diff(samples) != 1):
+            raise ConfigError("trace samples must be consecutive (one process() call)")
+        centres, t = window_rows(trace, diag.bank.labels)
+        return cls(
+            first=int(samples[0]) if samples.size else 0,
+            z=trace["z"].to_numpy(dtype=float),
+            theta=trace[list(diag.structure.param_names)].to_numpy(dtype=float),
+            centres=centres,
+            t=t,
+        )
+
+
 def replay(
     diag,
-    trace: pd.DataFrame,
+    trace: pd.DataFrame | Recording,
     threshold: float,
     *,
     labels: Sequence[str] | None = None,
@@ -84,21 +115,26 @@ def replay(
     """The detections the diagnoser ``diag`` would have made with ``threshold``.
 
     ``trace`` is the trace of one ``diag.process(..., trace=True)`` call from a fresh
-    diagnoser (the same configuration).  ``labels`` restricts the bank to a subset of its
-    ``"<location>/<shape>"`` labels (default: all), which equals a run with that smaller
+    diagnoser of the same configuration (or its :class:`Recording`, to replay many
+    thresholds without re-reading the frame).  ``labels`` restricts the bank to a subset of
+    its ``"<location>/<shape>"`` labels (default: all), which equals a run with that smaller
     bank.  Returns ``(Detection, label)`` pairs in order; like ``process``, an isolation still
     open at the end is not reported unless ``close_at_end``.
     """
     if not (np.isfinite(threshold) and threshold > 0):
         raise ConfigError(f"threshold = {threshold!r} must be a finite number > 0")
+    rec = trace if isinstance(trace, Recording) else Recording.from_trace(diag, trace)
     all_labels = list(diag.bank.labels)
     labels = all_labels if labels is None else list(labels)
     unknown = [lab for lab in labels if lab not in all_labels]
     if unknown:
         raise ConfigError(f"unknown signature label(s) {unknown}; allowed: {all_labels}")
+    cols = [all_labels.index(lab) for lab in labels]
     m = diag.m
-    centres, t = window_rows(trace, labels)
+    centres = rec.centres
+    t = rec.t if cols == list(range(len(all_labels))) else rec.t[:, cols]
     maxabs = np.abs(t).max(axis=1) if len(t) else np.empty(0)
+    hits = np.flatnonzero(maxabs >= threshold)
     state = DecisionState()
     found: list[Detection] = []
     zero = np.zeros(len(labels))
@@ -106,10 +142,12 @@ def replay(
     while k < n:
         if not state.open:
             # searching: jump to the next presented centre that can start a detection
-            cand = np.flatnonzero((maxabs[k:] >= threshold) & (centres[k:] >= state.resume_at))
-            if cand.size == 0:
+            j = int(np.searchsorted(hits, k))
+            while j < hits.size and centres[hits[j]] < state.resume_at:
+                j += 1
+            if j == hits.size:
                 break
-            k += int(cand[0])
+            k = int(hits[j])
         state, dets = decide(state, int(centres[k]), t[k], zero, threshold, m)
         found.extend(dets)
         k += 1
@@ -117,25 +155,23 @@ def replay(
         state, det = close_open(state, m)
         if det is not None:
             found.append(det)
-    if not found:
-        return []
-    return [_with_magnitude(diag, trace, d, labels) for d in found]
+    return [_with_magnitude(diag, rec, d, labels[d.index], cols[d.index]) for d in found]
 
 
-def _with_magnitude(diag, trace, det: Detection, labels) -> tuple[Detection, str]:
+def _with_magnitude(
+    diag, rec: Recording, det: Detection, label: str, full_index: int
+) -> tuple[Detection, str]:
     """``omega_{i_M}(t_M)`` from ``z(t_M-m .. t_M+m)`` and ``theta(t_M + m)`` (eq. 14)."""
     m = diag.m
-    label = labels[det.index]
-    full_index = list(diag.bank.labels).index(label)
-    samples = trace["sample"].to_numpy(dtype=np.int64)
-    first = int(samples[0])
-    c = det.occurred_at
-    rows = slice(c - m - first, c + m + 1 - first)
-    z = trace["z"].to_numpy(dtype=float)[rows]
-    theta = trace[list(diag.structure.param_names)].to_numpy(dtype=float)[c + m - first]
+    loc, shape_name = diag.bank.pair(full_index)
+    shape = next(sh for sh in diag.bank.shapes if sh.name == shape_name)
+    c = det.occurred_at - rec.first
+    z = rec.z[c - m : c + m + 1]
     if diag.config.identification.method == "fixed":
         theta = np.asarray(diag.config.identification.theta, dtype=float)
-    h = diag.bank.matrix(diag.structure, theta, m + 1)[full_index : full_index + 1]
+    else:
+        theta = rec.theta[c + m]
+    h = signature(diag.structure, theta, loc, shape, m + 1)[None, :]
     omega = float(window_statistics(z, h, m).omega[0])
     return (
         Detection(det.detected_at, det.occurred_at, det.index, omega, det.t_statistic),
