@@ -119,3 +119,19 @@ def test_cli_diagnose_writes_a_report(tmp_path):
     assert all((report.parent / s).is_file() for s in _images(report))
     res = CliRunner().invoke(app, args)
     assert res.exit_code == 2 and "already exists" in res.output
+
+
+def test_report_in_default_mode(tmp_path):
+    """The default detection mode (GLR, candidates, revisions) gets the same figures."""
+    y, u = _data()
+    cfg = {**CONFIG, "detection": {"mode": "default", "half_window": 5, "warmup": 30}}
+    result = Diagnoser.from_config(cfg).process(y, u)
+    assert result.events
+    path = write_report(result, tmp_path, y=y, u=u, title="default mode")
+    images = _images(path)
+    assert len(images) == 4 + 2 * min(len(result.events), 4)
+    for src in images:
+        assert (path.parent / src).read_bytes()[:8] == PNG, src
+    text = path.read_text(encoding="utf-8")
+    assert "default mode" in text
+    assert f"threshold {result.threshold:.4g}" in text

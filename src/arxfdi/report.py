@@ -129,6 +129,62 @@ def window_fit(result: DiagnosisResult, centre: int) -> dict[str, Any]:
     }
 
 
+def _paper_mode(result: DiagnosisResult) -> bool:
+    return result.config.detection.mode == "paper"
+
+
+def _threshold(result: DiagnosisResult) -> float:
+    """The detection threshold in force: the run's, else the configured or the diagnoser's."""
+    for value in (getattr(result, "threshold", None), result.config.detection.threshold):
+        if value is not None and np.isfinite(value):
+            return float(value)
+    return float(Diagnoser.from_config(result.config).threshold)
+
+
+def _stat(result: DiagnosisResult) -> str:
+    """Name of the per-signature statistic in the trace's ``t:`` columns."""
+    return "|t_i|" if _paper_mode(result) else "|g_i|"
+
+
+def span_fit(result: DiagnosisResult, ev: FaultEvent) -> dict[str, Any]:
+    """Default mode: least-squares fits ``omega = H'Z / H'H`` on the event's common span.
+
+    The span is ``[d* - m, d* + 3m]`` around the detection ``d*`` (:mod:`arxfdi.default_engine`);
+    each candidate ``(location, shape, onset)`` of the event (the chosen one first) gets
+    ``H`` zero before its onset and ``h(0..)`` after, from ``theta`` at the end of the span.
+    """
+    diag = Diagnoser.from_config(result.config)
+    m = diag.m
+    trace = result.trace.set_index("sample")
+    lo, hi = ev.detected_at - m, ev.detected_at + 3 * m
+    samples = np.arange(lo, hi + 1)
+    samples = samples[np.isin(samples, trace.index)]
+    if samples.size < 2:
+        raise ArxfdiError(f"span around {ev.detected_at} is not inside the trace")
+    z = trace.loc[samples, "z"].to_numpy(dtype=float)
+    names = list(diag.structure.param_names)
+    theta = trace.loc[samples[-1], names].to_numpy(dtype=float)
+    if not (np.all(np.isfinite(z)) and np.all(np.isfinite(theta))):
+        raise ArxfdiError(f"span around {ev.detected_at} has missing residuals or parameters")
+    h = diag.bank.matrix(diag.structure, theta, samples.size)
+    labels = list(diag.bank.labels)
+    cands = [(ev.location, ev.shape, ev.occurred_at)]
+    for c in ev.candidates:
+        key = (c.get("location"), c.get("shape"), c.get("occurred_at"))
+        if None not in key and key not in cands:
+            cands.append(key)
+    fits = []
+    for loc, shape, onset in cands:
+        i = labels.index(f"{loc}/{shape}")
+        H = np.zeros(samples.size)
+        k = samples >= onset
+        H[k] = h[i][: int(k.sum())]
+        hh = float(H @ H)
+        omega = float(H @ z) / hh if hh > 0 else 0.0
+        fits.append({"label": f"{loc}/{shape}", "onset": int(onset), "omega": omega, "H": H})
+    return {"samples": samples, "z": z, "fits": fits}
+
+
 def _label_unit(name: str, units: Mapping[str, str]) -> str:
     unit = units.get(name)
     return f"{name} ({unit})" if unit else f"{name} (data units)"
@@ -209,6 +265,9 @@ def _fig_output(run: ReportRun, path: Path) -> None:
     z = tr["z"].to_numpy(dtype=float)
     output = run.result.config.model.output
     y = np.asarray(run.y, dtype=float).reshape(-1)
+    if y.size != s.size and int(np.isfinite(y).sum()) == s.size:
+        # y on the time grid with missing samples, the trace on data rows: drop the missing
+        y = y[np.isfinite(y)]
     aligned = y.size == s.size
     zoom_ev = _events_for_figures(run)[:1]
     rows = 2 if (aligned and zoom_ev) else 1
@@ -348,16 +407,18 @@ def _fig_max_t(run: ReportRun, path: Path) -> None:
     tr = run.result.trace
     s = tr["sample"].to_numpy()
     v = tr["max_abs_t"].to_numpy(dtype=float)
-    thr = run.result.config.detection.threshold
+    thr = _threshold(run.result)
     m = run.result.config.detection.half_window
+    stat = _stat(run.result)
     fig = _new_figure(10, 3.6)
     ax = fig.subplots()
     finite = np.isfinite(v)
     cap = max(3.0 * thr, float(np.nanmax(v[finite])) if finite.any() else thr) * 1.05
-    ax.plot(s, np.minimum(v, cap), color="tab:blue", lw=1.0, label="max_i |t_i| (window centre)")
-    ax.axhline(thr, color="tab:red", lw=1.2, label=f"threshold {thr:g}")
-    t05 = student_threshold(0.05, 2 * m)
-    ax.axhline(t05, color="0.4", lw=1.0, ls="--", label=f"t_0.975({2 * m}) = {t05:.2f}")
+    ax.plot(s, np.minimum(v, cap), color="tab:blue", lw=1.0, label=f"max_i {stat}")
+    ax.axhline(thr, color="tab:red", lw=1.2, label=f"threshold {thr:.3g}")
+    if _paper_mode(run.result):
+        t05 = student_threshold(0.05, 2 * m)
+        ax.axhline(t05, color="0.4", lw=1.0, ls="--", label=f"t_0.975({2 * m}) = {t05:.2f}")
     for k, ev in enumerate(run.result.events):
         ax.plot(
             ev.detected_at,
@@ -373,9 +434,13 @@ def _fig_max_t(run: ReportRun, path: Path) -> None:
             run.truth.onset, color="tab:red", lw=1.0, ls="--", label=f"true onset {run.truth.onset}"
         )
     ax.set_ylim(0, cap)
-    ax.set_title("Maximum over the N signatures of |t_i| per moving window (eq. 16)")
-    ax.set_xlabel("window centre (sample)")
-    ax.set_ylabel("max |t_i| (-)")
+    ax.set_title(
+        "Maximum over the N signatures of |t_i| per moving window (eq. 16)"
+        if _paper_mode(run.result)
+        else "Maximum over the N signatures of the GLR statistic |g_i| (default mode)"
+    )
+    ax.set_xlabel("window centre (sample)" if _paper_mode(run.result) else "onset d (sample)")
+    ax.set_ylabel(f"max {stat} (-)")
     ax.legend(loc="upper left", ncols=2)
     fig.savefig(path)
 
@@ -400,11 +465,18 @@ def _style_for(labels: list[str]) -> dict[str, dict[str, Any]]:
 def _fig_event_t(run: ReportRun, ev: FaultEvent, path: Path) -> None:
     res = run.result
     m = res.config.detection.half_window
-    thr = res.config.detection.threshold
+    thr = _threshold(res)
+    paper = _paper_mode(res)
+    stat = _stat(res)
     labels = list(res.labels)
     tr = res.trace
     s = tr["sample"].to_numpy()
-    lo, hi = min(ev.detected_at, ev.occurred_at) - m, ev.detected_at + 2 * m + m // 2
+    span = (
+        (ev.detected_at, ev.detected_at + 2 * m)
+        if paper
+        else (ev.detected_at - m, ev.detected_at + m)
+    )
+    lo, hi = min(span[0], ev.occurred_at) - m, span[1] + m + m // 2
     sel = (s >= lo) & (s <= hi)
     fig = _new_figure(11, 4.6)
     ax = fig.subplots()
@@ -423,29 +495,31 @@ def _fig_event_t(run: ReportRun, ev: FaultEvent, path: Path) -> None:
             lw=2.4 if lab == best else 1.0,
             label=lab + (" (chosen)" if lab == best else ""),
         )
-    ax.axhline(thr, color="tab:red", lw=1.2, label=f"threshold {thr:g}")
-    ax.axvspan(ev.detected_at, ev.detected_at + 2 * m, color="0.9", lw=0, label="isolation span")
+    ax.axhline(thr, color="tab:red", lw=1.2, label=f"threshold {thr:.3g}")
+    ax.axvspan(*span, color="0.9", lw=0, label="isolation span" if paper else "onsets compared")
     ax.axvline(ev.detected_at, color="k", lw=1.0, ls="--", label=f"detection {ev.detected_at}")
+    at = tr.loc[tr["sample"] == ev.occurred_at, f"t:{best}"].to_numpy(dtype=float)
+    star = abs(float(at[0])) if at.size and np.isfinite(at[0]) else abs(ev.t_statistic)
     ax.plot(
         ev.occurred_at,
-        abs(ev.t_statistic),
+        star,
         marker="*",
         ms=16,
         color="k",
         ls="none",
-        label=f"max: {best} at {ev.occurred_at}",
+        label=f"{'max' if paper else 'chosen'}: {best} at {ev.occurred_at}",
     )
     if run.truth is not None:
         ax.axvline(run.truth.onset, color="tab:red", lw=1.0, ls=":", label="true onset")
     ax.set_title(
-        f"Event {ev.id}: |t_i| of all {len(labels)} signatures around the detection "
+        f"Event {_ev_key(ev)}: {stat} of all {len(labels)} signatures around the detection "
         f"(colour = location, line = shape)"
     )
     from matplotlib.ticker import MaxNLocator
 
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-    ax.set_xlabel("window centre (sample)")
-    ax.set_ylabel("|t_i| (-)")
+    ax.set_xlabel("window centre (sample)" if paper else "onset d (sample)")
+    ax.set_ylabel(f"{stat} (-)")
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, ncols=1)
     fig.savefig(path)
 
@@ -462,7 +536,37 @@ def _window_candidates(fit: dict[str, Any], ev: FaultEvent) -> list[int]:
     return picks
 
 
+def _fig_span_window(run: ReportRun, ev: FaultEvent, path: Path) -> dict[str, Any]:
+    fit = span_fit(run.result, ev)
+    samples = fit["samples"]
+    fig = _new_figure(10, 4.4)
+    ax = fig.subplots()
+    ax.plot(samples, fit["z"], color="k", marker="o", ms=4, lw=1.0, label="residual z on the span")
+    for rank, f in enumerate(fit["fits"][:6]):
+        ax.plot(
+            samples,
+            f["omega"] * f["H"],
+            lw=2.4 if rank == 0 else 1.4,
+            ls="-" if rank == 0 else "--",
+            color=f"C{rank}",
+            label=f"{f['label']} from {f['onset']}: ω = {f['omega']:.3g}"
+            + (" (chosen)" if rank == 0 else " (candidate)"),
+        )
+    ax.axvline(ev.occurred_at, color="0.4", lw=1.0, ls=":", label=f"onset {ev.occurred_at}")
+    ax.set_title(f"Event {_ev_key(ev)}: residual on the common span, fitted shapes ω H")
+    from matplotlib.ticker import MaxNLocator
+
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_xlabel("sample")
+    ax.set_ylabel(f"z ({_unit_of(run)})")
+    ax.legend(loc="best", fontsize=9, framealpha=0.85)
+    fig.savefig(path)
+    return fit
+
+
 def _fig_event_window(run: ReportRun, ev: FaultEvent, path: Path) -> dict[str, Any]:
+    if not _paper_mode(run.result):
+        return _fig_span_window(run, ev, path)
     fit = window_fit(run.result, ev.occurred_at)
     m = fit["m"]
     samples = fit["samples"]
@@ -526,7 +630,10 @@ def _table(header: Sequence[str], rows: Sequence[Sequence[Any]], *, classes=None
     return f"<table><tr>{head}</tr>{''.join(body)}</table>"
 
 
-_LEFT = {"location", "shape", "what", "quantity", "setting", "value", "", "experiment", "source"}
+_LEFT = {
+    "location", "shape", "what", "quantity", "setting", "value", "", "experiment", "source",
+    "candidates",
+}  # fmt: skip
 
 
 def _matches(ev: FaultEvent, truth: Truth | None) -> bool:
@@ -538,13 +645,31 @@ def _matches(ev: FaultEvent, truth: Truth | None) -> bool:
     )
 
 
+def _candidates_text(ev: FaultEvent) -> str:
+    """Alternative explanations of an event (default mode), without the chosen one."""
+    parts = []
+    for c in ev.candidates:
+        key = (c.get("location"), c.get("shape"), c.get("occurred_at"))
+        if key == (ev.location, ev.shape, ev.occurred_at):
+            continue
+        text = f"{key[0]}/{key[1]} at {key[2]}"
+        if "delta_chi2" in c:
+            text += f" (Δχ² {float(c['delta_chi2']):.2g})"
+        parts.append(text)
+    return "; ".join(parts) or "-"
+
+
 def _events_html(run: ReportRun) -> str:
     events = run.result.events
     if not events:
         return "<p>No fault was detected.</p>"
     header = ["id", "detected", "onset", "location", "shape", "magnitude", "t", "reported"]
-    rows = [
-        [
+    with_cands = any(ev.candidates for ev in events)
+    if with_cands:
+        header.append("candidates")
+    rows = []
+    for ev in events:
+        row = [
             _ev_key(ev),
             ev.detected_at,
             ev.occurred_at,
@@ -554,8 +679,9 @@ def _events_html(run: ReportRun) -> str:
             f"{ev.t_statistic:.3g}",
             ev.reported_at,
         ]
-        for ev in events
-    ]
+        if with_cands:
+            row.append(_candidates_text(ev))
+        rows.append(row)
     classes = ["truth" if _matches(ev, run.truth) else "" for ev in events]
     note = ""
     if run.truth is not None:
@@ -576,8 +702,9 @@ def _settings_html(run: ReportRun) -> str:
          + ", ".join(f"{i.name} (nb {i.nb}, delay {i.delay})" for i in c.model.inputs)],
         ["identification", f"{c.identification.method}, p0 = {c.identification.p0:g}, "
          f"sigma1(0) = {c.identification.sigma1:g}"],
-        ["window", f"m = {c.detection.half_window} (n = {2 * c.detection.half_window + 1}), "
-         f"threshold {c.detection.threshold:g}, warm-up {c.detection.warmup} samples"],
+        ["detection", f"{c.detection.mode} mode, m = {c.detection.half_window} "
+         f"(n = {2 * c.detection.half_window + 1}), threshold {_threshold(run.result):.4g}, "
+         f"warm-up {c.detection.warmup} samples"],
         ["signatures", f"N = {diag.bank.size}: locations {', '.join(diag.bank.locations)}; "
          f"shapes {', '.join(s.name for s in diag.bank.shapes)}"],
         ["samples", f"{len(run.result.trace)} in the trace, {run.result.n_skipped} skipped"],
