@@ -68,6 +68,8 @@ def run_study(
             if progress is not None:
                 progress(k + 1, len(tasks))
     df = pd.DataFrame(rows)
+    for col in ("detected_at", "occurred_at"):
+        df[col] = df[col].astype("Int64")  # integers, empty when missed
     return df.sort_values(["sigma_e", "seed", "experiment"], ignore_index=True)
 
 
@@ -359,8 +361,9 @@ def render(df: pd.DataFrame, seeds: int, sigmas: Sequence[float], fig_rel: str) 
         )
         + ".",
         "",
-        "Detection times are window centres t_D (the window centred at t uses data up to",
-        "t + m, so a detection is *reported* m = 10 samples later). We read the paper's 347",
+        "Detection times are window centres t_D: the window centred at t uses data up to",
+        "t + m, so a detection at t_D is known at sample t_D + m, and the event, isolated over",
+        "the centres t_D .. t_D + 2m, is reported at sample t_D + 3m. We read the paper's 347",
         "for experiment 1 as a window centre too: it lies three samples before the onset,",
         "which only a centred window allows.",
         "",
@@ -550,7 +553,7 @@ def regenerate(seeds: int, *, workers: int = 2, docs: Path | None = None, consol
     draw_figure(df, summarise(df), fig)
     page = render(df, seeds, SIGMAS, "figures/reproduction_sensitivity.png")
     (docs / "reproduction.md").write_text(page, encoding="utf-8")
-    df.to_csv(docs / "reproduction_runs.csv", index=False, float_format="%.6f")
+    df.to_csv(docs / "reproduction_runs.csv", index=False, float_format="%.4f")
     say(f"[reproduction] wrote {docs / 'reproduction.md'}, {fig}, {docs / 'reproduction_runs.csv'}")
     return 0
 
