@@ -256,7 +256,7 @@ def write_doc(
         f"Regenerate: `{meta['command']}` (this run: {meta['runtime']:.0f} s, "
         f"{meta['python']}, seeds {meta['seeds']}).",
         "",
-        _TEXT,
+        _TEXT.replace("{H}", f"{meta['threshold']:.2f}"),
         "## Stability of the built-in line",
         "",
         "Spectral radius of the coupled line's companion matrix (`arxfdi.line.line_stability`):",
@@ -323,7 +323,7 @@ def write_doc(
         "",
         winding_md,
         "",
-        _SHORT,
+        _SHORT.replace("{H}", f"{meta['threshold']:.2f}"),
     ]
     DOC.parent.mkdir(parents=True, exist_ok=True)
     DOC.write_text("\n".join(lines) + "\n", encoding="utf-8")
@@ -414,7 +414,8 @@ candidate signal and shape and the onsets t - l + 1, l in `[fusion] spans` (defa
 null distribution is Gaussian (not Student with 20 degrees of freedom as the paper's window t),
 so the threshold follows from `[fusion] false_alarms_per_million` (per subsystem) by a Bonferroni
 bound over the N_tests = candidates x spans tests of one sample:
-h = Phi^-1(1 - K FA 10^-6 / (2 N_tests)); for the 4-zone line h = 5.45. The per-subsystem
+h = Phi^-1(1 - K FA 10^-6 / (2 N_tests)); for the 4-zone line h = {H} (an outlier's chi
+is the same at every span, so outliers are scanned, and counted, once). The per-subsystem
 paper procedure keeps running (its events are in `PlantResult.subsystem_events`) but does not
 raise fused events.
 
@@ -436,7 +437,7 @@ significant (|omega_new - omega_reported| sqrt(D) >= h) a revision is emitted (s
 _SHORT = """## What falls short, and what is left
 
 * Outliers at SNR 5 are detection-bound: with the false-alarm target the threshold is
-  |chi| >= 5.45 and an isolated outlier gives no more evidence than its own few samples, so a
+  |chi| >= {H} and an isolated outlier gives no more evidence than its own few samples, so a
   fault with SNR 5 in its most sensitive subsystem is found only when the other subsystems add
   enough (the neighbours of a tension sensor see it through 0.5 B_1, 0.5 B_2). See the table.
 * The false-alarm rate measured here rests on a few times 10^6 subsystem-samples (the pure-Python
@@ -457,7 +458,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--seeds", type=int, default=None)
     ap.add_argument("--no-winding", action="store_true")
+    ap.add_argument("--engine", default=None, help="diagnoser engine (default: auto)")
     args = ap.parse_args(argv)
+    if args.engine:
+        os.environ["ARXFDI_ENGINE"] = args.engine  # inherited by the worker processes
+        globals()["ENGINE"] = args.engine
     t0 = time.perf_counter()
     n_seeds = args.seeds or (4 if args.quick else 40)
     ff_n = (2, 20_000) if args.quick else (4, 120_000)
@@ -501,7 +506,7 @@ def main(argv: list[str] | None = None) -> int:
         "n_seeds": n_seeds,
         "runs_per_type": n_seeds,
         "threshold": diag.threshold,
-        "n_tests": diag.cmap.size * len(diag.spans),
+        "n_tests": diag.cmap.n_locations * int(diag._span_mask.sum()),
         "scale_n": scale_n,
         "stability": stab,
         "coupling": DEFAULT_COUPLING,

@@ -48,6 +48,9 @@ Detection (the fusion's own confirmation test)
         h = Phi^-1(1 - K FA / (2 N_tests 10^6))
 
     (``FA = [fusion] false_alarms_per_million``, per subsystem, default 1; ``K`` subsystems).
+    A shape with a finite impulse response whose signatures fit in the shortest span (the
+    outlier) gives the same ``chi`` for an onset at every span, so it is scanned, and counted
+    in ``N_tests``, once.
     The paper's per-subsystem t tests (``[detection] threshold``) still run in each
     :class:`arxfdi.Diagnoser`; their events are kept for comparison but do not raise fused
     events (with ``n - 1 = 20`` degrees of freedom they give about 50 false alarms per 10^6

@@ -497,7 +497,17 @@ class PlantDiagnoser:
             for d in self.subsystems
         )
         self._S = shape_matrix(shapes, n_taps, self._buf_len)
-        n_tests = self.cmap.size * len(self.spans)
+        # A shape with a finite impulse response whose signatures fit in the shortest span
+        # (the outlier) gives the same chi for an onset at every span: scan it once.
+        self._shape_spans = []
+        for shp in shapes:
+            support = len(shp.num) + n_taps - 1 if len(shp.den) == 1 else None
+            if support is not None and support <= min(self.spans):
+                self._shape_spans.append(np.array([ell == min(self.spans) for ell in self.spans]))
+            else:
+                self._shape_spans.append(np.ones(len(self.spans), dtype=bool))
+        self._span_mask = np.array(self._shape_spans).T  # (n_spans, n_shapes)
+        n_tests = self.cmap.n_locations * int(self._span_mask.sum())
         self.threshold = (
             float(fc.threshold)
             if fc.threshold is not None
@@ -702,7 +712,7 @@ class PlantDiagnoser:
         n_loc, n_d = self.cmap.n_locations, self.cmap.n_shapes
         best, best_c, best_tau = np.nan, -1, -1
         sig2 = self.sigmas**2
-        for ell in self.spans:
+        for si, ell in enumerate(self.spans):
             win = self._z[:, -ell:]
             if not np.all(np.isfinite(win)):
                 continue
@@ -716,6 +726,7 @@ class PlantDiagnoser:
                 np.add.at(den, self.cmap.local_index[k], np.einsum("ldj,ldj->ld", gl, gl) / sig2[k])
             with np.errstate(divide="ignore", invalid="ignore"):
                 chi = np.where(den > 0, np.abs(num) / np.sqrt(np.where(den > 0, den, 1.0)), 0.0)
+            chi = np.where(self._span_mask[si][None, :], chi, 0.0)
             c = int(np.argmax(chi))
             v = float(chi.flat[c])
             if not np.isfinite(best) or v > best:
