@@ -81,6 +81,8 @@ __all__ = [
 
 DIAG_METHODS = {"paper": "robust", "rls": "rls", "known-theta": "fixed"}
 DETECTORS = ("CUSUM", "GLR")
+#: the paper's procedure with the paper's bank (output and inputs, no noise location)
+PAPER_BANK = "paper-no-noise-bank"
 RIVER = ("PageHinkley", "ADWIN")
 
 
@@ -202,6 +204,14 @@ def _ff_job(args: tuple) -> dict[str, Any]:
         out[name] = (centres, maxabs.astype(np.float64))
         out[f"{name}:events"] = len(res.events)
         if name == "paper":
+            # the paper's own bank (no noise location): a subset of the recorded t columns
+            cols = [f"t:{lab}" for lab in diag.bank.labels if not lab.startswith("noise/")]
+            sub = np.abs(res.trace[cols].to_numpy(dtype=float))
+            ok = ~np.isnan(sub).any(axis=1)
+            out[PAPER_BANK] = (
+                res.trace["sample"].to_numpy(dtype=np.int64)[ok],
+                sub[ok].max(axis=1),
+            )
             s0 = _monitor_start(plant, s)
             x = res.trace["z"].to_numpy(dtype=float)[s0:] / s.sigma_e
             out["x"] = x
@@ -425,6 +435,10 @@ def run_quality(settings: QualitySettings = FULL, *, progress=None) -> QualityRe
                 fa_rows.append(
                     _fa_rows(plant_name, name, setting, h, _count_segments(segs, h, m), n)
                 )
+        segs = [r[PAPER_BANK] for r in rows]
+        n = sum(len(c) for c, _ in segs)
+        cnt = _count_segments(segs, s.threshold, m)
+        fa_rows.append(_fa_rows(plant_name, PAPER_BANK, "default", s.threshold, cnt, n))
         xs = [r["x"] for r in rows]
         n = sum(x.size for x in xs)
         for det in DETECTORS:
@@ -807,6 +821,21 @@ def write_page(res: QualityResults, out_dir: str | Path, *, command: str) -> Pat
     d = a[a["setting"] == "default"]
     t1 = _metrics(d, ["method"]).reindex(list(DIAG_METHODS))
     t1.insert(0, "FA / 1e6", [_fa(res, "annealing", mm, "default", s.threshold) for mm in t1.index])
+    fa_paper = _fa(res, "annealing", "paper", "default", s.threshold)
+    fa_bank = _fa(res, "annealing", PAPER_BANK, "default", s.threshold)
+    sel = res.false_alarms
+    sel = sel[(sel["plant"] == "annealing") & (sel["method"] == "paper")]
+    sel = sel[sel["setting"] == "default"].iloc[0]
+    w(
+        f"Fault-free: the paper's procedure gives {fa_paper:.1f} false alarms per 10^6 "
+        f"samples at threshold {s.threshold:g} ({sel['alarms']} alarms in "
+        f"{sel['monitored']:,} monitored samples) with the {n_types} signatures used here, "
+        f"and {fa_bank:.1f} per 10^6 with the paper's own bank of "
+        f"{n_types - 3} signatures (no noise location; the same runs, replayed on that "
+        "subset).  An independent implementation found about 50 per 10^6 "
+        "(PAPER-NOTES)."
+    )
+    w("")
     w("All SNR pooled:")
     w("")
     w(_table(t1, _FMT))
@@ -922,6 +951,25 @@ def write_page(res: QualityResults, out_dir: str | Path, *, command: str) -> Pat
         w(f"* {{{', '.join(c)}}}")
     w("")
     w(f"![isolability and confusion](figures/{figs['matrix']})")
+    w("")
+    short = {lab: lab.replace("/outlier", "/o").replace("/step", "/s").replace("/drift", "/d")
+             for lab in rho.index}  # fmt: skip
+    w("<details><summary>The isolability matrix rho_ij (rows: true fault i; o = outlier, "
+      "s = step, d = drift)</summary>")  # fmt: skip
+    w("")
+    w(_table(rho.rename(index=short, columns=short).rename_axis("true i"),
+             {c: ".2f" for c in short.values()}))  # fmt: skip
+    w("")
+    w("</details>")
+    w("")
+    conf_all = confusion_matrix(d[d["method"] == "paper"], types)
+    w("<details><summary>The confusion matrix of the paper's procedure (threshold "
+      f"{s.threshold:g}, all SNR; rows: true type, shares of its scenarios)</summary>")  # fmt: skip
+    w("")
+    w(_table(conf_all.rename(index=short, columns=short).rename_axis("true type"),
+             {c: ".2f" for c in [*short.values(), MISSED]}))  # fmt: skip
+    w("")
+    w("</details>")
     w("")
     paper = d[d["method"] == "paper"]
     conf = confusion_matrix(paper, types)
