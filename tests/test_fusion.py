@@ -203,3 +203,19 @@ def test_fused_event_round_trip(tmp_path):
     write_events(tmp_path / "e.jsonl", [ev])
     line = json.loads((tmp_path / "e.jsonl").read_text().splitlines()[0])
     assert line["location"] == "df2" and line["other_signals"] == ["df3"]
+
+
+def test_poly_map_equals_location_polynomial():
+    from arxfdi.faults import location_polynomial
+    from arxfdi.fusion import PolyMap
+
+    rng = np.random.default_rng(5)
+    for s in STRUCT:
+        locs = [s.output, *s.input_names, "noise"]
+        pm = PolyMap.build(s, locs, 4)
+        theta = rng.normal(size=s.n_params)
+        P = pm.matrix(theta)
+        for i, loc in enumerate(locs):
+            p = location_polynomial(s, theta, loc)
+            np.testing.assert_array_equal(P[i, : p.size], p)
+            assert not P[i, p.size :].any()

@@ -90,6 +90,7 @@ __all__ = [
     "FusedEvent",
     "JointFit",
     "NoiseScale",
+    "PolyMap",
     "candidate_set",
     "fusion_threshold",
     "joint_fit",
@@ -208,6 +209,48 @@ def local_signatures(
         p = location_polynomial(structure, theta, loc)
         P[i, : p.size] = p
     return np.einsum("lj,djn->ldn", P, S)
+
+
+@dataclass(frozen=True)
+class PolyMap:
+    """``P[l, :]``, the coefficients of ``P_L(q)`` of local locations, filled from ``theta``.
+
+    Same values as :func:`arxfdi.faults.location_polynomial` (output: ``[1, -a_1 .. -a_na]``;
+    input ``j``: ``-b_j`` at powers ``nd_j .. nd_j + nb_j - 1``; noise: ``[1]``), by one
+    scatter instead of Python calls: ``P = P0``, ``P.flat[pos] = sign * theta[idx]``.
+    """
+
+    P0: np.ndarray
+    pos: np.ndarray
+    idx: np.ndarray
+    sign: np.ndarray
+
+    @classmethod
+    def build(cls, structure: ARXStructure, locations: Sequence[str], n_taps: int) -> PolyMap:
+        P0 = np.zeros((len(locations), n_taps))
+        pos, idx, sign = [], [], []
+        for i, loc in enumerate(locations):
+            if loc == structure.output:
+                P0[i, 0] = 1.0
+                for a in range(structure.na):
+                    pos.append(i * n_taps + a + 1)
+                    idx.append(a)
+                    sign.append(-1.0)
+            elif loc == NOISE:
+                P0[i, 0] = 1.0
+            else:
+                j = structure.input_index(loc)
+                sl = structure.input_slice(j)
+                for off, k in enumerate(structure.inputs[j].powers):
+                    pos.append(i * n_taps + k)
+                    idx.append(sl.start + off)
+                    sign.append(-1.0)
+        return cls(P0, np.array(pos, dtype=np.int64), np.array(idx, dtype=np.int64), np.array(sign))
+
+    def matrix(self, theta: np.ndarray) -> np.ndarray:
+        P = self.P0.copy()
+        P.flat[self.pos] = self.sign * theta[self.idx]
+        return P
 
 
 def fusion_threshold(false_alarms_per_million: float, n_subsystems: int, n_tests: int) -> float:

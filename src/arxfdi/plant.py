@@ -64,6 +64,7 @@ from arxfdi.fusion import (
     CandidateMap,
     FusedEvent,
     NoiseScale,
+    PolyMap,
     candidate_set,
     fusion_threshold,
     joint_fit,
@@ -497,6 +498,15 @@ class PlantDiagnoser:
             for d in self.subsystems
         )
         self._S = shape_matrix(shapes, n_taps, self._buf_len)
+        self._pmaps = [
+            PolyMap.build(d.structure, self.cmap.local_locations[k], n_taps)
+            for k, d in enumerate(self.subsystems)
+        ]
+        self._agg = []  # (n_locations, n_local_k): sums local fits into candidate locations
+        for k in range(len(self.subsystems)):
+            M = np.zeros((self.cmap.n_locations, self.cmap.local_index[k].size))
+            M[self.cmap.local_index[k], np.arange(self.cmap.local_index[k].size)] = 1.0
+            self._agg.append(M)
         # A shape with a finite impulse response whose signatures fit in the shortest span
         # (the outlier) gives the same chi for an onset at every span: scan it once.
         self._shape_spans = []
@@ -675,9 +685,10 @@ class PlantDiagnoser:
         self._excl[-1] = self._open
         stat, best_label = np.nan, None
         if self.scanning:
+            S = self._S[:, :, : max(self.spans)]
             G = [
-                local_signatures(d.structure, th, self.cmap.local_locations[k], self._S)
-                for k, (d, th) in enumerate(zip(self.subsystems, thetas, strict=True))
+                np.einsum("lj,djn->ldn", pm.matrix(th), S)
+                for pm, th in zip(self._pmaps, thetas, strict=True)
             ]
             if not self._open:
                 stat, c_best, tau_best = self._scan(G, t)
@@ -712,6 +723,7 @@ class PlantDiagnoser:
         n_loc, n_d = self.cmap.n_locations, self.cmap.n_shapes
         best, best_c, best_tau = np.nan, -1, -1
         sig2 = self.sigmas**2
+        G2 = [np.cumsum(g * g, axis=2) for g in G]
         for si, ell in enumerate(self.spans):
             win = self._z[:, -ell:]
             if not np.all(np.isfinite(win)):
@@ -721,9 +733,8 @@ class PlantDiagnoser:
             for k, g in enumerate(G):
                 if g.shape[0] == 0:
                     continue
-                gl = g[:, :, :ell]
-                np.add.at(num, self.cmap.local_index[k], (gl @ win[k]) / sig2[k])
-                np.add.at(den, self.cmap.local_index[k], np.einsum("ldj,ldj->ld", gl, gl) / sig2[k])
+                num += self._agg[k] @ ((g[:, :, :ell] @ win[k]) / sig2[k])
+                den += self._agg[k] @ (G2[k][:, :, ell - 1] / sig2[k])
             with np.errstate(divide="ignore", invalid="ignore"):
                 chi = np.where(den > 0, np.abs(num) / np.sqrt(np.where(den > 0, den, 1.0)), 0.0)
             chi = np.where(self._span_mask[si][None, :], chi, 0.0)
