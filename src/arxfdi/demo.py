@@ -58,6 +58,7 @@ DEMO_N = 600
 #: Acceptance of the demo: |omega_hat - omega| within this tolerance.
 MAGNITUDE_TOLERANCE = 0.15
 
+M_PAPER = 10  # half window m of the paper's application (n = 2m + 1 = 21)
 UNITS = {"T2": "t.u.", "T1": "t.u.", "T3": "t.u.", "df1": "s.u.", "df2": "s.u."}
 
 
@@ -113,17 +114,13 @@ class Score:
     def right(self) -> bool:
         return self.outcome == "right"
 
-    @property
-    def magnitude_error(self) -> float:
-        return float("nan") if self.event is None else self.event.magnitude
-
 
 def experiment_config(sigma_e: float = DEMO_SIGMA_E) -> dict[str, Any]:
     """The paper's settings (robust RLS from theta = 0, N = 15, m = 10, threshold 6).
 
     ``sigma_1(0)``, which the paper does not give, is set to the simulated noise level.
     """
-    return annealing_config(method="robust", sigma1=sigma_e, threshold=6.0, half_window=10)
+    return annealing_config(method="robust", sigma1=sigma_e, threshold=6.0, half_window=M_PAPER)
 
 
 def experiment_data(
@@ -228,7 +225,7 @@ def run_annealing(
     progress = _Progress(console, 1 + int(report) + 2 * len(EXPERIMENTS))
     progress.step(f"simulating the T2 subsystem: {n} samples, sigma_e {sigma_e:g}, seed {seed}")
     base = simulate_annealing(n, sigma_e=sigma_e, rng=seed)
-    runs, scores, results = [], [], []
+    runs, scores = [], []
     for exp in EXPERIMENTS:
         folder = out / exp.name
         folder.mkdir(parents=True, exist_ok=True)
@@ -248,7 +245,6 @@ def run_annealing(
         write_trace(folder / "trace.csv", result.trace, overwrite=force)
         sc = score(result.events, exp, diag.m)
         scores.append(sc)
-        results.append(result)
         fault_ids = [sc.event.id] if sc.event is not None else []
         runs.append(
             ReportRun(
@@ -336,7 +332,10 @@ def _accepted(exp: Experiment, sc: Score) -> bool:
 
 def _verdict(exp: Experiment, sc: Score) -> str:
     if sc.event is None:
-        return f"missed: no event detected between samples {exp.onset - 30} and {exp.onset + 10}"
+        return (
+            f"missed: no event detected at a window centre in [{exp.onset - 3 * M_PAPER}, "
+            f"{exp.onset + M_PAPER}]"
+        )
     ev = sc.event
     text = (
         f"{sc.outcome}: event {ev.id} detected at {ev.detected_at}, onset {ev.occurred_at}, "
