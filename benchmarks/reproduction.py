@@ -307,7 +307,7 @@ def _demo_rows(df: pd.DataFrame) -> list[str]:
 
 
 def render(df: pd.DataFrame, seeds: int, sigmas: Sequence[float], fig_rel: str) -> str:
-    from arxfdi.plants import ANNEALING_PRBS
+    from arxfdi.plants import ANNEALING_PRBS, ANNEALING_STRUCTURE, ANNEALING_THETA
 
     summary = summarise(df)
     conf = confusions(df)
@@ -390,9 +390,12 @@ def render(df: pd.DataFrame, seeds: int, sigmas: Sequence[float], fig_rel: str) 
         "|---|---|",
         "| model | A(q) T2 = B1 T1 + B2 T3 + B3 df1 + B4 df2 + e, A = 1 - a1 q^-1 - a2 q^-2 "
         "(regression sign convention, see PAPER-NOTES item 1) |",
-        "| true parameters | the paper's final values a1 = 0.9461, a2 = -0.5540, b10 = 0.8621, "
-        "b11 = -0.7189, b12 = 0.2314, b20 = 0.3749, b21 = -0.1535, b31 = -0.0120, "
-        "b32 = -0.0264, b41 = 0.0110, b42 = 0.0229 |",
+        "| true parameters | the paper's final values (`arxfdi.plants.ANNEALING_THETA`): "
+        + ", ".join(
+            f"{name} = {value:.4f}"
+            for name, value in zip(ANNEALING_STRUCTURE.param_names, ANNEALING_THETA, strict=True)
+        )
+        + " |",
         "| excitation | PRBS around 0 per input: "
         + "; ".join(
             f"{k} +-{v['amplitude']:g}, holds {int(v['min_hold'])}-{int(v['max_hold'])} samples"
@@ -459,6 +462,7 @@ def render(df: pd.DataFrame, seeds: int, sigmas: Sequence[float], fig_rel: str) 
     top = counts.index[0] if len(counts) else "-"
     df1 = int(counts.get("df1/step", 0))
     sim = signature_similarity(("T3/step", "T2/step"))
+    b3 = ANNEALING_STRUCTURE.b_poly(ANNEALING_THETA, "T3")
     L += [
         "",
         "## Where the paper's procedure fails",
@@ -479,7 +483,8 @@ def render(df: pd.DataFrame, seeds: int, sigmas: Sequence[float], fig_rel: str) 
         "* The signatures explain which answers compete: the table gives the cosine between "
         "the window vector H_i of each signature and that of the true one (same centre, "
         "signatures h_i(0..m) from the true parameters, eq. 8b). A T3 step leaves in z the "
-        "signature -B2(q) omega xi (-0.375 omega at the onset, -0.221 omega after), which is "
+        f"signature -B2(q) omega xi ({-b3[0]:.3f} omega at the onset, {-b3.sum():.3f} omega "
+        "after), which is "
         "almost collinear with the T1 and T2 steps, so that moderate noise can move the "
         "argmax of abs(t_i) to one of them; a missed T3 bias is one whose |t_i| never "
         "reaches the threshold.",
