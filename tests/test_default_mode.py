@@ -83,8 +83,9 @@ def test_outlier_never_disturbs_the_parameters(stream):
         tr = diag.process(*data).trace
         paths[name] = tr[list(S.param_names)].to_numpy()
     # detection at real time 900 (a window of onset 890 sees the outlier at its end), so the
-    # frozen span is [880, 920]; identification (4m + 1 = 41 behind) reaches 880 at time 921
-    np.testing.assert_array_equal(paths["free"][:921], paths["outlier"][:921])
+    # frozen span is [880, 920]; identification (5m + 1 = 51 behind) reaches 880 at time 931
+    np.testing.assert_array_equal(paths["free"][:931], paths["outlier"][:931])
+    assert not np.array_equal(paths["free"][931], paths["outlier"][931])
     shift = np.abs(paths["free"][-1] - paths["outlier"][-1]).max()
     assert shift < 0.02, shift  # only the frozen span's 41 samples are missing
 

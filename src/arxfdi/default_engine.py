@@ -9,11 +9,11 @@ robust identification and changes the decision around them.
 
 **Residual and identification.**  ``z(t) = Y_c(t) - phi_c(t)' theta`` on measurements *corrected*
 for the faults already diagnosed (accommodation, below).  Identification (eqs. 12-13, RLS or
-fixed, as configured) runs ``D = 4m + 1`` samples behind: at real time ``t`` it consumes sample
+fixed, as configured) runs ``D = 5m + 1`` samples behind: at real time ``t`` it consumes sample
 ``t - D``.  Every diagnosis is complete before identification reaches the samples it concerns,
-so identification never sees an undiagnosed fault's onset; the diagnosed span
-``[d - m, d + 3m]`` of every event is excluded from identification altogether (*freeze*), which
-is how an outlier never disturbs the parameters.
+so identification never sees an undiagnosed fault's onset; the common span of every event
+(below) is excluded from identification altogether (*freeze*), which is how an outlier never
+disturbs the parameters.
 
 **Noise scale.**  ``s^2`` is a clipped running mean of identification's a-priori errors:
 ``s^2 += (min(e^2, 9 s^2) / kappa - s^2) / min(k, K)`` with ``kappa = E[min(Z^2, 9)] = 0.9950``
@@ -29,9 +29,10 @@ evidence keeps accumulating).  Under H0 each is Student with the scale's degrees
 (Bonferroni: conservative, since the statistics are correlated and exceedances cluster).  An
 explicit ``[detection] threshold`` replaces ``c`` (for example from ``arxfdi calibrate``).
 
-**Isolation with candidate sets.**  Detection at ``(i*, d*)`` opens a common span
-``S = [d* - m, d* + 3m]``; at its end every pair ``(i, d)``, ``d`` in ``[d* - m, d* + m]``, is
-fitted on the same span: ``omega = H'Z / H'H``, ``chi2 = (H'Z)^2 / (s^2 H'H)`` (``H`` zero before
+**Isolation with candidate sets.**  Detection at real time ``t_D`` by the hypothesis of onset
+``d*`` opens a common span ``S = [d* - m, max(d* + 3m, t_D + m)]``; at its end every pair
+``(i, d)`` with ``d`` in ``[d* - m, t_D]`` (a long-span detection may come well after the onset)
+is fitted on the same span: ``omega = H'Z / H'H``, ``chi2 = (H'Z)^2 / (s^2 H'H)`` (``H`` zero before
 ``d``).  The best pair gives location, shape, onset and magnitude; for every signature its best
 onset is a *candidate* when ``chi2_best - chi2_i <= chi2_1^{-1}(1 - candidate_level)`` (the
 likelihood-ratio test of the two explanations with known variance).
@@ -128,11 +129,15 @@ class DefaultEngine:
     """Per-sample engine of the default mode (see the module docstring)."""
 
     def __init__(self, spec: EngineSpec, *, rate_per_million: float, candidate_level: float,
-                 scale_memory: int, threshold: float | None, sigma1: float) -> None:  # fmt: skip
+                 scale_memory: int, threshold: float | None, sigma1: float,
+                 post: int | None = None) -> None:  # fmt: skip
         self.spec = spec
         self.m = spec.m
-        self.D = 4 * spec.m + 1
-        self.span = 4 * spec.m + 1
+        m = spec.m
+        self.post = 3 * m if post is None else post  # common span ends at d* + post or later
+        # the span starts at d* - m and ends at max(d* + post, t_det + m), t_det <= d* + 3m
+        self.span = max(self.post, 4 * m) + m + 1
+        self.D = self.span  # identification lag: every span is decided before it is identified
         self.rate = rate_per_million
         self.level = candidate_level
         self.K = scale_memory
@@ -178,6 +183,7 @@ class DefaultEngine:
         self.open_onset = -1
         self.open_detect = -1
         self.open_decide = -1
+        self.open_time = -1
         self.last_z = np.nan
         self.last_t_row: np.ndarray | None = None
 
@@ -304,7 +310,8 @@ class DefaultEngine:
                     self.open = True
                     self.open_onset = best_d
                     self.open_detect = best_d
-                    self.open_decide = max(t, best_d + 3 * m)
+                    self.open_time = t
+                    self.open_decide = max(best_d + self.post, t + m)
         # 5. isolation at the end of the common span
         if self.open and t >= self.open_decide:
             out.extend(self._decide(t))
@@ -358,13 +365,16 @@ class DefaultEngine:
         d0 = self.open_onset
         self.open = False
         first = t - self.span + 1  # zbuf holds samples first .. t
-        a, b = max(d0 - m, first), min(d0 + 3 * m, t)
+        a, b = max(d0 - m, first), min(d0 + self.post, t)
         Z = self.zbuf[a - first : b - first + 1]
         ok = np.isfinite(Z)
         Zc = np.where(ok, Z, 0.0)
         H = self._signatures(b - a + 1)
         N = spec.bank.size
-        onsets = [d for d in range(d0 - m, d0 + m + 1) if a <= d <= b and d >= self.resume_at]
+        # every onset from m before the detected hypothesis to the detection time
+        onsets = [
+            d for d in range(d0 - m, self.open_time + 1) if a <= d <= b and d >= self.resume_at
+        ]
         if not onsets:
             onsets = [d0]
         chi = np.full((N, len(onsets)), -np.inf)
@@ -441,7 +451,7 @@ class DefaultEngine:
                 self.zbuf[q - first] -= (
                     omega * h_full[q - onset] if q - onset < h_full.size else 0.0
                 )
-        self.frozen.append((d0 - m, d0 + 3 * m))
+        self.frozen.append((a, b))
         self.frozen = [(p, q) for p, q in self.frozen if q >= t - self.D - 1]
         self.resume_at = onset + 1
         return [(det, t)]
@@ -552,6 +562,7 @@ class DefaultEngine:
                     self.open_onset,
                     self.open_detect,
                     self.open_decide,
+                    self.open_time,
                     self.ident.tau,
                     self.ident.t,
                     self.ident.n_rejected,
@@ -580,7 +591,7 @@ class DefaultEngine:
         iv = [int(x) for x in st["ints"]]
         (self.seg_start, self.seg_updates, self.first_ever, self.scale_n, self.n_skipped,
          self.next_id, self.resume_at, op, self.open_onset, self.open_detect,
-         self.open_decide, tau, t_upd, n_rej) = iv  # fmt: skip
+         self.open_decide, self.open_time, tau, t_upd, n_rej) = iv  # fmt: skip
         self.open = bool(op)
         scale2, s1, s2 = (float(x) for x in st["floats"])
         self.scale2 = scale2
