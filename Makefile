@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/arxfdi demo annealing
+	$(BIN)/arxfdi demo annealing --force
 
 test: $(STAMP)
 	$(BIN)/ruff check .
