@@ -201,18 +201,7 @@ class Diagnoser:
             ),
         )
         if self.mode == "default":
-            if engine == "kernel":
-                raise ConfigError(
-                    "the compiled kernel does not yet support [detection] mode = 'default'"
-                )
-            self._engine = DefaultEngine(
-                self.spec,
-                rate_per_million=dc.false_alarms_per_million,
-                candidate_level=dc.candidate_level,
-                scale_memory=dc.scale_memory,
-                threshold=dc.threshold,
-                sigma1=ic.sigma1,
-            )
+            self._engine = _make_default_engine(self.spec, engine, dc, ic.sigma1)
         else:
             self._engine = _make_engine(self.spec, engine)
         self.engine = type(self._engine).__name__
@@ -498,6 +487,33 @@ class Diagnoser:
             st["pending_theta"].astype(float).reshape(-1, diag.structure.n_params),
         )
         return diag
+
+
+def _make_default_engine(spec: EngineSpec, engine: str, dc, sigma1: float):
+    """The default mode's engine: compiled (:mod:`arxfdi.kernel_default`) or the reference."""
+    if engine not in ("auto", "reference", "kernel"):
+        raise ConfigError(f"engine {engine!r} is unknown; allowed: ['auto', 'kernel', 'reference']")
+    kwargs = {
+        "rate_per_million": dc.false_alarms_per_million,
+        "candidate_level": dc.candidate_level,
+        "scale_memory": dc.scale_memory,
+        "threshold": dc.threshold,
+        "sigma1": sigma1,
+    }
+    if engine in ("auto", "kernel"):
+        try:
+            from arxfdi.kernel_default import DefaultKernelEngine, supports_default
+        except ImportError:
+            if engine == "kernel":
+                raise ConfigError(
+                    "the compiled kernel does not support [detection] mode = 'default' yet"
+                ) from None
+        else:
+            if supports_default(spec):
+                return DefaultKernelEngine(spec, **kwargs)
+            if engine == "kernel":
+                raise ConfigError("the compiled kernel does not support this configuration")
+    return DefaultEngine(spec, **kwargs)
 
 
 def _make_engine(spec: EngineSpec, engine: str):
