@@ -840,6 +840,17 @@ def write_page(res: QualityResults, out_dir: str | Path, *, command: str) -> Pat
     w("")
     w(_table(t1, _FMT))
     w("")
+    if 10.0 in s.snrs:
+        g10 = d[(d["method"] == "paper") & (d["snr"] == 10.0)]
+        per = g10.groupby("type")["isolated"].mean()
+        drift = per[[t for t in per.index if t.endswith("/drift")]]
+        w(
+            f"At SNR 10 the paper's procedure isolates {int((per >= 0.5).sum())} of "
+            f"{len(per)} fault types in at least half of their scenarios (an independent "
+            "implementation found about half of the 15 types); drifts: isolation accuracy "
+            f"{drift.min():.2f} .. {drift.max():.2f}."
+        )
+        w("")
     w("By SNR:")
     w("")
     t2 = _metrics(d, ["method", "snr"]).reindex(list(DIAG_METHODS), level=0)
