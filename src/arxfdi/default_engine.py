@@ -56,7 +56,7 @@ from scipy import stats
 from arxfdi.decision import Detection
 from arxfdi.faults import NOISE
 from arxfdi.identification import IdentificationState, update
-from arxfdi.reference import EngineSpec, RunOutput
+from arxfdi.reference import EngineSpec, RunOutput, run_by_steps
 
 __all__ = ["DefaultEngine", "default_threshold", "persistent_signatures"]
 
@@ -514,20 +514,8 @@ class DefaultEngine:
 
     # -------------------------------------------------------------------- run
     def run(self, y: np.ndarray, u: np.ndarray, record: bool) -> RunOutput:
-        n, N, n_par = len(y), self.spec.bank.size, self.spec.structure.n_params
-        out = RunOutput(detections=[])
-        if record:
-            out.z = np.empty(n)
-            out.theta = np.empty((n, n_par))
-            out.t_rows = np.full((n, N), np.nan)
-        for k in range(n):
-            out.detections.extend(self.step(float(y[k]), u[k]))
-            if record:
-                out.z[k] = self.last_z
-                out.theta[k] = self.ident.theta
-                if self.last_t_row is not None:
-                    out.t_rows[k] = self.last_t_row
-        return out
+        """:meth:`step` over every row (see :func:`arxfdi.reference.run_by_steps`)."""
+        return run_by_steps(self, y, u, record)
 
     # --------------------------------------------------------------- checkpoint
     def state_dict(self) -> dict[str, np.ndarray]:

@@ -30,7 +30,7 @@ from arxfdi.faults import SignatureBank
 from arxfdi.identification import IdentificationState, update
 from arxfdi.structure import ARXStructure
 
-__all__ = ["EngineSpec", "ReferenceEngine", "RunOutput"]
+__all__ = ["EngineSpec", "ReferenceEngine", "RunOutput", "run_by_steps"]
 
 
 @dataclass(frozen=True)
@@ -208,17 +208,22 @@ class ReferenceEngine:
 
     def run(self, y: np.ndarray, u: np.ndarray, record: bool) -> RunOutput:
         """:meth:`step` over every row of ``y`` (shape ``(n,)``) and ``u`` (shape ``(n, p)``)."""
-        n, N, n_par = len(y), self.spec.bank.size, self.spec.structure.n_params
-        out = RunOutput(detections=[])
+        return run_by_steps(self, y, u, record)
+
+
+def run_by_steps(engine, y: np.ndarray, u: np.ndarray, record: bool) -> RunOutput:
+    """A loop of ``engine.step`` over the rows, recording ``z``, ``theta`` and ``t`` rows."""
+    n, N, n_par = len(y), engine.spec.bank.size, engine.spec.structure.n_params
+    out = RunOutput(detections=[])
+    if record:
+        out.z = np.empty(n)
+        out.theta = np.empty((n, n_par))
+        out.t_rows = np.full((n, N), np.nan)
+    for k in range(n):
+        out.detections.extend(engine.step(float(y[k]), u[k]))
         if record:
-            out.z = np.empty(n)
-            out.theta = np.empty((n, n_par))
-            out.t_rows = np.full((n, N), np.nan)
-        for k in range(n):
-            out.detections.extend(self.step(float(y[k]), u[k]))
-            if record:
-                out.z[k] = self.last_z
-                out.theta[k] = self.ident.theta
-                if self.last_t_row is not None:
-                    out.t_rows[k] = self.last_t_row
-        return out
+            out.z[k] = engine.last_z
+            out.theta[k] = engine.theta
+            if engine.last_t_row is not None:
+                out.t_rows[k] = engine.last_t_row
+    return out
