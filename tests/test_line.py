@@ -131,7 +131,7 @@ def test_snr_magnitude_uses_the_most_sensitive_zone():
 
 
 def test_line_config_builds_a_plant_diagnoser():
-    diag = PlantDiagnoser.from_config(line_config(4), engine="reference")
+    diag = PlantDiagnoser.from_config(line_config(4), engine="auto")
     assert diag.names == ("T1", "T2", "T3", "T4")
     assert diag.signals == tuple(line_signals(4))
     assert diag.cmap.size == 27  # 9 signals x 3 shapes
@@ -151,7 +151,7 @@ def test_demo_line_diagnoses_the_three_faults(tmp_path):
     from arxfdi.fusion import FusedEvent
 
     out = tmp_path / "line"
-    assert run_line(out, engine="reference") == 0
+    assert run_line(out, engine="auto") == 0
     for name in ("data.csv", "config.toml", "events.jsonl", "trace.csv", "report.html"):
         assert (out / name).is_file()
     assert len(list((out / "figures").glob("*.png"))) >= 5
@@ -159,7 +159,7 @@ def test_demo_line_diagnoses_the_three_faults(tmp_path):
     scores, false = score_line(events)
     assert all(s.right for s in scores) and not false
     assert len(scores) == len(LINE_FAULTS)
-    again = PlantDiagnoser.from_config(out / "config.toml", engine="reference")
+    again = PlantDiagnoser.from_config(out / "config.toml", engine="auto")
     redo = again.process(pd.read_csv(out / "data.csv"), trace=False)
     assert [e.to_dict() for e in redo.events] == [
         json.loads(x) for x in (out / "events.jsonl").open()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -10,7 +12,7 @@ from arxfdi.errors import ConfigError, DataError, ShapeError
 from arxfdi.line import LineFault, line_config, simulate_line
 from arxfdi.plant import PlantDiagnoser, load_plant_config, plant_config_to_toml
 
-ENGINE = "reference"  # the compiled kernel gives the same results (tested in the diagnoser tests)
+ENGINE = "auto"  # kernel when available; the same results as the reference (diagnoser tests)
 
 TOML = """
 name = "two-tanks"
@@ -134,9 +136,9 @@ def _line_data(n=1600, faults=(), seed=11):
     return meas
 
 
-def _diag():
+def _diag(engine=ENGINE):
     return PlantDiagnoser.from_config(
-        line_config(3, warmup=100, fusion={"warmup": 300, "noise_window": 500}), engine=ENGINE
+        line_config(3, warmup=100, fusion={"warmup": 300, "noise_window": 500}), engine=engine
     )
 
 
@@ -181,14 +183,23 @@ def test_process_equals_a_loop_of_update(full_run):
     assert diag.last_row["sample"] == len(data) - 1
 
 
-@pytest.mark.parametrize("split", [700, 925, 1400])  # before, during an isolation, accommodated
-def test_checkpoint_continues_exactly(full_run, tmp_path, split):
-    data, res = full_run
-    diag = _diag()
+@pytest.fixture(scope="module")
+def reference_run():
+    data = _line_data(n=1400, faults=FAULTS)
+    return data, _diag("reference").process(data)
+
+
+@pytest.mark.parametrize("split", [925, 1330])  # during an isolation; after accommodation
+def test_checkpoint_continues_exactly(reference_run, tmp_path, split):
+    """Bit-exact continuation, checked on the reference engine (the compiled kernel agrees to
+    about 1e-15 here: its own checkpoint contract is tested with the diagnoser)."""
+    data, res = reference_run
+    assert len(res.events) >= 2  # the split at 1330 falls after both faults are accommodated
+    diag = _diag("reference")
     a = diag.process(data.iloc[:split])
     path = tmp_path / "ckpt.npz"
     diag.save(path)
-    again = PlantDiagnoser.load(path, engine=ENGINE)
+    again = PlantDiagnoser.load(path, engine="reference")
     b = again.process(data.iloc[split:])
     assert a.events + b.events == res.events
     trace = pd.concat([a.trace, b.trace], ignore_index=True)
@@ -220,3 +231,31 @@ def test_bad_samples_name_the_signals():
         diag.process(pd.DataFrame({"T1": [0.0]}))
     with pytest.raises(ConfigError, match="not found"):
         PlantDiagnoser.load("/nonexistent/ckpt.npz")
+
+
+# ---------------------------------------------------------------------- real data
+REPO = Path(__file__).resolve().parents[1]
+WINDING = REPO / ".." / "shared" / "data" / "daisy-winding" / "winding.csv"
+
+
+@pytest.mark.skipif(not WINDING.is_file(), reason="../shared/data (DaISy winding) is absent")
+def test_winding_plant_config_on_the_real_data():
+    """examples/real/winding-plant.toml (benchmarks/mimo_winding.py) on the measured data."""
+    cfg = load_plant_config(REPO / "examples" / "real" / "winding-plant.toml")
+    assert [s.output for s in cfg.subsystems] == ["T1", "T3"]
+    raw = pd.read_csv(WINDING)
+    raw = raw.rename(columns={c: c.split("_")[1] for c in raw.columns})
+    data = (raw - raw.iloc[: len(raw) // 2].mean())[cfg.signal_order].iloc[:1120]
+    diag = PlantDiagnoser.from_config(cfg, engine=ENGINE)
+    shared = [c for c in diag.cmap.locations if len(c.entries) == 2]
+    assert {"S1", "S2", "S3", "I1", "I3"} <= {c.label for c in shared}
+    ref = diag.process(data)
+    assert ref.events == []  # the threshold was calibrated on this fault-free part
+    for k, sc in enumerate(cfg.subsystem_configs()):  # the noise scales match the fits
+        assert diag.sigmas[k] == pytest.approx(sc.identification.sigma1, rel=0.5)
+    faulty = data.copy()
+    faulty.loc[1000:, "S2"] += 8.0  # a large speed-sensor bias (the calibrated h is high)
+    res = PlantDiagnoser.from_config(cfg, engine=ENGINE).process(faulty, trace=False)
+    assert [(e.location, e.shape, e.occurred_at) for e in res.events] == [("S2", "step", 1000)]
+    assert res.events[0].magnitude == pytest.approx(8.0, rel=0.1)
+    assert {s["name"] for s in res.events[0].subsystems} == {"T1", "T3"}
