@@ -251,6 +251,34 @@ def bench_quality(
     guarded(run)
 
 
+@bench_app.command("speed")
+def bench_speed(
+    quick: bool = typer.Option(False, "--quick", help="Small sizes (a smoke run, ~1 minute)."),
+    out: Optional[Path] = typer.Option(  # noqa: UP045
+        None,
+        "--out",
+        help="Folder for performance.md (default: docs/, --quick: out/performance-quick).",
+    ),
+) -> None:
+    """Regenerate docs/performance.md: throughput, memory and scaling of the compiled kernel."""
+
+    def run() -> None:
+        from arxfdi.speed import bench_speed as run_bench
+
+        target = out
+        if target is None and not quick:
+            repo_docs = Path(__file__).resolve().parents[2] / "docs"
+            target = repo_docs if repo_docs.is_dir() else Path("docs")
+
+        def progress(msg: str) -> None:
+            err_console.print(escape(msg), highlight=False)
+
+        path, res = run_bench(target, quick=quick, progress=progress)
+        err_console.print(f"wrote {path} ({res.runtime_s:.0f} s)", highlight=False)
+
+    guarded(run)
+
+
 # ------------------------------------------------------------------ calibrate
 @app.command()
 def calibrate(
