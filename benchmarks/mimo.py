@@ -140,30 +140,44 @@ def run_fault_free(args: tuple[int, int]) -> dict:
     }
 
 
-def scaling(n_samples: int) -> pd.DataFrame:
-    """Time per plant sample for 2..6 zones (coupling 0.5), subsystem part and fusion part."""
+def scaling(n_samples: int, repeats: int = 3) -> pd.DataFrame:
+    """Time per plant sample against the number of zones (the best of ``repeats`` runs).
+
+    2..6 zones at coupling 0.5, 8 and 12 zones at coupling 0.4 (stable for every length); the
+    subsystems' own share is timed on the same samples without the fusion.
+    """
+    cases = [(nz, 0.5) for nz in (2, 3, 4, 5, 6)] + [(8, 0.4), (12, 0.4)]
+    data = {
+        nz: simulate_line(n_samples, n_zones=nz, coupling=c, sigma_e=SIGMA_E, rng=[7, nz])[0]
+        for nz, c in cases
+    }
+    best: dict[int, list[float]] = {nz: [np.inf, np.inf] for nz, _ in cases}
+    for _ in range(repeats):
+        for nz, _c in cases:
+            X = data[nz].to_numpy()
+            diag = PlantDiagnoser.from_config(line_config(nz), engine=ENGINE)
+            diag.process(X[:50], trace=False)  # compile / warm the engine
+            diag.reset()
+            t0 = time.perf_counter()
+            diag.process(X, trace=False)
+            total = time.perf_counter() - t0
+            subs = [copy.deepcopy(d) for d in diag.subsystems]
+            for d in subs:
+                d.reset()
+            t0 = time.perf_counter()
+            for row in X:
+                for d, (oi, ii) in zip(subs, diag._cols, strict=True):
+                    d.update(row[oi], row[ii])
+            sub_t = time.perf_counter() - t0
+            best[nz] = [min(best[nz][0], total), min(best[nz][1], sub_t)]
     out = []
-    for nz in (2, 3, 4, 5, 6):
-        meas, _ = simulate_line(n_samples, n_zones=nz, sigma_e=SIGMA_E, rng=[7, nz])
-        X = meas.to_numpy()
-        diag = PlantDiagnoser.from_config(line_config(nz), engine=ENGINE)
-        t0 = time.perf_counter()
-        diag.process(X, trace=False)
-        total = time.perf_counter() - t0
-        # the subsystems alone, same samples (their own paper procedure)
-        subs = copy.deepcopy(diag.subsystems)
-        for d in subs:
-            d.reset()
-        t0 = time.perf_counter()
-        cols = [diag._cols[k] for k in range(nz)]
-        for row in X:
-            for d, (oi, ii) in zip(subs, cols, strict=True):
-                d.update(row[oi], row[ii])
-        sub_t = time.perf_counter() - t0
+    for nz, c in cases:
+        total, sub_t = best[nz]
         out.append(
             {
                 "zones": nz,
-                "candidates": diag.cmap.size,
+                "coupling": c,
+                "candidates": 3 * (2 * nz + 1),
                 "us_per_sample": 1e6 * total / n_samples,
                 "us_per_sample_per_zone": 1e6 * total / n_samples / nz,
                 "subsystems_us": 1e6 * sub_t / n_samples,
@@ -176,6 +190,26 @@ def scaling(n_samples: int) -> pd.DataFrame:
 # ---------------------------------------------------------------------- report
 def _rate(s: pd.Series) -> str:
     return f"{s.mean():.2f}" if len(s) else "-"
+
+
+def outlier_bound(threshold: float, snr: float) -> pd.DataFrame:
+    """Detection probability of an outlier by the scan, known parameters and scales.
+
+    The outlier's joint statistic is ``chi ~ N(s, 1)`` with
+    ``s = SNR sqrt(sum_k ||h_k||^2) / max_k ||h_k||`` (every zone it enters), so
+    ``P(|chi| >= h) = Q(h - s) + Q(h + s)``: the false-alarm target (through ``h``) bounds it.
+    """
+    from scipy import stats
+
+    from arxfdi.line import signature_norms
+
+    rows = []
+    for loc in line_signals(N_ZONES):
+        norms = np.array(list(signature_norms(loc, "outlier", n_zones=N_ZONES).values()))
+        s = snr * np.sqrt(np.sum(norms**2)) / norms.max()
+        p = stats.norm.sf(threshold - s) + stats.norm.sf(threshold + s)
+        rows.append({"signal": loc, "snr": snr, "joint_snr": s, "P_detect_bound": p})
+    return pd.DataFrame(rows)
 
 
 def summarise(df: pd.DataFrame) -> dict[str, pd.DataFrame]:
@@ -205,6 +239,10 @@ def summarise(df: pd.DataFrame) -> dict[str, pd.DataFrame]:
         paper_exact=("paper_exact", "mean"),
     )
     out["overall"] = tot.reset_index()
+    outl = df[(df["shape"] == "outlier") & (df["snr"] == 5.0)]
+    out["outlier_detected"] = (
+        outl.groupby("location")["detected"].mean().rename("detected").reset_index()
+    )
     inner = df[df["location"].isin(["df1", "df2", "df3"])]
     out["df_pairs"] = (
         inner.groupby(["snr", "shape"])
@@ -290,6 +328,19 @@ def write_doc(
         "",
         _md(summary["df_pairs"]),
         "",
+        "### Outliers at SNR 5: the false-alarm target bounds detection",
+        "",
+        "With known parameters an outlier's joint statistic is N(s, 1), s the joint SNR over "
+        "every zone the signal enters, so the scan detects it with probability "
+        "Q(h - s) + Q(h + s) at most (`outlier_bound` in the script); measured detection "
+        "rates beside the bound:",
+        "",
+        _md(
+            outlier_bound(meta["threshold"], 5.0).merge(
+                summary["outlier_detected"], left_on="signal", right_on="location"
+            )[["signal", "joint_snr", "P_detect_bound", "detected"]]
+        ),
+        "",
         "### Exact isolation per fault type",
         "",
         _md(summary["by_type"], ".2f"),
@@ -313,13 +364,17 @@ def write_doc(
         "",
         "## Cost against the number of subsystems",
         "",
-        f"Microseconds per plant sample ({meta['scale_n']} samples per line, one process, the "
-        "pure-Python per-subsystem diagnoser of today):",
+        f"Microseconds per plant sample ({meta['scale_n']} samples per line, best of 3, one "
+        f"process, subsystem engine `{meta['engine']}`; `subsystems_us` is the subsystems' own "
+        "share, `fusion_us` the rest):",
         "",
         _md(scale, ".1f"),
         "",
-        "`us_per_sample_per_zone` stays flat: the cost is linear in the number of subsystems "
-        "(each candidate signal enters at most three zones).",
+        f"A least-squares line through `us_per_sample` gives {meta['slope']:.0f} us per zone "
+        f"plus {meta['intercept']:.0f} us (largest relative residual {meta['lin_err']:.0%}): "
+        "the cost grows linearly with the number of subsystems, since each candidate signal "
+        "enters at most three zones. The fusion step, in Python, dominates once the "
+        "subsystems run compiled.",
         "",
         winding_md,
         "",
@@ -465,7 +520,7 @@ def main(argv: list[str] | None = None) -> int:
         globals()["ENGINE"] = args.engine
     t0 = time.perf_counter()
     n_seeds = args.seeds or (4 if args.quick else 40)
-    ff_n = (2, 20_000) if args.quick else (4, 120_000)
+    ff_n = (2, 20_000) if args.quick else (6, 150_000)
     scale_n = 600 if args.quick else 3000
     with ProcessPoolExecutor(max_workers=args.jobs) as ex:
         parts = list(ex.map(run_seed, [(s, (5.0, 10.0)) for s in range(n_seeds)]))
@@ -478,6 +533,13 @@ def main(argv: list[str] | None = None) -> int:
         print("fault-free", r)
     scale = scaling(scale_n)
     print(scale.to_string(index=False))
+    slope, intercept = np.polyfit(scale["zones"], scale["us_per_sample"], 1)
+    lin_err = float(
+        np.max(
+            np.abs(scale["us_per_sample"] - (slope * scale["zones"] + intercept))
+            / scale["us_per_sample"]
+        )
+    )
     diag = PlantDiagnoser.from_config(line_config(N_ZONES), engine=ENGINE)
     stab = pd.DataFrame(
         [
@@ -510,6 +572,10 @@ def main(argv: list[str] | None = None) -> int:
         "scale_n": scale_n,
         "stability": stab,
         "coupling": DEFAULT_COUPLING,
+        "engine": diag.subsystems[0].engine,
+        "slope": slope,
+        "intercept": intercept,
+        "lin_err": lin_err,
     }
     write_doc(summary, ff, scale, meta, winding_md)
     print(f"wrote {DOC} in {meta['runtime']:.0f} s")
