@@ -42,6 +42,7 @@ from arxfdi.plant import PlantDiagnoser
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "mimo.md"
+CACHE = ROOT / "out" / "mimo-bench.pkl"  # results of the last run (not committed)
 N_ZONES = 4
 SIGMA_E = 0.2
 PREFIX = 2000
@@ -385,7 +386,7 @@ def write_doc(
 
 
 _TEXT = """A MIMO plant is configured as several MISO subsystems over named signals
-(`arxfdi.plant`, TOML with `[[subsystems]]`); `arxfdi.PlantDiagnoser` runs one
+(`arxfdi.plant`, TOML with `[[subsystems]]`); `arxfdi.plant.PlantDiagnoser` runs one
 `arxfdi.Diagnoser` per subsystem (the paper's procedure, section 3.4) and a fusion step
 (`arxfdi.fusion`) that names the faulty **signal**.
 
@@ -429,7 +430,6 @@ each subsystem keeps those that are its own. Unknown keys are refused with one l
 key and the allowed ones.
 
 ```python
-import arxfdi
 from arxfdi.plant import PlantDiagnoser
 diag = PlantDiagnoser.from_config("plant.toml")
 for sample in stream:                       # {signal: value} or a vector in diag.signals order
@@ -504,6 +504,14 @@ _SHORT = """## What falls short, and what is left
 * Fault onsets are searched within +-m of the first crossing; the candidate set is a
   likelihood-ratio set at level 0.05 and is not calibrated for coverage.
 * Single fault at a time: while one isolation is open a second fault waits for it.
+* The fusion step is plain NumPy/Python: about 1 ms per sample of the 4-zone line on this
+  machine, most of the cost once the subsystems run compiled (table above); it has no compiled
+  path yet.
+* There is no command-line entry for plant configurations yet (`arxfdi diagnose` takes a
+  single-subsystem config); `arxfdi demo line` and the Python API use them.
+* On the real winding data the residuals are far from white Gaussian noise: the Gaussian
+  threshold does not hold there and a threshold calibrated on fault-free data (high) is
+  needed, which limits detection to large faults.
 """
 
 
@@ -514,7 +522,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, default=None)
     ap.add_argument("--no-winding", action="store_true")
     ap.add_argument("--engine", default=None, help="diagnoser engine (default: auto)")
+    ap.add_argument(
+        "--page-only",
+        action="store_true",
+        help=f"rewrite the page from the results saved by the last run ({CACHE})",
+    )
     args = ap.parse_args(argv)
+    if args.page_only:
+        import pickle
+
+        with CACHE.open("rb") as fh:
+            saved = pickle.load(fh)
+        write_doc(*saved)
+        print(f"wrote {DOC} from {CACHE}")
+        return 0
     if args.engine:
         os.environ["ARXFDI_ENGINE"] = args.engine  # inherited by the worker processes
         globals()["ENGINE"] = args.engine
@@ -577,6 +598,11 @@ def main(argv: list[str] | None = None) -> int:
         "intercept": intercept,
         "lin_err": lin_err,
     }
+    import pickle
+
+    CACHE.parent.mkdir(parents=True, exist_ok=True)
+    with CACHE.open("wb") as fh:
+        pickle.dump((summary, ff, scale, meta, winding_md), fh)
     write_doc(summary, ff, scale, meta, winding_md)
     print(f"wrote {DOC} in {meta['runtime']:.0f} s")
     return 0
