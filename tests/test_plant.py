@@ -94,6 +94,7 @@ def test_config_round_trips_through_toml(tmp_path):
         (("[detection]", '[detection]\nmode = "paper"\nthreshold = -1'), "detection.threshold"),
         (('locations = ["y1", "y2", "u"]', 'locations = ["y1", "q"]'), "not plant"),
         (("[fusion]", "[fusion]\nlevel = 2"), r"key 'fusion\.level'"),
+        (("[fusion]", '[data]\ntime = "t"\n[fusion]'), r"\[data\] time is not supported"),
         (('na = 1\ninputs = [{ name = "u", nb = 2', 'inputs = [{ name = "u", nb = 2'), "na"),
     ],
 )

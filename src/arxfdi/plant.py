@@ -29,7 +29,10 @@ and validated as a single-subsystem :class:`arxfdi.config.Config`.
 :class:`PlantDiagnoser` runs one :class:`arxfdi.Diagnoser` per subsystem on the shared samples
 and the fusion step of :mod:`arxfdi.fusion` on their residuals.  Its streaming contract is that
 of the single diagnoser: ``update(sample) -> list[FusedEvent]``, ``process(data) -> PlantResult``
-equal to a loop of ``update``, ``save``/``load`` checkpoints that continue exactly.
+equal to a loop of ``update``, ``save``/``load`` checkpoints that continue exactly.  Rows are
+samples: a plant has no ``[data] time`` handling of its own (gaps and time columns are those of
+the single diagnoser's :mod:`arxfdi.pipeline`, not applied here); non-finite values are skipped
+as the single diagnoser skips them.
 """
 
 from __future__ import annotations
@@ -180,6 +183,11 @@ class PlantConfig(_Strict):
         bad_units = sorted(set(self.units) - set(used))
         if bad_units:
             raise ValueError(f"units given for unknown signal(s) {bad_units}; signals: {used}")
+        if self.data.time is not None:
+            raise ValueError(
+                "[data] time is not supported for plants yet: rows are samples (remove it, or "
+                "diagnose each subsystem with its own config)"
+            )
         if self.identification.theta is not None:
             raise ValueError(
                 "[identification] theta belongs to a subsystem: give it in "
@@ -702,7 +710,7 @@ class PlantDiagnoser:
                         first = self._tau_d - self.m  # exclude the span from noise scales
                         self._excl[max(0, self._buf_len - 1 - (t - first)) :] = True
             if self._open and t >= self._close_at:
-                events.append(self._isolate(G, t))
+                events.append(self._isolate(t))
                 self._open = False
         self._t = t + 1
         self.last_row = {
@@ -744,7 +752,7 @@ class PlantDiagnoser:
                 best, best_c, best_tau = v, c, t - ell + 1
         return best, best_c, best_tau
 
-    def _isolate(self, G_scan: list[np.ndarray], t: int) -> FusedEvent:
+    def _isolate(self, t: int) -> FusedEvent:
         m, L = self.m, self._span_len
         a = self._tau_d - m
         # the span a .. t (t = a + L - 1 when closing on time)
