@@ -19,6 +19,13 @@ def _cfg(sigma1=0.2, **detection):
     return cfg
 
 
+ENGINE = "auto"  # what users get: the compiled engine when it supports the configuration
+
+
+def _diag(cfg):
+    return Diagnoser.from_config(cfg, engine=ENGINE)
+
+
 @pytest.fixture(scope="module")
 def stream():
     return simulate_annealing(4000, sigma_e=0.2, rng=11)
@@ -30,13 +37,13 @@ def test_threshold_follows_the_false_alarm_target():
     assert default_threshold(10.0, 25) < default_threshold(1.0, 25)
     assert default_threshold(1.0, 25, dof=30) > default_threshold(1.0, 25)
     assert KAPPA == pytest.approx(0.99501, abs=1e-5)  # E[min(Z^2, 9)]
-    diag = Diagnoser.from_config(_cfg())
+    diag = _diag(_cfg())
     assert diag.detection_threshold > 5.5  # before the scale has data: Student, conservative
 
 
 def test_no_alarm_on_fault_free_data_and_scale_is_right(stream):
     y, u = stream
-    diag = Diagnoser.from_config(_cfg(sigma1=0.05))  # a wrong initial sigma_1 on purpose
+    diag = _diag(_cfg(sigma1=0.05))  # a wrong initial sigma_1 on purpose
     res = diag.process(y, u, trace=False)
     assert res.events == []
     assert diag.noise_scale == pytest.approx(0.2, rel=0.08)
@@ -50,9 +57,9 @@ def test_no_alarm_on_fault_free_data_and_scale_is_right(stream):
 def test_diagnosis_with_candidates_and_accommodation(stream, location, shape, omega):
     y, u = stream
     Y, U = inject_fault(S, y, u, location=location, shape=shape, onset=700, omega=omega)
-    free = Diagnoser.from_config(_cfg())
+    free = _diag(_cfg())
     free.process(y, u, trace=False)
-    diag = Diagnoser.from_config(_cfg())
+    diag = _diag(_cfg())
     events = diag.process(Y, U, trace=False).events
     assert events, "not detected"
     assert {e.id for e in events} == {0}, events  # one fault, revisions keep the id
@@ -61,7 +68,10 @@ def test_diagnosis_with_candidates_and_accommodation(stream, location, shape, om
     cands = [(c["location"], c["shape"]) for c in first.candidates]
     assert (location, shape) in cands
     assert cands[0] == (first.location, first.shape)  # best first
-    assert all(c["delta_chi2"] <= 3.85 for c in first.candidates)
+    assert all(c["delta_chi2"] <= 6.64 for c in first.candidates)  # chi2_1 quantile, level 0.01
+    assert all(
+        c["onset_range"][0] <= c["occurred_at"] <= c["onset_range"][1] for c in first.candidates
+    )
     # isolable on this subsystem: T2 steps and T1 outliers; T3 steps resemble df steps once a
     # time shift is allowed, and df1/df2 signatures are collinear (isolability analysis)
     if location in ("T2", "T1"):
@@ -79,7 +89,7 @@ def test_outlier_never_disturbs_the_parameters(stream):
     Y, U = inject_fault(S, y, u, location="T2", shape="outlier", onset=900, omega=8.0)
     paths = {}
     for name, data in (("free", (y, u)), ("outlier", (Y, U))):
-        diag = Diagnoser.from_config(_cfg())
+        diag = _diag(_cfg())
         tr = diag.process(*data).trace
         paths[name] = tr[list(S.param_names)].to_numpy()
     # detection at real time 900 (a window of onset 890 sees the outlier at its end), so the
@@ -94,7 +104,7 @@ def test_second_fault_is_diagnosed_normally(stream):
     y, u = stream
     Y, U = inject_fault(S, y, u, location="T2", shape="step", onset=600, omega=2.0)
     Y, U = inject_fault(S, Y, U, location="T1", shape="outlier", onset=2000, omega=-3.0)
-    events = Diagnoser.from_config(_cfg()).process(Y, U, trace=False).events
+    events = _diag(_cfg()).process(Y, U, trace=False).events
     firsts = [e for e in events if e.revision == 0]
     assert [(e.id, e.location, e.shape, e.occurred_at) for e in firsts] == [
         (0, "T2", "step", 600),
@@ -106,21 +116,21 @@ def test_default_mode_streaming_and_checkpoints(stream, tmp_path):
     y, u = stream
     Y, U = inject_fault(S, y[:1500], u[:1500], location="T3", shape="step", onset=500, omega=2.0)
     cfg = _cfg()
-    full = Diagnoser.from_config(cfg).process(Y, U)
-    diag = Diagnoser.from_config(cfg)
+    full = _diag(cfg).process(Y, U)
+    diag = _diag(cfg)
     looped = []
     for k in range(len(Y)):
         looped += diag.update(Y[k], U[k])
     assert looped == full.events and full.events
     for splits in ([300], [505, 530, 545], [700, 1100]):
-        diag = Diagnoser.from_config(cfg)
+        diag = _diag(cfg)
         events, traces, start = [], [], 0
         for k, stop in enumerate([*splits, len(Y)]):
             res = diag.process(Y[start:stop], U[start:stop])
             events += res.events
             traces.append(res.trace)
             diag.save(tmp_path / f"c{k}.npz")
-            diag = Diagnoser.load(tmp_path / f"c{k}.npz")
+            diag = Diagnoser.load(tmp_path / f"c{k}.npz", engine=ENGINE)
             start = stop
         assert events == full.events, splits
         joined = pd.concat(traces).drop_duplicates("sample", keep="last").reset_index(drop=True)

@@ -47,7 +47,7 @@ class DetectionConfig(_Strict):
     threshold: float | None = Field(default=None, gt=0)  # paper: 6.0; default: derived
     warmup: int = Field(default=100, ge=0)
     false_alarms_per_million: float = Field(default=1.0, gt=0)
-    candidate_level: float = Field(default=0.05, gt=0, lt=1)
+    candidate_level: float = Field(default=0.01, gt=0, lt=1)
     scale_memory: int = Field(default=5000, ge=10)
 
 

@@ -35,7 +35,9 @@ explicit ``[detection] threshold`` replaces ``c`` (for example from ``arxfdi cal
 is fitted on the same span: ``omega = H'Z / H'H``, ``chi2 = (H'Z)^2 / (s^2 H'H)`` (``H`` zero before
 ``d``).  The best pair gives location, shape, onset and magnitude; for every signature its best
 onset is a *candidate* when ``chi2_best - chi2_i <= chi2_1^{-1}(1 - candidate_level)`` (the
-likelihood-ratio test of the two explanations with known variance).
+likelihood-ratio test of the two explanations with known variance), with ``onset_range`` the
+first and last onsets of that signature that pass the same test: the candidate set is the set of
+(signature, onset) pairs not significantly worse than the best.
 
 **Accommodation.**  The diagnosed fault ``omega P_D(q) xi^d`` is subtracted from its measured
 signal (the output or an input; for the equation noise, from the regressand) from its onset on,
@@ -404,11 +406,13 @@ class DefaultEngine:
             loc, shape = spec.bank.pair(int(i))
             k = int(best_k[i])
             stat = float(np.sign(om[i, k]) * np.sqrt(max(chi_i[i], 0.0)))
+            within = np.flatnonzero(best_chi - chi[i] <= self.chi2_margin)  # onsets in the set
             cands.append(
                 {
                     "location": loc,
                     "shape": shape,
                     "occurred_at": int(onsets[k]),
+                    "onset_range": [int(onsets[within.min()]), int(onsets[within.max()])],
                     "magnitude": float(om[i, k]),
                     "statistic": stat,
                     "delta_chi2": float(best_chi - chi_i[i]),
