@@ -255,7 +255,9 @@ def _write_report(out, meas, result, diag, scores, false, stab, paper, seed) -> 
     f = Figure(figsize=(10, 6), layout="constrained")
     axes = f.subplots(LINE_ZONES, 1, sharex=True)
     for k, (ax, name) in enumerate(zip(axes, diag.names, strict=True)):
-        ax.plot(tr["sample"], tr[f"z:{name}"], lw=0.5, label="z (after accommodation)")
+        ax.plot(
+            tr["sample"], tr[f"z:{name}"], lw=0.5, label="z (faults removed after their report)"
+        )
         s = tr[f"sigma:{name}"]
         ax.plot(tr["sample"], 3 * s, color="k", lw=0.6, label="+-3 sigma_k")
         ax.plot(tr["sample"], -3 * s, color="k", lw=0.6)
