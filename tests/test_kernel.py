@@ -384,3 +384,33 @@ def test_p_stays_symmetric_positive_definite_over_1e7_updates():
     assert int(st["t_upd"]) >= 10_000_000 - 10 * ANNEALING_STRUCTURE.max_lag
     assert int(st["n_rejected"]) == 0
     np.testing.assert_allclose(eng.theta, ANNEALING_THETA, atol=0.01)
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # the reference's overflow warnings
+def test_non_finite_updates_are_refused_as_in_the_reference():
+    """Finite but huge samples overflow e^2 or P phi: the update is refused, state kept."""
+    y, u = _annealing(600, seed=13)
+    y[300] = 1e200
+    u[400, 0] = 1e160
+    cfg = _config(ANNEALING_STRUCTURE, method="rls")
+    (dk, [rk]), (dr, [rr]) = _both(cfg, (y, u))
+    assert_same(rk, rr)
+    sk, sr = dk._engine.state_dict(), dr._engine.state_dict()
+    assert int(sk["n_rejected"]) == int(sr["n_rejected"]) > 0
+    _same_state(sk, sr)
+
+
+def test_loaded_p_outside_the_cheap_bound_takes_the_careful_path(tmp_path):
+    y, u = _annealing(700, seed=14)
+    cfg = _config(ANNEALING_STRUCTURE)
+    a = Diagnoser.from_config(cfg, engine="reference")
+    a.process(y[:300], u[:300])
+    st = a._engine.state_dict()
+    st["P"] = st["P"] + 10.0 * (np.ones_like(st["P"]) - np.eye(len(st["P"])))  # |P_ij| > P_kk
+    outs = []
+    for engine in ("kernel", "reference"):
+        d = Diagnoser.from_config(cfg, engine=engine)
+        d._engine.load_state_dict(st)
+        outs.append((d, d.process(y[300:], u[300:])))
+    assert outs[0][0]._engine._is[7] == 1  # I_CAREFUL
+    assert_same(outs[0][1], outs[1][1])

@@ -22,9 +22,13 @@ What is computed differently from the reference (same mathematics)
   are the same floating-point number ``P`` stays exactly symmetric with no symmetrisation
   pass (the reference's ``0.5 (P + P')``).  The rows of ``P`` are updated whole, in SIMD (on
   this machine that is faster than touching only a packed triangle with strided column
-  reads).  ``P`` and ``theta`` are double-buffered: the new values are written to the spare
-  buffer and adopted only if every one is finite and ``den > 0`` (an update the reference
-  refuses is refused here too, leaving the state unchanged).
+  reads).  An update is refused exactly when the reference refuses it (``den`` not finite
+  and positive, or a new value not finite), leaving the state unchanged: when cheap bounds
+  (max ``|P|``, ``|w|``, ``|theta|``) prove every new value finite the update is made in
+  place, otherwise on a candidate copy adopted only if all its values are finite.  ``theta``
+  and ``P`` always live at the same place, so the machine code and its rounding depend on
+  the state alone: a run continued from a checkpoint is bit-identical to the uninterrupted
+  one.
 * **Window statistics** (eqs. 14-16, :mod:`arxfdi.estimation`) use hint 2 of issue 7.  With
   ``g_s`` the impulse response of shape ``s`` (constant) and ``p_l`` the taps of ``P_L`` (from
   ``theta(t)``), ``h_i(k) = sum_j p_l[j] g_s(k - j)``, so for the window ``Z = z(c-m..c+m)``::
@@ -94,7 +98,7 @@ I_SKIP = 3  # samples with a non-finite value
 I_TAU = 4  # robust RLS: samples classified as large errors
 I_TUPD = 5  # updates made
 I_NREJ = 6  # updates refused
-I_CUR = 7  # which theta/P buffer is current (0 or 1)
+I_CAREFUL = 7  # 1: P is not known to satisfy |P_ij| <= max_k P_kk (a loaded checkpoint)
 I_W = 8  # ring position of the next sample in the regressor history (t mod R)
 I_WZ = 9  # ring position of the next residual (t mod 2m+1)
 I_LASTNAN = 10  # last sample whose residual was not finite
@@ -213,12 +217,11 @@ def _identify(fs, is_, cf, ci, y):
     ``P(t) = (P - w w') / lambda``: ``w_i w_j`` and ``w_j w_i`` are the same floating-point
     number, so ``P`` stays exactly symmetric without the reference's symmetrisation pass, and
     the one product ``P phi`` serves both the gain (``P phi = P' phi``) and the update.  The
-    new ``theta`` and ``P`` go to the spare buffer and are adopted only if all are finite.
+    update is refused (state unchanged) when a new value would not be finite.
     """
     npar = ci[C_NPAR]
-    cur = is_[I_CUR]
-    oth = ci[C_OTH] + cur * npar
-    op = ci[C_OP] + cur * npar * npar
+    oth = ci[C_OTH]
+    op = ci[C_OP]
     ophi = ci[C_OPHI]
     acc = 0.0
     for k in range(npar):
@@ -261,18 +264,39 @@ def _identify(fs, is_, cf, ci, y):
     if not (np.isfinite(den) and den > 0.0):
         is_[I_NREJ] += 1
         return e
-    nxt = 1 - cur
-    nth = ci[C_OTH] + nxt * npar
     th = fs[oth : oth + npar]
-    thn = fs[nth : nth + npar]
-    Pn = fs[ci[C_OP] + nxt * nn : ci[C_OP] + (nxt + 1) * nn]
     gain = e / den
+    scale = 1.0 / np.sqrt(den)
+    inv_lam = 1.0 / lam
+    # Finiteness of the new values: |theta + (P phi) gain| and |(P - w w') / lambda| are
+    # bounded by the maxima below (for P, max_k P_kk bounds every |P_ij| as P is positive
+    # semi-definite; a loaded P not shown to be so sets I_CAREFUL).  When the bounds are
+    # finite with a wide margin every new value is finite and the update is made in place;
+    # otherwise (never in practice) it is made on a candidate copy and adopted only if all
+    # its values are finite, as the reference does.
+    pmax = 0.0  # max |P_ij| = max_k P_kk for the symmetric positive semi-definite P of RLS
+    for i in range(npar):
+        pmax = max(pmax, abs(P[i * npar + i]))
+    wmax = 0.0
+    tmax = 0.0
+    for i in range(npar):
+        wmax = max(wmax, abs(w[i]))
+        tmax = max(tmax, abs(th[i]))
+    safe = (
+        is_[I_CAREFUL] == 0
+        and tmax + wmax * abs(gain) < 1e300
+        and (pmax + wmax * wmax * scale * scale) * inv_lam < 1e300
+    )
+    if safe:
+        thn = th
+        Pn = P
+    else:
+        thn = fs[oth + npar : oth + 2 * npar]
+        Pn = fs[op + nn : op + 2 * nn]
     for i in range(npar):
         thn[i] = th[i] + w[i] * gain
-    scale = 1.0 / np.sqrt(den)
     for i in range(npar):
         w[i] *= scale  # w = P phi / sqrt(den)
-    inv_lam = 1.0 / lam
     for i in range(npar):
         wi = w[i]
         row = i * npar
@@ -282,10 +306,14 @@ def _identify(fs, is_, cf, ci, y):
         else:
             for j in range(npar):
                 Pn[row + j] = (P[row + j] - wi * w[j]) * inv_lam
-    if not (_all_finite(thn, 0, npar) and _all_finite(Pn, 0, nn)):
-        is_[I_NREJ] += 1
-        return e
-    is_[I_CUR] = nxt
+    if not safe:
+        if not (_all_finite(thn, 0, npar) and _all_finite(Pn, 0, nn)):
+            is_[I_NREJ] += 1
+            return e
+        for i in range(npar):
+            th[i] = thn[i]
+        for q in range(nn):
+            P[q] = Pn[q]
     is_[I_TUPD] = tn
     is_[I_TAU] = tau
     fs[F_S1] = s1
@@ -328,7 +356,7 @@ def _direct(fs, cf, ci, zoff, loc, s):
     sigma = np.sqrt(rss / (2 * m) / hh)
     if sigma > 0.0:
         return hz, hh, omega / sigma
-    return hz, hh, np.inf if omega > 0 else -np.inf
+    return hz, hh, np.sign(omega) * np.inf  # NaN if omega is NaN (overflow), as the reference
 
 
 @njit(cache=True, error_model="numpy", fastmath=_FM, _nrt=False)
@@ -365,7 +393,7 @@ def _window(fs, is_, cf, ci, zoff):
             C[s * lp + j] = v
     # location polynomial taps from theta(t), and their products p_a p_b (a <= b)
     npar = ci[C_NPAR]
-    oth = ci[C_OTH] + is_[I_CUR] * npar
+    oth = ci[C_OTH]
     theta = fs[oth : oth + npar]
     PL = fs[ci[C_OPL] : ci[C_OPL] + nloc * lp]
     PP = fs[ci[C_OPP] : ci[C_OPP] + nloc * lq]
@@ -449,8 +477,9 @@ def _take_best(fs, is_, ci, c, best, t2):
 def _decide(fs, is_, cf, ci, c, reported_at):
     """Section 3.3 on the row just computed (see :func:`arxfdi.decision.decide`).
 
-    ``argmax |t_i|`` is taken on ``t_i^2`` (first index on ties), the threshold test is
-    ``t^2 >= threshold^2``.
+    ``argmax |t_i|`` is taken on ``t_i^2`` (first index on ties; a NaN, which only an
+    overflowing window produces, wins as in ``np.argmax`` and then passes no test), the
+    threshold test is ``t^2 >= threshold^2``.
     """
     m = ci[C_M]
     if is_[I_OPEN] == 1 and c > is_[I_TDET] + 2 * m:
@@ -459,8 +488,12 @@ def _decide(fs, is_, cf, ci, c, reported_at):
     best = 0
     b2 = fs[otr]
     for i in range(1, ci[C_NSIG]):
-        if fs[otr + i] > b2:
-            b2 = fs[otr + i]
+        v = fs[otr + i]
+        if v > b2:
+            b2 = v
+            best = i
+        elif v != v and b2 == b2:  # a NaN (overflowed window) wins, as in np.argmax
+            b2 = v
             best = i
     if is_[I_OPEN] == 0:
         if c >= is_[I_RESUME] and b2 >= cf[K_THR2]:
@@ -566,7 +599,7 @@ def _run(fs, is_, cf, ci, y, u, record, rz, rth, rt, det_i, det_f):
             nd += 1
         if record:
             rz[k] = fs[F_LASTZ]
-            oth = ci[C_OTH] + is_[I_CUR] * npar
+            oth = ci[C_OTH]
             for q in range(npar):
                 rth[k, q] = fs[oth + q]
             if is_[I_WIN] == 1:
@@ -751,7 +784,7 @@ class KernelEngine:
         return self._block(C_OP, 2 * n * n)[k * n * n : (k + 1) * n * n].reshape(n, n)
 
     def _set_p(self, P: np.ndarray) -> None:
-        self._p_buf(int(self._is[I_CUR]))[:] = np.asarray(P, dtype=float)
+        self._p_buf(0)[:] = np.asarray(P, dtype=float)
 
     def _hist_y(self) -> np.ndarray:
         return self._block(C_OHY, 2 * self._lay.R)
@@ -772,12 +805,12 @@ class KernelEngine:
 
     @property
     def theta(self) -> np.ndarray:
-        return self._theta_buf(int(self._is[I_CUR]))
+        return self._theta_buf(0)
 
     @property
     def P(self) -> np.ndarray:
         """The current ``P`` (a copy)."""
-        return self._p_buf(int(self._is[I_CUR])).copy()
+        return self._p_buf(0).copy()
 
     @property
     def n_skipped(self) -> int:
@@ -851,7 +884,10 @@ class KernelEngine:
         self._is[I_LASTNAN] = last_nan
         self._is[I_SEG] = int(st["seg_first"])
         self._is[I_FIRST] = int(st["first_ever"])
-        self._is[I_CUR] = 0
+        P = np.asarray(st["P"], dtype=float)
+        d = np.abs(np.diag(P)).max() if P.size else 0.0
+        ok = np.all(np.isfinite(P)) and np.all(np.abs(P) <= d)
+        self._is[I_CAREFUL] = 0 if ok else 1
         self._theta_buf(0)[:] = np.asarray(st["theta"], dtype=float)
         self._set_p(np.asarray(st["P"], dtype=float).reshape(lay.npar, lay.npar))
         self._fs[F_S1] = float(st["s1"])
