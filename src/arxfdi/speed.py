@@ -387,8 +387,9 @@ def run_speed(s: SpeedSettings, progress=None) -> SpeedResult:
         from arxfdi.diagnoser import Diagnoser
 
         res.batch["default_engine"] = Diagnoser.from_config(dcfg).engine
-    except ArxfdiError as exc:  # the default mode or its compiled engine is not available
-        res.notes.append(f"default mode not measured: {exc}")
+    except Exception as exc:  # issue 9's engine, developed elsewhere, may be unavailable
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        res.notes.append(f"default mode not measured ({type(exc).__name__}: {first[:160]})")
     progress(f"per-sample update, kernel, {s.update_n} samples")
     res.update["kernel"] = _update_rate(
         cfg, y[: s.update_n], u[: s.update_n], s.repeats, engine="kernel"
