@@ -51,8 +51,9 @@ class SpeedSettings:
     update_n: int = 200_000
     reference_update_n: int = 2_000
     memory_ns: tuple[int, ...] = (1_000_000, 10_000_000)
-    scaling_n: int = 200_000
+    scaling_n: int = 100_000
     repeats: int = 3
+    scaling_repeats: int = 5
     n_shapes: tuple[int, ...] = (3, 6, 12, 18, 24)
     ms: tuple[int, ...] = (5, 10, 20, 30, 50)
     ps: tuple[int, ...] = (1, 2, 4, 8, 16)
@@ -68,6 +69,7 @@ QUICK = SpeedSettings(
     memory_ns=(100_000, 1_000_000),
     scaling_n=20_000,
     repeats=2,
+    scaling_repeats=2,
 )
 
 MEMORY_CHUNK = 100_000
@@ -188,8 +190,9 @@ def _memory_child(n: int) -> dict[str, float]:
 
     y, u = _annealing_data(MEMORY_CHUNK, seed=3)
     diag = Diagnoser.from_config(annealing_config(), engine="kernel")
-    diag.process(y[:500], u[:500], trace=False)
+    diag.process(y[:500], u[:500], trace=False)  # compile or load the kernel first
     diag.reset()
+    hwm = _reset_peak_rss()
     tracemalloc.start()
     base = tracemalloc.get_traced_memory()[0]
     n_events = 0
@@ -200,8 +203,34 @@ def _memory_child(n: int) -> dict[str, float]:
         done += k
     peak = tracemalloc.get_traced_memory()[1] - base
     tracemalloc.stop()
-    rss_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # kB on Linux
-    return {"n": n, "rss_mb": rss_kb / 1024.0, "traced_peak_kb": peak / 1024.0, "events": n_events}
+    if hwm:
+        rss_kb, how = _peak_rss_kb(), "VmHWM"
+    else:
+        rss_kb, how = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, "ru_maxrss"
+    return {
+        "n": n,
+        "rss_mb": rss_kb / 1024.0,
+        "rss_how": how,
+        "traced_peak_kb": peak / 1024.0,
+        "events": n_events,
+    }
+
+
+def _reset_peak_rss() -> bool:
+    """Reset the kernel's peak-RSS counter of this process (Linux ``clear_refs``)."""
+    try:
+        with open("/proc/self/clear_refs", "w") as fh:
+            fh.write("5")
+        return _peak_rss_kb() > 0
+    except OSError:
+        return False
+
+
+def _peak_rss_kb() -> float:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return float(line.split()[1])
+    return 0.0
 
 
 def _memory(n: int) -> dict[str, float]:
@@ -293,7 +322,7 @@ def _scaling(s: SpeedSettings, y, u, progress) -> dict[str, Any]:
                 c["identification"]["theta"][0] = 0.5
                 for j in range(st.p):
                     c["identification"]["theta"][st.input_slice(j).start] = 0.1
-            rate = _batch_rate(c, yy, uu, s.repeats, engine="kernel")
+            rate = _batch_rate(c, yy, uu, s.scaling_repeats, engine="kernel")
             row[f"ns_{method}"] = 1e9 / rate
         rows.append(row)
         progress(f"scaling {axis} = {x}: {row['ns_robust']:.0f} ns/sample")
@@ -494,16 +523,21 @@ def write_page(res: SpeedResult, out: Path, *, command: str) -> Path:
         "",
         f"One diagnoser streamed n samples in chunks of {MEMORY_CHUNK:,} "
         "(`process(chunk, trace=False)`, a historian replay), each n in its own subprocess. "
-        "*Peak RSS* is `resource.getrusage(RUSAGE_SELF).ru_maxrss` of that process (Python, "
-        "NumPy, numba and LLVM included); *allocation peak* is the peak of `tracemalloc` "
-        "(Python and NumPy allocations) while streaming, relative to its start.",
+        "*Peak RSS* is the peak resident set size of that process while streaming (Linux "
+        "`VmHWM` of `/proc/self/status`, reset through `/proc/self/clear_refs` after the "
+        "kernel was loaded, so that numba's compilation does not count; where that is not "
+        "possible, `resource.getrusage(RUSAGE_SELF).ru_maxrss` of the whole process; column "
+        "*how*); it includes Python, NumPy, numba and the data chunk. *Allocation peak* is "
+        "the peak of `tracemalloc` (Python and NumPy allocations) while streaming, relative "
+        "to its start.",
         "",
-        "| samples | peak RSS (MB) | allocation peak (kB) | events |",
-        "|---:|---:|---:|---:|",
+        "| samples | peak RSS (MB) | how | allocation peak (kB) | events |",
+        "|---:|---:|---|---:|---:|",
     ]
     for r in mem:
         lines.append(
-            f"| {r['n']:,} | {r['rss_mb']:.1f} | {r['traced_peak_kb']:.0f} | {r['events']} |"
+            f"| {r['n']:,} | {r['rss_mb']:.1f} | {r['rss_how']} | {r['traced_peak_kb']:.0f} "
+            f"| {r['events']} |"
         )
     lines += [
         "",
@@ -515,7 +549,7 @@ def write_page(res: SpeedResult, out: Path, *, command: str) -> Path:
         "",
         "## Scaling",
         "",
-        f"Cost per sample (ns, best of {s.repeats}, {s.scaling_n:,} samples per point) of "
+        f"Cost per sample (ns, best of {s.scaling_repeats}, {s.scaling_n:,} samples per point) of "
         "`process(trace=False)`; *robust* is the paper's procedure, *fixed* the same with "
         "fixed theta (no identification: the window statistics and decision alone). N grows "
         "by adding rational shapes (first-order decays, damped second-order responses) to the "
@@ -557,9 +591,38 @@ def write_page(res: SpeedResult, out: Path, *, command: str) -> Path:
         "`|t|` (no square root per signature); no reference counting (`_nrt=False`), "
         '`error_model="numpy"` and reassociation-only fast math.',
         "",
-        "Equality with the readable specification (`src/arxfdi/reference.py`) is tested in "
-        "`tests/test_kernel.py` (same events and trace to 1e-9, documented tolerance; "
-        "checkpoints written by one engine continue in the other).",
+        "## Equality with the readable specification",
+        "",
+        '`tests/test_kernel.py` runs `Diagnoser(engine="kernel")` and '
+        '`Diagnoser(engine="reference")` (`src/arxfdi/reference.py`) on the same data for '
+        "every identification method (robust, rls, fixed) with all 6 locations (output, "
+        "inputs, noise) x 5 shapes (3 built-in, 2 custom rational) in every trace, random "
+        "structures with delays, na = 0..3, NaN and infinite samples, `new_segment`, "
+        "forgetting < 1, refused (overflowing) updates, and checkpoints saved by one engine "
+        "and continued by the other. The tolerance:",
+        "",
+        "* events: the same id, `detected_at`, `occurred_at`, location, shape and "
+        "`reported_at`; magnitude and `t` to a relative 1e-9;",
+        "* trace: the same rows, NaN pattern and `best` label; a value `a` (kernel) against "
+        "`b` (reference) passes if `|a - b| <= 1e-9 |b| + 1e-9 scale`, `scale` the largest "
+        "finite `|b|` of its column (a value near zero is judged on its column's scale);",
+        "* `|t| >= 1e6` in both engines counts as *saturated* (a near-perfect fit: in "
+        "noise-free data `t` is a ratio of rounding errors, `inf` in one engine may be `1e17` "
+        "in the other) and only its sign must agree; exact zeros and infinities are tested "
+        "exactly on data where the arithmetic is exact;",
+        "* locations whose `P_L` is one tap at the same lag (the noise, the output when "
+        "`na = 0`, an input with `nb = 1`) have proportional signatures and equal `|t|`: "
+        "which wins the argmax is decided by rounding, so either is accepted;",
+        "* the strict cases use `p0 = 100`. With the default `p0 = 1e4` and `sigma1 = 0.1` "
+        "the first robust-RLS updates amplify rounding by about `p0 / sigma1^2` (either "
+        "engine, or the reference with another BLAS), so early `theta` values differ by up to "
+        "~1e-8 relative; that case is checked for the same events at 1e-6.",
+        "",
+        "The kernel's window statistics use the Gram form only where it is accurate; where "
+        "`RSS < 1e-4 Z'Z` or `p_l' G_s p_l` cancels, the signature is rebuilt and `t` "
+        "computed directly as the reference does (its degenerate cases included: `H'H = 0` "
+        "gives `t = 0`, `RSS = 0` gives `|t| = inf`). A run continued from a checkpoint in "
+        "the kernel is bit-identical to the uninterrupted run.",
         "",
     ]
     page = out / "performance.md"
