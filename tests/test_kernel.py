@@ -222,6 +222,16 @@ def test_kernel_equals_reference_for_na_0_to_3(na):
     assert_same(rk, rr, diag=dk)
 
 
+def test_autoregressive_structure_without_inputs():
+    structure = ARXStructure("y", 2, [])
+    rng = np.random.default_rng(15)
+    y, _ = simulate(structure, [0.5, -0.3], np.empty((600, 0)), sigma_e=0.3, rng=rng)
+    y[350:] += 1.5
+    (dk, [rk]), (_, [rr]) = _both(_config(structure, m=6), (y, np.empty((600, 0))))
+    assert_same(rk, rr, diag=dk)
+    assert rr.events
+
+
 def test_input_delay_longer_than_the_window():
     """Signature taps beyond m: H = 0 on that input until... never (t = 0), as the reference."""
     structure = ARXStructure("y", 1, [{"name": "u1", "nb": 2, "delay": 6}])

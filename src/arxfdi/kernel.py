@@ -926,7 +926,9 @@ class KernelEngine:
     # ------------------------------------------------------------------- step
     def step(self, y: float, u: np.ndarray) -> list[tuple[Detection, int]]:
         """Process sample ``(y(t), u(t))``; return the detections it completes."""
-        n = _step(self._fs, self._is, self._cf, self._ci, y, u)
+        if u.dtype != np.float64 or not u.flags.c_contiguous:  # one compiled signature
+            u = np.ascontiguousarray(u, dtype=np.float64)
+        n = _step(self._fs, self._is, self._cf, self._ci, float(y), u)
         return self._detections(n) if n else []
 
     def run(self, y: np.ndarray, u: np.ndarray, record: bool) -> RunOutput:
