@@ -1,0 +1,1086 @@
+"""The compiled engine of the default detection mode (numba, nopython, cached).
+
+:class:`DefaultKernelEngine` has the interface of :class:`arxfdi.default_engine.DefaultEngine`
+(the readable specification: read its module docstring for the method) and gives the same
+events, the same ``z``, ``theta`` and ``g_i`` rows (to rounding) and the same checkpoint
+(:meth:`~DefaultKernelEngine.state_dict`, same keys and meaning), so a checkpoint written by
+one engine continues in the other.
+
+What is compiled, what is not
+-----------------------------
+The per-sample path runs in one compiled loop (:func:`_run`): raw ring buffers, the
+correction of the measurements for the diagnosed faults (``_ShapeClock`` recursion of each
+fault's impulse response), the detection residual, the magnitude tracking (RLS on each
+accommodated ``omega``), the delayed identification (eqs. 12-13, plain RLS or fixed) with the
+clipped running noise scale, the GLR statistics of the short (``m + 1``) and long (``3m + 1``)
+spans, the Bonferroni/Student threshold, opening a detection, the revisions at the doubling
+checkpoints and the pruning of dead faults.  The *isolation* at the end of a common span
+(every ``(signature, onset)`` pair, candidate sets by ``delta chi2``, accommodation of the
+new fault) happens a few times per million samples: the compiled loop stops there and returns
+to Python, which runs the reference's own ``DefaultEngine._decide`` on a view of the kernel's
+state and copies its changes back (:meth:`DefaultKernelEngine._decide`), then resumes the
+loop; so the events and candidate sets are those of the reference's code by construction.
+
+What is computed differently from the reference (same mathematics)
+------------------------------------------------------------------
+* Ring buffers (sample ``q`` at position ``q mod W``) instead of shifted arrays; a fault's
+  clock keeps ``r(a)`` at ``a mod W``.
+* GLR statistics with hint 2 of issue 7: with ``g_s`` the shape's impulse response and
+  ``p_l`` the taps of ``P_L`` from ``theta``, ``H_i'Z = sum_j p_l[j] C_s[j]`` with
+  ``C_s[j] = sum_k g_s(k) Z[j + k]`` and ``H_i'H_i = p_l' G_s p_l`` with the constant Gram
+  matrix ``G_s`` of each span length.  When ``p_l' G_s p_l`` cancels
+  (``(sum |p_l|)^2 max |G_s| > 1e6 H'H`` or ``H'H <= 0`` with ``p_l != 0``) the signature is
+  rebuilt and ``H'H`` summed directly, as the reference does.
+* Identification: ``P`` is updated on its upper triangle and mirrored (the reference's
+  symmetrisation is then exact); sums run in a fixed order (rounding-level differences).
+
+Active faults and frozen spans live in arrays that Python grows (doubling) when a new fault
+needs room, so there is no fixed limit; memory is proportional to the number of faults
+*active at once* (persistent faults stay active, as in the reference), never to the stream
+length.
+"""
+
+from __future__ import annotations
+
+import json
+from functools import partial
+
+import numpy as np
+from numba import njit
+from scipy import stats
+
+from arxfdi.decision import Detection
+from arxfdi.default_engine import KAPPA, DefaultEngine, persistent_signatures
+from arxfdi.faults import NOISE, _shape_response
+from arxfdi.reference import EngineSpec, RunOutput
+
+__all__ = ["DefaultKernelEngine", "supports_default"]
+
+#: Cancellation ratio of ``p_l' G_s p_l`` above which ``H'H`` is summed directly.
+GRAM_CANCELLATION = 1e6
+#: Relative safety margin of the bounds that skip signatures which cannot reach the threshold.
+BOUND_MARGIN = 1.0 + 1e-6
+#: Samples per compiled call of :meth:`DefaultKernelEngine.run` without a trace.
+CHUNK = 1 << 16
+
+#: LLVM may reassociate sums and contract multiply-adds in the statistics and the RLS update
+#: (rounding-level changes); no assumption about NaN or inf, so finiteness guards keep their
+#: meaning.  The clocks, corrections and decisions are compiled without fast-math.
+_FM = {"reassoc", "contract", "nsz", "arcp"}
+
+_METHOD_CODE = {"robust": 0, "rls": 1, "fixed": 2}
+
+# ---- integer state slots (iv) -----------------------------------------------------------
+V_T = 0  # samples seen
+V_SEGSTART = 1
+V_SEGUPD = 2
+V_FIRST = 3
+V_SCALEN = 4
+V_SKIP = 5
+V_NEXTID = 6
+V_RESUME = 7
+V_OPEN = 8
+V_OONSET = 9
+V_ODETECT = 10
+V_ODECIDE = 11
+V_OTIME = 12
+V_TAU = 13
+V_TUPD = 14
+V_NREJ = 15
+V_NF = 16  # active faults
+V_NFROZ = 17  # frozen spans
+V_HASROW = 18  # the last step's short-span row: 0 none, 1 computed, 2 missing residuals
+V_NREV = 19  # revisions written by the last step
+N_IV = 20
+
+# ---- float state slots (fv) -------------------------------------------------------------
+W_SCALE2 = 0
+W_S1 = 1
+W_S2 = 2
+W_LASTZ = 3
+W_ROWSCALE = 4  # the scale s of the last short-span row
+N_FV = 5
+
+# ---- fault columns: fi (int), ff (float) ------------------------------------------------
+FI_ID, FI_REV, FI_IDX, FI_ONSET, FI_CHECK, FI_AGE = range(6)
+FF_OMEGA, FF_P, FF_REP = range(3)
+
+# ---- integer constants (ci) -------------------------------------------------------------
+C_NPAR = 0
+C_P = 1
+C_L = 2
+C_M = 3
+C_SPAN = 4
+C_D = 5
+C_W = 6
+C_POST = 7
+C_WARMUP = 8
+C_METHOD = 9
+C_K = 10
+C_NLOC = 11
+C_NSH = 12
+C_LP = 13
+C_YLOC = 14  # bank location of the output (-1: none)
+C_ELOC = 15  # bank location of the equation noise (-1: none)
+C_ANYPERS = 16
+C_FIXEDTHR = 17  # 1 if an explicit threshold is configured
+N_CI = 18
+
+# ---- float constants (cf) ---------------------------------------------------------------
+K_LAM = 0
+K_SIGMA1 = 1
+K_THR = 2
+K_KAPPA = 3
+K_CANCEL = 4
+N_CF = 5
+
+_RUN_DONE, _RUN_DECIDE, _RUN_REVISION = 0, 1, 2
+
+#: The slots of ``DefaultEngine.state_dict()["ints"]``, in its order.
+_STATE_INTS = (V_SEGSTART, V_SEGUPD, V_FIRST, V_SCALEN, V_SKIP, V_NEXTID, V_RESUME, V_OPEN,
+               V_OONSET, V_ODETECT, V_ODECIDE, V_OTIME, V_TAU, V_TUPD, V_NREJ)  # fmt: skip
+
+
+def supports_default(spec: EngineSpec) -> bool:
+    """True for the configurations the tests cover: every method, shape and location."""
+    return (
+        spec.method in _METHOD_CODE
+        and spec.m >= 1
+        and 0.0 < spec.forgetting <= 1.0
+        and spec.bank.size >= 1
+    )
+
+
+# ============================================================================== compiled
+@njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+def _clock_at(fi, fc, f, lag, W):
+    """``r(lag)`` of fault ``f``'s clock (``_ShapeClock.at``)."""
+    age = fi[f, FI_AGE]
+    if lag < 0 or lag > age or lag <= age - W:
+        return 0.0
+    return fc[f, lag % W]
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _advance(fi, fc, f, target, W, num, nnum, den, nden):
+    """``_ShapeClock.advance_to``: the impulse-response recursion of ``P_D`` (same order)."""
+    s = fi[f, FI_IDX] % num.shape[0]
+    while fi[f, FI_AGE] < target:
+        k = fi[f, FI_AGE] + 1
+        acc = num[s, k] if k < nnum[s] else 0.0
+        for j in range(1, nden[s]):
+            if k - j >= 0 and j <= W:
+                acc -= den[s, j] * fc[f, (k - j) % W]
+        fc[f, k % W] = acc / den[s, 0]
+        fi[f, FI_AGE] = k
+
+
+@njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+def _correction(fi, ff, fc, nf, nsh, W, li, sample):
+    """Sum of the diagnosed faults at bank location ``li`` at ``sample``."""
+    total = 0.0
+    for f in range(nf):
+        if fi[f, FI_IDX] // nsh == li and sample >= fi[f, FI_ONSET]:
+            total += ff[f, FF_OMEGA] * _clock_at(fi, fc, f, sample - fi[f, FI_ONSET], W)
+    return total
+
+
+@njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+def _corrected(iv, ci, raw_y, raw_u, phi_lag, phi_col, col_loc, fi, ff, fc, sample, phi):
+    """Corrected regressor (into ``phi``) and regressand of ``sample``; ``(ok, regressand)``."""
+    L = ci[C_L]
+    W = ci[C_W]
+    first = iv[V_T] - W  # the rings hold samples first .. t - 1
+    if sample - L < first or sample - L < iv[V_SEGSTART]:
+        return False, np.nan
+    nf = iv[V_NF]
+    nsh = ci[C_NSH]
+    npar = ci[C_NPAR]
+    base = sample % W
+    for k in range(npar):
+        lag = phi_lag[k]
+        pos = base - lag
+        if pos < 0:
+            pos += W
+        c = phi_col[k]
+        if c < 0:
+            v = raw_y[pos]
+            li = ci[C_YLOC]
+        else:
+            v = raw_u[pos, c]
+            li = col_loc[c]
+        if nf > 0 and li >= 0:
+            v -= _correction(fi, ff, fc, nf, nsh, W, li, sample - lag)
+        phi[k] = v
+    y = raw_y[base]
+    if nf > 0 and ci[C_YLOC] >= 0:
+        y -= _correction(fi, ff, fc, nf, nsh, W, ci[C_YLOC], sample)
+    if not np.isfinite(y):
+        return False, np.nan
+    for k in range(npar):
+        if not np.isfinite(phi[k]):
+            return False, np.nan
+    reg = 0.0
+    if nf > 0 and ci[C_ELOC] >= 0:
+        reg += _correction(fi, ff, fc, nf, nsh, W, ci[C_ELOC], sample)
+    return True, y - reg
+
+
+@njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+def _is_frozen(iv, ci, frozen, sample):
+    if iv[V_OPEN] == 1 and sample >= iv[V_OONSET] - ci[C_M]:
+        return True
+    for k in range(iv[V_NFROZ]):
+        if frozen[k, 0] <= sample <= frozen[k, 1]:
+            return True
+    return False
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FM, _nrt=False, inline="always")
+def _rls(iv, fv, ci, cf, theta, P, phi, yr, pphi, thn, Pn):
+    """:func:`arxfdi.identification.update` in place; returns ``(e, accepted)``."""
+    npar = ci[C_NPAR]
+    acc = 0.0
+    for k in range(npar):
+        acc += phi[k] * theta[k]
+    e = yr - acc
+    if not np.isfinite(e):
+        iv[V_NREJ] += 1
+        return e, False
+    method = ci[C_METHOD]
+    if method == 2:
+        iv[V_TUPD] += 1
+        return e, True
+    tn = iv[V_TUPD] + 1
+    tau = iv[V_TAU]
+    s1 = fv[W_S1]
+    s2 = fv[W_S2]
+    if method == 0:
+        if abs(e) > 3.0 * np.sqrt(s1):
+            tau += 1
+            s2 = s2 + (e * e - s2) / tau
+            r = s2
+        else:
+            s1 = s1 + (e * e - s1) / (tn - tau)
+            r = s1
+    else:
+        r = 1.0
+    lam = cf[K_LAM]
+    quad = 0.0
+    for i in range(npar):
+        v = 0.0
+        for j in range(npar):
+            v += P[i, j] * phi[j]
+        pphi[i] = v
+        quad += phi[i] * v
+    den = lam * r + quad
+    if not (np.isfinite(den) and den > 0.0):
+        iv[V_NREJ] += 1
+        return e, False
+    g = e / den
+    ok = True
+    for i in range(npar):
+        thn[i] = theta[i] + pphi[i] * g
+        if not np.isfinite(thn[i]):
+            ok = False
+    for i in range(npar):
+        for j in range(i, npar):
+            v = (P[i, j] - pphi[i] * pphi[j] / den) / lam
+            Pn[i, j] = v
+            Pn[j, i] = v
+            if not np.isfinite(v):
+                ok = False
+    if not ok:
+        iv[V_NREJ] += 1
+        return e, False
+    for i in range(npar):
+        theta[i] = thn[i]
+        for j in range(npar):
+            P[i, j] = Pn[i, j]
+    iv[V_TUPD] = tn
+    iv[V_TAU] = tau
+    fv[W_S1] = s1
+    fv[W_S2] = s2
+    return e, True
+
+
+@njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+def _taps(th, pl_idx, pl_const, nloc, lp, pl):
+    """Taps of every ``P_L`` from ``th`` (``location_polynomial``; padded with zeros)."""
+    for li in range(nloc):
+        for j in range(lp):
+            idx = pl_idx[li, j]
+            pl[li, j] = -th[idx] if idx >= 0 else pl_const[li, j]
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FM, _nrt=False, inline="always")
+def _glr(span, zbuf, g, glen, gram, gmax, linv, pl, pl_n, pp, pabs, persist, only_pers, onset,
+         length, full, t2, zs, C, hz_out, hh_out):  # fmt: skip
+    """``H_i'Z`` and ``H_i'H_i`` of onset ``onset`` over ``length`` samples, every signature.
+
+    Non-persistent signatures get ``0, 0`` when ``only_pers``.  Returns ``(ok, R)`` with
+    ``R = max_i (H_i'Z)^2 / H_i'H_i`` (so ``max_i |g_i| = sqrt(R) / s``); ``ok`` is False -- the
+    reference's ``NaN`` row -- when a residual is missing.
+
+    Unless ``full``, signatures that cannot reach ``R >= t2`` are skipped (their ``R`` is
+    returned as ``-1``; the row is then incomplete): by Cauchy-Schwarz
+    ``(H'Z)^2 / H'H <= Z'Z``, and since every signature of shape ``s`` lies in the span of the
+    ``lp`` shifted responses ``g_s(k - j)``, ``(H'Z)^2 / H'H <= C_s' G_s^-1 C_s`` (the squared
+    projection of ``Z`` on that span, ``linv`` the inverse Cholesky factor of ``G_s``).  Both
+    bounds are tested with a relative margin of ``1e-6``, so a skipped signature is one the
+    reference could not have detected with.
+    """
+    pos = onset % span
+    zz = 0.0
+    for k in range(length):
+        v = zbuf[pos]
+        if not np.isfinite(v):
+            return False, 0.0
+        zs[k] = v
+        zz += v * v
+        pos += 1
+        if pos == span:
+            pos = 0
+    if not full and zz * BOUND_MARGIN < t2:
+        return True, -1.0
+    nsh = g.shape[0]
+    nloc = pl.shape[0]
+    lp = pl.shape[1]
+    rmax = 0.0
+    lq = pp.shape[1]
+    skipped = False
+    for s in range(nsh):
+        gs = g[s]
+        ns = glen[s]
+        for j in range(lp):
+            n = min(length - j, ns)
+            v = 0.0
+            for k in range(n):
+                v += gs[k] * zs[j + k]
+            C[s, j] = v
+        if not full and linv[s, 0, 0] > 0.0:
+            b = 0.0
+            for a in range(lp):
+                w = 0.0
+                for c in range(a + 1):
+                    w += linv[s, a, c] * C[s, c]
+                b += w * w
+            if b * BOUND_MARGIN < t2:
+                skipped = True
+                continue
+        for li in range(nloc):
+            i = li * nsh + s
+            pa = pabs[li]
+            if (only_pers and persist[i] == 0) or pa == 0.0:
+                hz_out[i] = 0.0
+                hh_out[i] = 0.0
+                continue
+            n_l = pl_n[li]
+            hz = 0.0
+            for j in range(n_l):
+                hz += pl[li, j] * C[s, j]
+            hh = 0.0
+            for q in range(lq):
+                hh += pp[li, q] * gram[s, q]
+            if not (hh > 0.0 and pa * pa * gmax[s] <= GRAM_CANCELLATION * hh):
+                hh = 0.0  # cancellation: the signature rebuilt, as the reference does
+                hz = 0.0
+                for k in range(length):
+                    h = 0.0
+                    for j in range(min(n_l, k + 1)):
+                        h += pl[li, j] * g[s, k - j]
+                    hh += h * h
+                    hz += h * zs[k]
+            hz_out[i] = hz
+            hh_out[i] = hh
+            if hh > 0.0:
+                r = hz * hz / hh
+                if r > rmax:
+                    rmax = r
+    if skipped and rmax * BOUND_MARGIN < t2:
+        return True, -1.0
+    return True, rmax
+
+
+@njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+def _absmax(hz, hh, scale, rmax):
+    """``(max_i |g_i|, all finite)`` with ``g_i = H_i'Z / (s sqrt(H_i'H_i))`` (0 if ``H'H = 0``)."""
+    if scale > 0.0 and np.isfinite(scale):
+        return np.sqrt(rmax) / scale, True
+    a = -1.0
+    fin = True
+    for i in range(hz.shape[0]):
+        v = abs(hz[i] / (scale * np.sqrt(hh[i]))) if hh[i] > 0.0 else 0.0
+        if not np.isfinite(v):
+            fin = False
+        a = max(a, v)
+    return a, fin
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _g_row(hz, hh, scale, out):
+    """The reference's ``g_i = H_i'Z / (s sqrt(H_i'H_i))`` (0 where ``H'H = 0``)."""
+    for i in range(hz.shape[0]):
+        out[i] = hz[i] / (scale * np.sqrt(hh[i])) if hh[i] > 0.0 else 0.0
+
+
+@njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+def _threshold(iv, ci, cf, thr):
+    if ci[C_FIXEDTHR] == 1:
+        return cf[K_THR]
+    dof = min(max(iv[V_SCALEN] - 1, 1), 2 * ci[C_K] - 1)
+    return thr[dof - 1]
+
+
+@njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+def _pabs(pl, pl_n, pabs, pp):
+    """``sum |p_l|`` and the products ``p_a p_b`` (``a <= b``) of every location's taps."""
+    lp = pl.shape[1]
+    for li in range(pl.shape[0]):
+        a = 0.0
+        for j in range(pl_n[li]):
+            a += abs(pl[li, j])
+        pabs[li] = a
+        q = 0
+        for a_ in range(lp):
+            for b_ in range(a_, lp):
+                pp[li, q] = pl[li, a_] * pl[li, b_]
+                q += 1
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FM, _nrt=False)
+def _part_a(S, K, X, y, u, need_row):
+    """Steps 1-4 of ``DefaultEngine.step``; True if the open isolation is due now."""
+    iv, fv, theta, P, raw_y, raw_u, zbuf, trow, fi, ff, fc, frozen, _ri, _rf = S
+    (ci, cf, thr, th0, phi_lag, phi_col, col_loc, pl_idx, pl_const, pl_n, g, gram_s, gram_l,
+     gmax_s, gmax_l, persist, num, nnum, den, nden, sig_fixed, glen, linv_s,
+     linv_l) = K  # fmt: skip
+    phi, pphi, thn, Pn, pl, pabs, zs, C, lrow, pp = X
+    m = ci[C_M]
+    W = ci[C_W]
+    span = ci[C_SPAN]
+    nsh = ci[C_NSH]
+    npar = ci[C_NPAR]
+    p = ci[C_P]
+    finite = np.isfinite(y)
+    for j in range(p):
+        if not np.isfinite(u[j]):
+            finite = False
+    if not finite:
+        iv[V_SKIP] += 1
+    t = iv[V_T]
+    iv[V_T] = t + 1
+    raw_y[t % W] = y
+    for j in range(p):
+        raw_u[t % W, j] = u[j]
+    nf = iv[V_NF]
+    for f in range(nf):
+        _advance(fi, fc, f, t - fi[f, FI_ONSET], W, num, nnum, den, nden)
+    th = th0 if sig_fixed else theta
+    # 1. detection residual on corrected data
+    ok, yr = _corrected(iv, ci, raw_y, raw_u, phi_lag, phi_col, col_loc, fi, ff, fc, t, phi)
+    z = np.nan
+    if ok:
+        acc = 0.0
+        for k in range(npar):
+            acc += phi[k] * theta[k]
+        z = yr - acc
+    zbuf[t % span] = z
+    fv[W_LASTZ] = z
+    # 2. magnitude tracking of accommodated faults (not while a detection is open)
+    if np.isfinite(z) and iv[V_OPEN] == 0 and nf > 0:
+        _taps(th, pl_idx, pl_const, pl.shape[0], pl.shape[1], pl)
+        for f in range(nf):
+            li = fi[f, FI_IDX] // nsh
+            lag = t - fi[f, FI_ONSET]
+            gv = 0.0
+            for j in range(pl_n[li]):
+                gv += pl[li, j] * _clock_at(fi, fc, f, lag - j, W)
+            po = ff[f, FF_P]
+            if gv == 0.0 or not np.isfinite(po):
+                continue
+            kg = po * gv / (1.0 + gv * gv * po)
+            ff[f, FF_OMEGA] += kg * z
+            ff[f, FF_P] = po - kg * gv * po
+    # 3. delayed identification of sample t - D, and the noise scale
+    sample = t - ci[C_D]
+    if sample >= iv[V_SEGSTART] and not _is_frozen(iv, ci, frozen, sample):
+        ok, yr = _corrected(
+            iv, ci, raw_y, raw_u, phi_lag, phi_col, col_loc, fi, ff, fc, sample, phi
+        )
+        if ok:
+            e, accepted = _rls(iv, fv, ci, cf, theta, P, phi, yr, pphi, thn, Pn)
+            if accepted:
+                if iv[V_FIRST] < 0:
+                    iv[V_FIRST] = t
+                iv[V_SEGUPD] += 1
+                if iv[V_SEGUPD] > ci[C_WARMUP] // 2 or iv[V_SCALEN] > 0:
+                    s2 = fv[W_SCALE2]
+                    c2 = 9.0 * s2
+                    iv[V_SCALEN] += 1
+                    gain = 1.0 / min(iv[V_SCALEN], ci[C_K])
+                    fv[W_SCALE2] = s2 + (min(e * e, c2) / cf[K_KAPPA] - s2) * gain
+    # 4. detection statistics for the onsets completed now
+    iv[V_HASROW] = 0
+    warm = ci[C_WARMUP]
+    is_open = iv[V_OPEN] == 1
+    if iv[V_SEGUPD] >= warm and iv[V_SCALEN] >= max(2, warm // 2) and (need_row or not is_open):
+        _taps(th, pl_idx, pl_const, pl.shape[0], pl.shape[1], pl)
+        _pabs(pl, pl_n, pabs, pp)
+        s2 = fv[W_SCALE2]
+        scale = np.sqrt(s2)
+        fv[W_ROWSCALE] = scale
+        thr_now = _threshold(iv, ci, cf, thr)
+        t2 = thr_now * thr_now * s2 if thr_now > 0.0 else -1.0
+        ok_s, r_s = _glr(span, zbuf, g, glen, gram_s, gmax_s, linv_s, pl, pl_n, pp, pabs,
+                         persist, False, t - m, m + 1, need_row, t2, zs, C, trow[0],
+                         trow[1])  # fmt: skip
+        iv[V_HASROW] = (1 if ok_s else 2) if need_row else 3
+        if not is_open:
+            best_abs = -1.0
+            best_d = -1
+            d = t - m
+            if ok_s and r_s >= 0.0 and d >= iv[V_RESUME]:
+                a, fin = _absmax(trow[0], trow[1], scale, r_s)
+                if fin and a > best_abs:
+                    best_abs = a
+                    best_d = d
+            if ci[C_ANYPERS] == 1:
+                d = t - 3 * m
+                if d >= iv[V_RESUME]:
+                    ok_l, r_l = _glr(span, zbuf, g, glen, gram_l, gmax_l, linv_l, pl, pl_n, pp,
+                                     pabs, persist, True, d, 3 * m + 1, False, t2, zs, C,
+                                     lrow[0], lrow[1])  # fmt: skip
+                    if ok_l and r_l >= 0.0:
+                        a, fin = _absmax(lrow[0], lrow[1], scale, r_l)
+                        if fin and a > best_abs:
+                            best_abs = a
+                            best_d = d
+            if best_d >= 0 and best_abs >= thr_now:
+                iv[V_OPEN] = 1
+                iv[V_OONSET] = best_d
+                iv[V_ODETECT] = best_d
+                iv[V_OTIME] = t
+                iv[V_ODECIDE] = max(best_d + ci[C_POST], t + m)
+    return iv[V_OPEN] == 1 and t >= iv[V_ODECIDE]
+
+
+@njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+def _part_b(S, K):
+    """Steps 6 of ``DefaultEngine.step``: revisions at the checkpoints, then pruning."""
+    iv, fv, fi, ff, fc, revi, revf = S[0], S[1], S[8], S[9], S[10], S[12], S[13]
+    ci = K[0]
+    W = ci[C_W]
+    t = iv[V_T] - 1
+    nf = iv[V_NF]
+    nrev = 0
+    for f in range(nf):
+        age = t - fi[f, FI_ONSET] + 1
+        if age < fi[f, FI_CHECK]:
+            continue
+        fi[f, FI_CHECK] *= 2
+        se = np.sqrt(ff[f, FF_P] * fv[W_SCALE2])
+        if abs(ff[f, FF_OMEGA] - ff[f, FF_REP]) > 3.0 * se:
+            fi[f, FI_REV] += 1
+            ff[f, FF_REP] = ff[f, FF_OMEGA]
+            revi[nrev, 0] = fi[f, FI_ID]
+            revi[nrev, 1] = fi[f, FI_REV]
+            revi[nrev, 2] = fi[f, FI_IDX]
+            revi[nrev, 3] = fi[f, FI_ONSET]
+            revf[nrev, 0] = ff[f, FF_OMEGA]
+            revf[nrev, 1] = ff[f, FF_OMEGA] / se if se > 0 else np.inf
+            nrev += 1
+    iv[V_NREV] = nrev
+    if nf > 0:
+        keep = 0
+        for f in range(nf):
+            done = fi[f, FI_AGE] > W
+            if done:
+                for k in range(W):
+                    if not abs(fc[f, k]) < 1e-12:
+                        done = False
+                        break
+            if not done:
+                if keep != f:
+                    for c in range(fi.shape[1]):
+                        fi[keep, c] = fi[f, c]
+                    for c in range(ff.shape[1]):
+                        ff[keep, c] = ff[f, c]
+                    for c in range(W):
+                        fc[keep, c] = fc[f, c]
+                keep += 1
+        iv[V_NF] = keep
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FM, _nrt=False)
+def _finish(S, K):
+    _part_b(S, K)
+    return S[0][V_NREV]
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FM, _nrt=False)
+def _run(S, K, X, y, u, k0, n, record, rz, rth, rt):
+    """:func:`_part_a` / :func:`_part_b` over rows ``k0 .. n-1``; stops at a due isolation
+    (status 1, that row's steps 1-4 done) or after a row that wrote revisions (status 2).
+    Returns ``(row, status)``.
+    """
+    iv = S[0]
+    theta = S[2]
+    trow = S[7]
+    for k in range(k0, n):
+        due = _part_a(S, K, X, y[k], u[k], record or k == n - 1)
+        if record:
+            rz[k] = S[1][W_LASTZ]
+            for q in range(theta.shape[0]):
+                rth[k, q] = theta[q]
+            if iv[V_HASROW] == 1:
+                _g_row(trow[0], trow[1], S[1][W_ROWSCALE], rt[k])
+            else:
+                for q in range(rt.shape[1]):
+                    rt[k, q] = np.nan
+        if due:
+            return k, _RUN_DECIDE
+        _part_b(S, K)
+        if iv[V_NREV] > 0:
+            return k, _RUN_REVISION
+    return n, _RUN_DONE
+
+
+# ============================================================================== Python side
+class _DecideView:
+    """The attributes ``DefaultEngine._decide`` reads and writes (filled from the kernel)."""
+
+
+def _gram(g: np.ndarray, lp: int, length: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``G_s[a, b] = sum_{k < length} g_s(k - a) g_s(k - b)`` for every shape, packed.
+
+    Returns the upper triangles ``a <= b`` with the off-diagonal doubled (so that
+    ``p' G_s p = sum_q pp[q] G'[q]`` with ``pp`` the products ``p_a p_b``), ``max |G_s|``
+    and the full matrices.
+    """
+    nsh = g.shape[0]
+    out = np.zeros((nsh, lp, lp))
+    for s in range(nsh):
+        shifted = np.zeros((lp, length))
+        for a in range(min(lp, length)):
+            shifted[a, a:] = g[s, : length - a]
+        out[s] = shifted @ shifted.T
+    iu = np.triu_indices(lp)
+    fold = np.where(iu[0] == iu[1], 1.0, 2.0)
+    packed = np.ascontiguousarray(out[:, iu[0], iu[1]] * fold)
+    return packed, np.abs(out).reshape(nsh, -1).max(axis=1), out
+
+
+def _bound_factor(gram: np.ndarray) -> np.ndarray:
+    """Inverse Cholesky factors ``L^-1`` of every ``G_s`` (``G_s^-1 = L^-T L^-1``), for the
+    projection bound of :func:`_glr`; all zero (bound disabled) when ``G_s`` is singular or
+    worse conditioned than ``1e8``."""
+    out = np.zeros_like(gram)
+    for s in range(gram.shape[0]):
+        G = gram[s]
+        try:
+            if np.linalg.cond(G) > 1e8:
+                continue
+            out[s] = np.linalg.inv(np.linalg.cholesky(G))
+        except np.linalg.LinAlgError:
+            continue
+    return out
+
+
+class DefaultKernelEngine:
+    """Compiled default-mode engine with the interface of
+    :class:`~arxfdi.default_engine.DefaultEngine` (see the module docstring)."""
+
+    def __init__(self, spec: EngineSpec, *, rate_per_million: float, candidate_level: float,
+                 scale_memory: int, threshold: float | None, sigma1: float,
+                 post: int | None = None) -> None:  # fmt: skip
+        if not supports_default(spec):
+            raise ValueError("DefaultKernelEngine does not support this configuration")
+        self.spec = spec
+        s, bank, m = spec.structure, spec.bank, spec.m
+        self.m = m
+        self.post = 3 * m if post is None else post
+        self.span = max(self.post, 4 * m) + m + 1
+        self.D = self.span
+        self.W = self.D + s.max_lag + 1
+        self.rate = rate_per_million
+        self.level = candidate_level
+        self.K = scale_memory
+        self.fixed_threshold = threshold
+        self.sigma1 = sigma1
+        self.persistent = persistent_signatures(spec)
+        self.n_stats = bank.size + int(self.persistent.sum())
+        self.chi2_margin = float(stats.chi2.isf(candidate_level, 1))
+        p_tail = rate_per_million * 1e-6 / (2.0 * self.n_stats)
+        self._thr_table = np.ascontiguousarray(
+            stats.t.isf(p_tail, np.arange(1, 2 * scale_memory)), dtype=float
+        )
+        npar, p, nloc, nsh, N = s.n_params, s.p, len(bank.locations), len(bank.shapes), bank.size
+        self._npar, self._p, self._N, self._nsh = npar, p, N, nsh
+        # regressor gather: phi = [y(t-1)..y(t-na), u_j(t-k) for k in the powers of input j]
+        lags, cols = list(range(1, s.na + 1)), [-1] * s.na
+        for j, sp in enumerate(s.inputs):
+            lags += list(sp.powers)
+            cols += [j] * sp.nb
+        col_loc = np.full(max(p, 1), -1, dtype=np.int64)
+        yloc = eloc = -1
+        taps: list[list[tuple[int, float]]] = []  # (theta index or -1, constant)
+        for li, loc in enumerate(bank.locations):
+            if loc == s.output:
+                yloc = li
+                taps.append([(-1, 1.0)] + [(i, 0.0) for i in range(s.na)])
+            elif loc == NOISE:
+                eloc = li
+                taps.append([(-1, 1.0)])
+            else:
+                j = s.input_index(loc)
+                col_loc[j] = li
+                sl = s.input_slice(j)
+                taps.append(
+                    [(-1, -0.0)] * s.inputs[j].delay + [(i, 0.0) for i in range(sl.start, sl.stop)]
+                )
+        lp = max(len(tp) for tp in taps)
+        pl_idx = np.full((nloc, lp), -1, dtype=np.int64)
+        pl_const = np.zeros((nloc, lp))
+        pl_n = np.array([len(tp) for tp in taps], dtype=np.int64)
+        for li, tp in enumerate(taps):
+            for j, (idx, c) in enumerate(tp):
+                pl_idx[li, j], pl_const[li, j] = idx, c
+        L3 = 3 * m + 1
+        g = np.array([_shape_response(sh.num, sh.den, L3) for sh in bank.shapes]).reshape(nsh, L3)
+        (gram_s, gmax_s, gram_s_full), (gram_l, gmax_l, gram_l_full) = (
+            _gram(g, lp, m + 1),
+            _gram(g, lp, L3),
+        )
+        glen = np.array([np.flatnonzero(r)[-1] + 1 if r.any() else 0 for r in g], dtype=np.int64)
+        nnum = np.array([len(sh.num) for sh in bank.shapes], dtype=np.int64)
+        nden = np.array([len(sh.den) for sh in bank.shapes], dtype=np.int64)
+        num = np.zeros((nsh, int(nnum.max())))
+        den = np.zeros((nsh, int(nden.max())))
+        for k, sh in enumerate(bank.shapes):
+            num[k, : nnum[k]] = sh.num
+            den[k, : nden[k]] = sh.den
+        ci = np.zeros(N_CI, dtype=np.int64)
+        ci[C_NPAR], ci[C_P], ci[C_L], ci[C_M] = npar, p, s.max_lag, m
+        ci[C_SPAN], ci[C_D], ci[C_W], ci[C_POST] = self.span, self.D, self.W, self.post
+        ci[C_WARMUP], ci[C_METHOD], ci[C_K] = spec.warmup, _METHOD_CODE[spec.method], scale_memory
+        ci[C_NLOC], ci[C_NSH], ci[C_LP] = nloc, nsh, lp
+        ci[C_YLOC], ci[C_ELOC] = yloc, eloc
+        ci[C_ANYPERS] = int(self.persistent.any())
+        ci[C_FIXEDTHR] = int(threshold is not None)
+        cf = np.zeros(N_CF)
+        cf[K_LAM], cf[K_SIGMA1] = spec.forgetting, sigma1
+        cf[K_THR] = threshold if threshold is not None else np.nan
+        cf[K_KAPPA], cf[K_CANCEL] = KAPPA, GRAM_CANCELLATION
+        self._th0 = np.array(spec.ident0.theta, dtype=float)
+        self._K = (
+            ci, cf, self._thr_table, self._th0, np.array(lags, dtype=np.int64),
+            np.array(cols, dtype=np.int64), col_loc, pl_idx, pl_const, pl_n, g, gram_s, gram_l,
+            gmax_s, gmax_l,
+            self.persistent.astype(np.int64), num, nnum, den, nden, spec.fixed_h is not None,
+            glen, _bound_factor(gram_s_full), _bound_factor(gram_l_full),
+        )  # fmt: skip
+        self._X = (
+            np.zeros(npar), np.zeros(npar), np.zeros(npar), np.zeros((npar, npar)),
+            np.zeros((nloc, lp)), np.zeros(nloc), np.zeros(L3), np.zeros((nsh, lp)),
+            np.zeros((2, N)), np.zeros((nloc, lp * (lp + 1) // 2)),
+        )  # fmt: skip
+        self._iv = np.zeros(N_IV, dtype=np.int64)
+        self._fv = np.zeros(N_FV)
+        self._theta = np.zeros(npar)
+        self._P = np.zeros((npar, npar))
+        self._raw_y = np.zeros(self.W)
+        self._raw_u = np.zeros((self.W, p))
+        self._zbuf = np.zeros(self.span)
+        self._trow = np.zeros((2, N))  # H'Z and H'H of the last short-span row
+        self._alloc_faults(8)
+        self._frozen = np.zeros((8, 2), dtype=np.int64)
+        self._pack()
+        self._y1, self._u1 = np.zeros(1), np.zeros((1, p))
+        self._norec = (np.empty(0), np.empty((0, npar)), np.empty((0, N)))
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def _alloc_faults(self, cap: int) -> None:
+        self._fi = np.zeros((cap, 6), dtype=np.int64)
+        self._ff = np.zeros((cap, 3))
+        self._fc = np.zeros((cap, self.W))
+        self._revi = np.zeros((cap, 4), dtype=np.int64)
+        self._revf = np.zeros((cap, 2))
+
+    def _grow_faults(self, need: int) -> None:
+        cap = self._fi.shape[0]
+        if need <= cap:
+            return
+        old = (self._fi, self._ff, self._fc)
+        self._alloc_faults(max(need, 2 * cap))
+        self._fi[:cap], self._ff[:cap], self._fc[:cap] = old
+        self._pack()
+
+    def _pack(self) -> None:
+        self._S = (
+            self._iv, self._fv, self._theta, self._P, self._raw_y, self._raw_u, self._zbuf,
+            self._trow, self._fi, self._ff, self._fc, self._frozen, self._revi, self._revf,
+        )  # fmt: skip
+
+    def reset(self) -> None:
+        i0 = self.spec.ident0
+        self._iv[:] = 0
+        iv = self._iv
+        iv[[V_FIRST, V_OONSET, V_ODETECT, V_ODECIDE, V_OTIME]] = -1
+        iv[V_TAU], iv[V_TUPD], iv[V_NREJ] = i0.tau, i0.t, i0.n_rejected
+        self._fv[:] = 0.0
+        self._fv[W_SCALE2] = self.sigma1**2
+        self._fv[W_S1], self._fv[W_S2] = i0.s1, i0.s2
+        self._fv[W_LASTZ] = np.nan
+        self._theta[:] = i0.theta
+        self._P[:] = i0.P
+        self._raw_y[:] = np.nan
+        self._raw_u[:] = np.nan
+        self._zbuf[:] = np.nan
+        self._trow[:] = np.nan
+        self._fc[:] = 0.0
+        self._cands: dict[int, tuple] = {}
+
+    @property
+    def t(self) -> int:
+        return int(self._iv[V_T])
+
+    @property
+    def theta(self) -> np.ndarray:
+        return self._theta.copy()
+
+    @property
+    def P(self) -> np.ndarray:
+        return self._P.copy()
+
+    @property
+    def n_skipped(self) -> int:
+        return int(self._iv[V_SKIP])
+
+    @property
+    def first_ever(self) -> int:
+        return int(self._iv[V_FIRST])
+
+    @property
+    def last_z(self) -> float:
+        return float(self._fv[W_LASTZ])
+
+    @property
+    def last_t_row(self) -> np.ndarray | None:
+        flag = int(self._iv[V_HASROW])
+        if flag == 0:
+            return None
+        out = np.full(self._N, np.nan)
+        if flag == 1:
+            _g_row(self._trow[0], self._trow[1], self._fv[W_ROWSCALE], out)
+        return out
+
+    @property
+    def scale(self) -> float:
+        return float(np.sqrt(self._fv[W_SCALE2]))
+
+    @property
+    def n_active(self) -> int:
+        """Number of accommodated faults still acting."""
+        return int(self._iv[V_NF])
+
+    def threshold(self) -> float:
+        if self.fixed_threshold is not None:
+            return self.fixed_threshold
+        dof = min(max(int(self._iv[V_SCALEN]) - 1, 1), 2 * self.K - 1)
+        return float(self._thr_table[dof - 1])
+
+    def _sig_theta(self) -> np.ndarray:
+        return self.spec.ident0.theta if self.spec.fixed_h is not None else self._theta.copy()
+
+    def _ordered(self, ring: np.ndarray, last: int) -> np.ndarray:
+        """Ring positions of samples ``last - len + 1 .. last``."""
+        n = ring.shape[0]
+        return np.arange(last - n + 1, last + 1) % n
+
+    # --------------------------------------------------------------- isolation
+    def _decide(self, t: int) -> list[tuple[Detection, int]]:
+        """Isolation at the end of the common span: ``DefaultEngine._decide`` itself.
+
+        The reference's method runs on a view holding the kernel's state (ordered residuals,
+        ``theta``, scale, decision slots); what it changes -- the stored residuals, the new
+        active fault and its clock, the frozen spans, ``resume_at``, the next id -- is copied
+        back into the kernel's arrays.
+        """
+        iv = self._iv
+        zpos = self._ordered(self._zbuf, t)
+        view = _DecideView()
+        view.spec, view.m, view.post, view.span = self.spec, self.m, self.post, self.span
+        view.D, view.W, view.chi2_margin = self.D, self.W, self.chi2_margin
+        view.open = bool(iv[V_OPEN])
+        view.open_onset, view.open_detect = int(iv[V_OONSET]), int(iv[V_ODETECT])
+        view.open_time, view.open_decide = int(iv[V_OTIME]), int(iv[V_ODECIDE])
+        view.resume_at, view.next_id = int(iv[V_RESUME]), int(iv[V_NEXTID])
+        view.scale2 = float(self._fv[W_SCALE2])
+        view.ident = _DecideView()
+        view.ident.theta = self._theta.copy()
+        view.zbuf = self._zbuf[zpos].copy()
+        view.active = []
+        view.frozen = [(int(a), int(b)) for a, b in self._frozen[: int(iv[V_NFROZ])]]
+        view._signatures = partial(DefaultEngine._signatures, view)
+        out = DefaultEngine._decide(view, t)
+        self._zbuf[zpos] = view.zbuf
+        self._set_frozen(view.frozen)
+        iv[V_OPEN] = int(view.open)
+        iv[V_RESUME], iv[V_NEXTID] = view.resume_at, view.next_id
+        for f in view.active:
+            self._add_fault(f)
+        live = {int(x) for x in self._fi[: int(iv[V_NF]), FI_ID]}
+        self._cands = {k: v for k, v in self._cands.items() if k in live}
+        for f in view.active:
+            self._cands[f.event_id] = f.candidates
+        return out
+
+    def _add_fault(self, f) -> None:
+        """Append a reference ``_ActiveFault`` to the kernel's fault arrays."""
+        nf = int(self._iv[V_NF])
+        self._grow_faults(nf + 1)
+        self._fi[nf] = [f.event_id, f.revision, f.index, f.onset, f.checkpoint, f.clock.age]
+        self._ff[nf] = [f.omega, f.p_omega, f.reported]
+        W = self.W
+        self._fc[nf] = 0.0
+        self._fc[nf, (np.arange(W) + f.clock.age - W + 1) % W] = f.clock.values
+        self._iv[V_NF] = nf + 1
+
+    def _set_frozen(self, spans: list[tuple[int, int]]) -> None:
+        if len(spans) > self._frozen.shape[0]:
+            self._frozen = np.zeros((2 * len(spans), 2), dtype=np.int64)
+            self._pack()
+        if spans:
+            self._frozen[: len(spans)] = np.array(spans, dtype=np.int64)
+        self._iv[V_NFROZ] = len(spans)
+
+    def _revisions(self, n: int, t: int) -> list[tuple[Detection, int]]:
+        out = []
+        for r in range(n):
+            eid = int(self._revi[r, 0])
+            det = Detection(
+                detected_at=int(self._revi[r, 3]),
+                occurred_at=int(self._revi[r, 3]),
+                index=int(self._revi[r, 2]),
+                magnitude=float(self._revf[r, 0]),
+                t_statistic=float(self._revf[r, 1]),
+                candidates=self._cands.get(eid, ()),
+                event_id=eid,
+                revision=int(self._revi[r, 1]),
+            )
+            out.append((det, t))
+        return out
+
+    # --------------------------------------------------------------- segments
+    def new_segment(self) -> list[tuple[Detection, int]]:
+        out = self._decide(self.t - 1) if self._iv[V_OPEN] == 1 else []
+        self._raw_y[:] = np.nan
+        self._raw_u[:] = np.nan
+        self._zbuf[:] = np.nan
+        self._iv[V_SEGSTART] = self.t
+        self._iv[V_SEGUPD] = 0
+        return out
+
+    # ------------------------------------------------------------------- step
+    def step(self, y: float, u: np.ndarray) -> list[tuple[Detection, int]]:
+        self._y1[0] = y
+        self._u1[0] = u
+        _, status = _run(self._S, self._K, self._X, self._y1, self._u1, 0, 1, False, *self._norec)
+        if status == _RUN_DONE:
+            return []
+        t = self.t - 1
+        out = []
+        if status == _RUN_DECIDE:
+            out = self._decide(t)
+            nrev = int(_finish(self._S, self._K))
+        else:
+            nrev = int(self._iv[V_NREV])
+        return out + self._revisions(nrev, t)
+
+    def run(self, y: np.ndarray, u: np.ndarray, record: bool) -> RunOutput:
+        """The compiled loop over every row of ``y`` (``(n,)``) and ``u`` (``(n, p)``)."""
+        y = np.ascontiguousarray(y, dtype=np.float64).reshape(-1)
+        n = y.shape[0]
+        u = np.ascontiguousarray(u, dtype=np.float64).reshape(n, self._p)
+        out = RunOutput(detections=[])
+        if record:
+            out.z = np.empty(n)
+            out.theta = np.empty((n, self._npar))
+            out.t_rows = np.empty((n, self._N))
+            rz, rth, rt = out.z, out.theta, out.t_rows
+        else:
+            rz, rth, rt = np.empty(0), np.empty((0, self._npar)), np.empty((0, self._N))
+        k = 0
+        while k < n:
+            row, status = _run(self._S, self._K, self._X, y, u, k, n, record, rz, rth, rt)
+            if status == _RUN_DONE:
+                break
+            t = self.t - 1
+            if status == _RUN_DECIDE:
+                out.detections.extend(self._decide(t))
+                nrev = int(_finish(self._S, self._K))
+            else:
+                nrev = int(self._iv[V_NREV])
+            out.detections.extend(self._revisions(nrev, t))
+            k = int(row) + 1
+        return out
+
+    # --------------------------------------------------------------- checkpoint
+    def state_dict(self) -> dict[str, np.ndarray]:
+        """``DefaultEngine.state_dict``: the same keys and meaning."""
+        iv, fv, t, nf, W = self._iv, self._fv, self.t, int(self._iv[V_NF]), self.W
+        raw_pos = self._ordered(self._raw_y, t - 1)
+        fi = self._fi[:nf].copy()
+        fc = np.empty((nf, W))
+        for f in range(nf):
+            age = int(fi[f, FI_AGE])
+            fc[f] = self._fc[f, (np.arange(W) + age - W + 1) % W]
+        cands = [list(self._cands.get(int(e), ())) for e in fi[:, FI_ID]]
+        return {
+            "mode": np.array("default"),
+            "t": np.array(t),
+            "raw_y": self._raw_y[raw_pos].copy(),
+            "raw_u": self._raw_u[raw_pos].copy(),
+            "zbuf": self._zbuf[self._ordered(self._zbuf, t - 1)].copy(),
+            "ints": np.array([iv[k] for k in _STATE_INTS], dtype=np.int64),
+            "floats": np.array([fv[W_SCALE2], fv[W_S1], fv[W_S2]]),
+            "theta": self._theta.copy(),
+            "P": self._P.copy(),
+            "frozen": self._frozen[: int(iv[V_NFROZ])].copy().reshape(-1, 2),
+            "fault_int": fi.reshape(-1, 6),
+            "fault_float": self._ff[:nf].copy().reshape(-1, 3),
+            "fault_clock": fc.reshape(-1, W),
+            "fault_candidates": np.array(json.dumps(cands)),
+            "n_skipped": np.array(self.n_skipped),
+            "first_ever": np.array(self.first_ever),
+        }
+
+    def load_state_dict(self, st: dict[str, np.ndarray]) -> None:
+        iv, W = self._iv, self.W
+        t = int(st["t"])
+        iv[V_T] = t
+        raw_pos = self._ordered(self._raw_y, t - 1)
+        self._raw_y[raw_pos] = np.asarray(st["raw_y"], float).reshape(W)
+        self._raw_u[raw_pos] = np.asarray(st["raw_u"], float).reshape(W, self._p)
+        self._zbuf[self._ordered(self._zbuf, t - 1)] = np.asarray(st["zbuf"], float)
+        vals = [int(x) for x in st["ints"]]
+        for k, v in zip(_STATE_INTS, vals, strict=True):
+            iv[k] = v
+        self._fv[W_SCALE2], self._fv[W_S1], self._fv[W_S2] = (float(x) for x in st["floats"])
+        self._theta[:] = np.asarray(st["theta"], float)
+        self._P[:] = np.asarray(st["P"], float).reshape(self._npar, self._npar)
+        self._set_frozen([(int(a), int(b)) for a, b in np.asarray(st["frozen"]).reshape(-1, 2)])
+        fi = np.asarray(st["fault_int"], dtype=np.int64).reshape(-1, 6)
+        ff = np.asarray(st["fault_float"], float).reshape(-1, 3)
+        fc = np.asarray(st["fault_clock"], float).reshape(-1, W)
+        nf = fi.shape[0]
+        self._grow_faults(nf)
+        self._fi[:nf], self._ff[:nf] = fi, ff
+        self._fc[:] = 0.0
+        for f in range(nf):
+            self._fc[f, (np.arange(W) + int(fi[f, FI_AGE]) - W + 1) % W] = fc[f]
+        iv[V_NF] = nf
+        cands = json.loads(str(st["fault_candidates"]))
+        self._cands = {int(fi[f, FI_ID]): tuple(cands[f]) for f in range(nf)}
