@@ -42,10 +42,8 @@ def _identifiable(h_all, i, d):
             c = d + min(s, 0)
             a = _placed(h_all[i], d, c - M, 2 * M + 1)
             b = _placed(h_all[j], d + s, c - M, 2 * M + 1)
-            if (
-                np.linalg.norm(b)
-                and abs(a @ b) / (np.linalg.norm(a) * np.linalg.norm(b)) > 1 - 1e-9
-            ):
+            na, nb = np.linalg.norm(a), np.linalg.norm(b)
+            if na and nb and abs(a @ b) / (na * nb) > 1 - 1e-9:
                 return False
     return True
 
