@@ -308,3 +308,20 @@ def test_state_dict_has_the_reference_keys_and_values(stream):
 def test_engine_selection():
     assert isinstance(Diagnoser.from_config(_cfg())._engine, DefaultKernelEngine)
     assert isinstance(Diagnoser.from_config(_cfg(), engine="reference")._engine, DefaultEngine)
+
+
+def test_no_inputs_and_forgetting():
+    structure = ARXStructure("y", 2, [])
+    theta = [1.2, -0.5]
+    rng = np.random.default_rng(21)
+    y, _ = simulate(structure, np.asarray(theta), np.empty((1300, 0)), sigma_e=0.1, rng=rng)
+    y = y + 0.5 * np.sin(np.arange(1300) / 7.0)  # some excitation besides the noise
+    u = np.empty((1300, 0))
+    y, u = inject_fault(structure, y, u, location="y", shape="step", onset=700, omega=1.0)
+    cfg = _plant_cfg(structure, ["y", "noise"])
+    cfg["identification"]["forgetting"] = 0.995
+    (dk, ek, tk), (_, er, tr) = _both(cfg, (y, u))
+    assert supports_default(dk.spec) and dk.spec.forgetting == 0.995
+    assert er and any(e.occurred_at == 700 for e in er)
+    assert_same_events(ek, er)
+    assert_same_trace(tk, tr)

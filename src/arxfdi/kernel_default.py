@@ -674,12 +674,12 @@ def _gram(g: np.ndarray, lp: int, length: int) -> tuple[np.ndarray, np.ndarray, 
 def _bound_factor(gram: np.ndarray) -> np.ndarray:
     """Inverse Cholesky factors ``L^-1`` of every ``G_s`` (``G_s^-1 = L^-T L^-1``), for the
     projection bound of :func:`_glr`; all zero (bound disabled) when ``G_s`` is singular or
-    worse conditioned than ``1e8``."""
+    worse conditioned than ``1e7``."""
     out = np.zeros_like(gram)
     for s in range(gram.shape[0]):
         G = gram[s]
         try:
-            if np.linalg.cond(G) > 1e8:
+            if np.linalg.cond(G) > 1e7:
                 continue
             out[s] = np.linalg.inv(np.linalg.cholesky(G))
         except np.linalg.LinAlgError:
