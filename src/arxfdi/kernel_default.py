@@ -647,6 +647,18 @@ def _run(S, K, X, y, u, k0, n, record, rz, rth, rt):
 
 
 # ============================================================================== Python side
+def _entry_point(dispatcher, args):
+    """The compiled function of ``dispatcher`` for the types of ``args``, called without the
+    dispatcher's type resolution (about 6 us per call with this many arrays); the dispatcher
+    itself if no such compilation exists.  Every array the engine passes is allocated by the
+    engine with fixed dtypes and dimensions, so the types never change."""
+    try:
+        sig = tuple(dispatcher.typeof_pyval(a) for a in args)
+        return dispatcher.overloads[sig].entry_point
+    except (KeyError, AttributeError):
+        return dispatcher
+
+
 class _DecideView:
     """The attributes ``DefaultEngine._decide`` reads and writes (filled from the kernel)."""
 
@@ -798,6 +810,7 @@ class DefaultKernelEngine:
         self._pack()
         self._y1, self._u1 = np.zeros(1), np.zeros((1, p))
         self._norec = (np.empty(0), np.empty((0, npar)), np.empty((0, N)))
+        self._entry = None  # the compiled entry point of _run for these argument types
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -985,9 +998,16 @@ class DefaultKernelEngine:
 
     # ------------------------------------------------------------------- step
     def step(self, y: float, u: np.ndarray) -> list[tuple[Detection, int]]:
+        """Process sample ``(y(t), u(t))``; return the detections it completes."""
         self._y1[0] = y
         self._u1[0] = u
-        _, status = _run(self._S, self._K, self._X, self._y1, self._u1, 0, 1, False, *self._norec)
+        rz, rth, rt = self._norec
+        args = (self._S, self._K, self._X, self._y1, self._u1, 0, 1, False, rz, rth, rt)
+        if self._entry is None:
+            _, status = _run(*args)  # compiles or loads, then resolves the entry point once
+            self._entry = _entry_point(_run, args)
+        else:
+            _, status = self._entry(*args)
         if status == _RUN_DONE:
             return []
         t = self.t - 1
