@@ -287,6 +287,11 @@ def write_doc(
     paper_ff = sum(r["paper"] for r in ff)
     per_sub = n_ff * N_ZONES
     seen = [e for r in ff for e in r["fused_events"]]
+    tot = summary["overall"].set_index(["snr", "kind"])["exact"]
+
+    def ov(snr: float, kind: str) -> float:
+        return float(tot.loc[(snr, kind)])
+
     lines = [
         "# MIMO plants: several MISO subsystems, isolation by consistency across subsystems",
         "",
@@ -296,6 +301,29 @@ def write_doc(
         f"{meta['python']}, seeds {meta['seeds']}).",
         "",
         _TEXT.replace("{H}", f"{meta['threshold']:.2f}"),
+        "## Targets and what was measured",
+        "",
+        "| target (issue 8) | measured on this page |",
+        "|---|---|",
+        f"| exact isolation >= 0.95 at SNR 10, tension sensors | {ov(10.0, 'tension'):.3f} |",
+        f"| exact isolation >= 0.95 at SNR 10, speed set points | {ov(10.0, 'speed'):.3f} |",
+        f"| exact isolation >= 0.8 at SNR 5, tension sensors | {ov(5.0, 'tension'):.3f}"
+        + (" (short)" if ov(5.0, "tension") < 0.8 else "")
+        + " |",
+        f"| exact isolation >= 0.8 at SNR 5, speed set points | {ov(5.0, 'speed'):.3f}"
+        + (" (short)" if ov(5.0, "speed") < 0.8 else "")
+        + " |",
+        f"| false alarms <= 1 per 10^6 samples per subsystem | {1e6 * fused_ff / per_sub:.2f} "
+        f"({fused_ff} in {per_sub} subsystem-samples; paper procedure "
+        f"{1e6 * paper_ff / per_sub:.1f}) |",
+        f"| cost linear in the number of subsystems | {meta['slope']:.0f} us per zone + "
+        f"{meta['intercept']:.0f} us, residual <= {meta['lin_err']:.0%} |",
+        "",
+        "For comparison, an independent feasibility study (known parameters, one joint fit per "
+        "candidate signal, one magnitude, common span) isolated all 27 signal x shape faults "
+        "exactly at SNR 10 and 0.90 of runs at SNR 5; the figures here are with on-line "
+        "identification from theta = 0 and a detection test held to the false-alarm target.",
+        "",
         "## Stability of the built-in line",
         "",
         "Spectral radius of the coupled line's companion matrix (`arxfdi.line.line_stability`):",
@@ -495,18 +523,24 @@ _SHORT = """## What falls short, and what is left
   |chi| >= {H} and an isolated outlier gives no more evidence than its own few samples, so a
   fault with SNR 5 in its most sensitive subsystem is found only when the other subsystems add
   enough (the neighbours of a tension sensor see it through 0.5 B_1, 0.5 B_2). See the table.
-* The false-alarm rate measured here rests on a few times 10^6 subsystem-samples (the pure-Python
-  diagnoser runs at a few thousand samples per second); the Bonferroni bound is conservative
-  for the scan, but the on-line noise scale and parameter errors are not in it.
+* False alarms: the measured fused rate (table above) rests on a few alarms in a few 10^6
+  subsystem-samples, so it is known only to within a factor of about 2-3; it is not shown to
+  be below 1 per 10^6. The Bonferroni bound is conservative for the scan itself, but the
+  on-line noise-scale and parameter errors are not in it (the alarms seen are outliers, where
+  a noise scale a little low matters most). A calibrated threshold, or a per-statistic
+  running scale, would be the next step.
+* Exact isolation at SNR 5 is short of 0.8 for tension sensors: outliers are detection-bound
+  (above), and steps on an end zone's tension and on its outer speed set point (T1/df0,
+  T4/df4) look alike after their first samples, since the outer set point enters that zone
+  only.
 * The paper's "|B_1/A| + |B_2/A| about 1.7 at Nyquist" does not hold in the regression reading
   of the parameters: it is 0.94 at Nyquist and 2.29 at the resonance of A (0.92 rad/sample);
   the conclusion (unstable at coupling 1, stable at 0.5) holds for up to 6 zones.
 * Fault onsets are searched within +-m of the first crossing; the candidate set is a
   likelihood-ratio set at level 0.05 and is not calibrated for coverage.
 * Single fault at a time: while one isolation is open a second fault waits for it.
-* The fusion step is plain NumPy/Python: about 1 ms per sample of the 4-zone line on this
-  machine, most of the cost once the subsystems run compiled (table above); it has no compiled
-  path yet.
+* The fusion step is plain NumPy/Python: most of the cost per sample once the subsystems run
+  compiled (cost table above); it has no compiled path yet.
 * There is no command-line entry for plant configurations yet (`arxfdi diagnose` takes a
   single-subsystem config); `arxfdi demo line` and the Python API use them.
 * On the real winding data the residuals are far from white Gaussian noise: the Gaussian
