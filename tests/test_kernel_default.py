@@ -325,3 +325,14 @@ def test_no_inputs_and_forgetting():
     assert er and any(e.occurred_at == 700 for e in er)
     assert_same_events(ek, er)
     assert_same_trace(tk, tr)
+
+
+def test_runs_are_bit_identical(stream):
+    """The same data give the same bits (no alignment-dependent vectorised sums)."""
+    y, u = _faulty(stream, [("T2", "outlier", 900, 8.0)])
+    traces = []
+    for _ in range(2):
+        a = np.zeros(7)  # shift later allocations
+        traces.append(Diagnoser.from_config(_cfg(p0=1e4), engine="kernel").process(y, u).trace)
+        del a
+    pd.testing.assert_frame_equal(traces[0], traces[1], check_exact=True)

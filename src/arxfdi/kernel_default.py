@@ -63,10 +63,12 @@ BOUND_MARGIN = 1.0 + 1e-6
 #: Samples per compiled call of :meth:`DefaultKernelEngine.run` without a trace.
 CHUNK = 1 << 16
 
-#: LLVM may reassociate sums and contract multiply-adds in the statistics and the RLS update
-#: (rounding-level changes); no assumption about NaN or inf, so finiteness guards keep their
-#: meaning.  The clocks, corrections and decisions are compiled without fast-math.
-_FM = {"reassoc", "contract", "nsz", "arcp"}
+#: LLVM may contract multiply-adds and use reciprocals (rounding-level changes); no
+#: assumption about NaN or inf, so finiteness guards keep their meaning.  No ``reassoc``: a
+#: vectorised reduction may start at an alignment-dependent element, and the same data must
+#: give bit-identical results in every run (tests/test_default_mode.py compares two runs).
+#: The clocks (``_advance``) are compiled without fast-math, as the reference's recursion.
+_FM = {"contract", "nsz", "arcp"}
 
 _METHOD_CODE = {"robust": 0, "rls": 1, "fixed": 2}
 
