@@ -24,7 +24,7 @@ What is computed differently from the reference (same mathematics)
   this machine that is faster than touching only a packed triangle with strided column
   reads).  An update is refused exactly when the reference refuses it (``den`` not finite
   and positive, or a new value not finite), leaving the state unchanged: when cheap bounds
-  (max ``|P|``, ``|w|``, ``|theta|``) prove every new value finite the update is made in
+  (``trace P``, ``|w|^2``, ``|theta|^2``) prove every new value finite the update is made in
   place, otherwise on a candidate copy adopted only if all its values are finite.  ``theta``
   and ``P`` always live at the same place, so the machine code and its rounding depend on
   the state alone: a run continued from a checkpoint is bit-identical to the uninterrupted
@@ -98,7 +98,7 @@ I_SKIP = 3  # samples with a non-finite value
 I_TAU = 4  # robust RLS: samples classified as large errors
 I_TUPD = 5  # updates made
 I_NREJ = 6  # updates refused
-I_CAREFUL = 7  # 1: P is not known to satisfy |P_ij| <= max_k P_kk (a loaded checkpoint)
+I_CAREFUL = 7  # 1: P is not known to satisfy |P_ij| <= trace(P) (a loaded checkpoint)
 I_W = 8  # ring position of the next sample in the regressor history (t mod R)
 I_WZ = 9  # ring position of the next residual (t mod 2m+1)
 I_LASTNAN = 10  # last sample whose residual was not finite
@@ -269,23 +269,24 @@ def _identify(fs, is_, cf, ci, y):
     scale = 1.0 / np.sqrt(den)
     inv_lam = 1.0 / lam
     # Finiteness of the new values: |theta + (P phi) gain| and |(P - w w') / lambda| are
-    # bounded by the maxima below (for P, max_k P_kk bounds every |P_ij| as P is positive
+    # bounded by the sums below (for P, trace(P) bounds every |P_ij| as P is positive
     # semi-definite; a loaded P not shown to be so sets I_CAREFUL).  When the bounds are
     # finite with a wide margin every new value is finite and the update is made in place;
     # otherwise (never in practice) it is made on a candidate copy and adopted only if all
     # its values are finite, as the reference does.
-    pmax = 0.0  # max |P_ij| = max_k P_kk for the symmetric positive semi-definite P of RLS
+    ptr = 0.0  # trace(P) >= max |P_ij| for the symmetric positive semi-definite P of RLS
     for i in range(npar):
-        pmax = max(pmax, abs(P[i * npar + i]))
-    wmax = 0.0
-    tmax = 0.0
+        ptr += P[i * npar + i]
+    wsq = 0.0  # ||w||^2 >= max w_i^2 (sums, not maxima: they vectorise)
+    tsq = 0.0
     for i in range(npar):
-        wmax = max(wmax, abs(w[i]))
-        tmax = max(tmax, abs(th[i]))
+        wsq += w[i] * w[i]
+        tsq += th[i] * th[i]
     safe = (
         is_[I_CAREFUL] == 0
-        and tmax + wmax * abs(gain) < 1e300
-        and (pmax + wmax * wmax * scale * scale) * inv_lam < 1e300
+        and tsq < 1e290
+        and wsq * gain * gain < 1e290
+        and (abs(ptr) + wsq * scale * scale) * inv_lam < 1e290
     )
     if safe:
         thn = th
@@ -885,8 +886,8 @@ class KernelEngine:
         self._is[I_SEG] = int(st["seg_first"])
         self._is[I_FIRST] = int(st["first_ever"])
         P = np.asarray(st["P"], dtype=float)
-        d = np.abs(np.diag(P)).max() if P.size else 0.0
-        ok = np.all(np.isfinite(P)) and np.all(np.abs(P) <= d)
+        d = float(np.trace(P)) if P.size else 0.0
+        ok = bool(np.all(np.isfinite(P)) and np.all(np.abs(P) <= d))
         self._is[I_CAREFUL] = 0 if ok else 1
         self._theta_buf(0)[:] = np.asarray(st["theta"], dtype=float)
         self._set_p(np.asarray(st["P"], dtype=float).reshape(lay.npar, lay.npar))

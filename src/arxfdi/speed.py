@@ -52,7 +52,7 @@ class SpeedSettings:
     reference_update_n: int = 2_000
     memory_ns: tuple[int, ...] = (1_000_000, 10_000_000)
     scaling_n: int = 100_000
-    repeats: int = 3
+    repeats: int = 5
     scaling_repeats: int = 5
     n_shapes: tuple[int, ...] = (3, 6, 12, 18, 24)
     ms: tuple[int, ...] = (5, 10, 20, 30, 50)
