@@ -117,6 +117,17 @@ def test_signals_list_must_match_the_subsystems(tmp_path):
     assert cfg.signal_order == ["u", "y2", "y1"]
 
 
+def test_subsystem_errors_name_the_subsystem():
+    cfg = line_config(2)
+    cfg["subsystems"][1]["identification"] = {"theta": [1.0]}
+    with pytest.raises(ConfigError, match=r"subsystem 'T2': \[identification\] theta has 1"):
+        PlantDiagnoser.from_config(cfg)
+    cfg = line_config(2)
+    cfg["subsystems"][0]["faults"] = {"shapes": ["blip"]}
+    with pytest.raises(ConfigError, match=r"subsystem 'T1': unknown fault shape 'blip'; allowed"):
+        PlantDiagnoser.from_config(cfg)
+
+
 def test_subsystem_mode_other_than_paper_is_refused():
     cfg = line_config(2)
     cfg["subsystems"][0]["detection"] = {"mode": "default"}

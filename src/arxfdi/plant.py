@@ -457,7 +457,12 @@ class PlantDiagnoser:
         sub_cfgs = config.subsystem_configs()
         self.names = tuple(s.label for s in config.subsystems)
         self._sub_configs = sub_cfgs
-        self.subsystems = [Diagnoser(c, engine=engine) for c in sub_cfgs]
+        self.subsystems = []
+        for name, c in zip(self.names, sub_cfgs, strict=True):
+            try:
+                self.subsystems.append(Diagnoser(c, engine=engine))
+            except ConfigError as exc:
+                raise ConfigError(f"subsystem {name!r}: {exc}") from None
         pos = {s: i for i, s in enumerate(self.signals)}
         self._cols = [
             (pos[d.structure.output], np.array([pos[n] for n in d.structure.input_names], int))
