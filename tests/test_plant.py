@@ -271,3 +271,13 @@ def test_winding_plant_config_on_the_real_data():
     assert [(e.location, e.shape, e.occurred_at) for e in res.events] == [("S2", "step", 1000)]
     assert res.events[0].magnitude == pytest.approx(8.0, rel=0.1)
     assert {s["name"] for s in res.events[0].subsystems} == {"T1", "T3"}
+
+
+def test_the_documented_example_config_is_valid(tmp_path):
+    text = (REPO / "docs" / "mimo.md").read_text(encoding="utf-8")
+    block = text.split("```toml\n", 1)[1].split("```", 1)[0]
+    cfg = load_plant_config(_write(tmp_path, block))
+    diag = PlantDiagnoser.from_config(cfg, engine=ENGINE)
+    assert diag.names == ("T1", "T2")
+    assert cfg.subsystem_configs()[1].identification.sigma1 == 0.3
+    assert diag.cmap.locations[diag.cmap.index_of("df1")].entries == ((0, "df1"), (1, "df1"))
