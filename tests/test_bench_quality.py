@@ -5,29 +5,35 @@ Reference figures (measured with `arxfdi bench quality --quick` on 2026-12-12, s
 `arxfdi.benchmark.QUICK`, root seed 2026; the run is seeded, so they are reproduced exactly
 unless the numerics change):
 
-* paper's procedure, output steps (T2/step) at SNR 20: isolation accuracy 1.0 (3 of 3);
-* every diagnoser at SNR 20: detection rate 1.0 (54 scenarios each);
-* paper's procedure at SNR 20: isolation accuracy 0.519 (28 of 54), rls 0.481, known theta
-  0.556;
-* paper's procedure at threshold 6 on 200,000 fault-free samples: 40.1 false alarms per 10^6
-  (8 alarms).
+* paper's procedure, output steps (T2/step) at SNR 20: isolation accuracy 1.0 (8 of 8; the
+  full run on docs/benchmarks.md gives 0.92 over 100);
+* every diagnoser at SNR 20: detection rate 1.0 (144 scenarios each);
+* isolation accuracy at SNR 20 (144 scenarios): paper 0.576 (83), rls 0.486 (70), known
+  theta 0.569 (82);
+* paper's procedure at threshold 6 on 10^6 fault-free samples (the same 20 seeded streams as
+  the full run): 54 alarms in 997,560 monitored samples, 54.1 per 10^6 (an independent
+  implementation found about 50).
 
-Margins: the isolation accuracy on T2 steps may lose one scenario (>= 2/3); the pooled
-isolation accuracy may move by 0.12 (about two binomial standard deviations over 54
-scenarios); the false-alarm rate must stay within the Poisson 99% range of 8 counts
-(2.6 .. 17.6 alarms, i.e. 13 .. 88 per 10^6).
+Margins: T2/step isolation may lose two of its 8 scenarios (>= 6/8: with the full run's
+0.92 that fails with probability < 3%); the pooled isolation accuracies may move by 0.08
+(two binomial standard deviations over 144 scenarios); the false-alarm count must stay in
+the Poisson 99% range of 54 counts (37 .. 74 alarms, i.e. 37 .. 75 per 10^6).
 """
 
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import replace
+from pathlib import Path
 
 import pandas as pd
 from typer.testing import CliRunner
 
-from arxfdi.benchmark import QUICK, run_quality
+from arxfdi.benchmark import FULL, QUICK, run_quality
 from arxfdi.cli import app
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 def test_quick_benchmark_regenerates_the_page_with_the_measured_figures(tmp_path):
@@ -47,15 +53,27 @@ def test_quick_benchmark_regenerates_the_page_with_the_measured_figures(tmp_path
     figs = sorted(p.name for p in (tmp_path / "figures").glob("benchmarks-*.png"))
     assert len(figs) == 4
     h = json.loads((tmp_path / "figures" / "benchmarks-headline.json").read_text())
-    assert h["paper:T2/step:isolation@max_snr"] >= 2 / 3
+    assert h["paper:T2/step:isolation@max_snr"] >= 6 / 8
     for name in ("paper", "rls", "known-theta"):
         assert h[f"{name}:detection@max_snr"] >= 0.95
-    assert abs(h["paper:isolation@max_snr"] - 0.519) <= 0.12
-    assert abs(h["rls:isolation@max_snr"] - 0.481) <= 0.12
-    assert abs(h["known-theta:isolation@max_snr"] - 0.556) <= 0.12
-    assert 13.0 <= h["paper:fa_per_million"] <= 88.0
+    assert abs(h["paper:isolation@max_snr"] - 0.576) <= 0.08
+    assert abs(h["rls:isolation@max_snr"] - 0.486) <= 0.08
+    assert abs(h["known-theta:isolation@max_snr"] - 0.569) <= 0.08
+    assert 37.0 <= h["paper:fa_per_million"] <= 75.0
     # the page shows the program's figure, not a typed one
     assert f"| paper | {h['paper:fa_per_million']:.1f} |" in page
+    # the quick run's fault-free streams are the full run's: the committed page agrees
+    same = (QUICK.root_seed, QUICK.ff_total, QUICK.ff_stream, QUICK.sigma_e) == (
+        FULL.root_seed,
+        FULL.ff_total,
+        FULL.ff_stream,
+        FULL.sigma_e,
+    )
+    docs = REPO / "docs" / "benchmarks.md"
+    if same and docs.is_file() and "(settings `full`)" in docs.read_text(encoding="utf-8"):
+        sentence = re.search(r"Fault-free: the paper's procedure gives .*?samples\)", page)
+        assert sentence is not None
+        assert sentence.group(0) in docs.read_text(encoding="utf-8")
 
 
 def test_results_do_not_depend_on_the_number_of_workers():
