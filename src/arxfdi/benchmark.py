@@ -143,7 +143,12 @@ class QualitySettings:
         return -(-self.ff_total // self.ff_stream)
 
 
+#: ``arxfdi bench quality``: 100 scenarios per fault type x SNR on the annealing plant
+#: (18 types x 4 SNR = 7,200), 2 per type x SNR on each of 20 random plants (2,568), 10^6
+#: fault-free samples on the annealing plant and 5 x 10^4 on each random plant.
 FULL = QualitySettings()
+#: ``arxfdi bench quality --quick`` (CI): SNR 5 and 20, 8 scenarios per cell (288), the same
+#: 10^6 fault-free annealing samples as FULL, two random plants.
 QUICK = QualitySettings(
     name="quick",
     snrs=(5.0, 20.0),
