@@ -24,6 +24,7 @@ first dozen robust-RLS updates amplify rounding by about ``p0 / sigma1^2``, so t
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from arxfdi.diagnoser import Diagnoser
@@ -424,3 +425,19 @@ def test_loaded_p_outside_the_cheap_bound_takes_the_careful_path(tmp_path):
         outs.append((d, d.process(y[300:], u[300:])))
     assert outs[0][0]._engine._is[7] == 1  # I_CAREFUL
     assert_same(outs[0][1], outs[1][1])
+
+
+def test_kernel_is_bit_identical_run_to_run_and_across_chunkings():
+    """Same data, fresh engines, other memory placement, other chunking: identical bits."""
+    y, u = _annealing(1500, seed=16, faults=[("T1", "step", 900, 1.0)])
+    cfg = _config(ANNEALING_STRUCTURE)
+    a = Diagnoser.from_config(cfg, engine="kernel").process(y, u)
+    buf = np.empty(len(y) * 5 + 1)  # misaligned copies of the data
+    y2 = buf[1 : 1 + len(y)]
+    y2[:] = y
+    u2 = np.ascontiguousarray(u).copy()
+    d = Diagnoser.from_config(cfg, engine="kernel")
+    parts = [d.process(y2[i : i + 333], u2[i : i + 333]) for i in range(0, len(y), 333)]
+    assert [e.to_dict() for e in a.events] == [e.to_dict() for p in parts for e in p.events]
+    b = pd.concat([p.trace for p in parts]).drop_duplicates("sample", keep="last")
+    pd.testing.assert_frame_equal(a.trace, b.reset_index(drop=True), check_exact=True)
