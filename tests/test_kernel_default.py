@@ -336,3 +336,18 @@ def test_runs_are_bit_identical(stream):
         traces.append(Diagnoser.from_config(_cfg(p0=1e4), engine="kernel").process(y, u).trace)
         del a
     pd.testing.assert_frame_equal(traces[0], traces[1], check_exact=True)
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # the reference overflows on purpose
+def test_huge_values_refused_updates_as_the_reference(stream):
+    y, u = _faulty(stream, [("T2", "step", 700, 2.0)])
+    y, u = y[:1300].copy(), u[:1300].copy()
+    y[400] = 1e170  # e^2 overflows: the identification update is refused
+    y[402] = 1e300
+    u[900, 0] = -1e200
+    (dk, ek, tk), (dr, er, tr) = _both(_cfg(), (y, u))
+    sk, sr = dk._engine.state_dict(), dr._engine.state_dict()
+    np.testing.assert_array_equal(sk["ints"], sr["ints"])  # counts of refused updates etc.
+    assert sr["ints"][14] > 0  # some updates were refused
+    assert_same_events(ek, er)
+    assert_same_trace(tk, tr)

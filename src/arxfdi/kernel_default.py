@@ -32,7 +32,9 @@ What is computed differently from the reference (same mathematics)
   (``(sum |p_l|)^2 max |G_s| > 1e6 H'H`` or ``H'H <= 0`` with ``p_l != 0``) the signature is
   rebuilt and ``H'H`` summed directly, as the reference does.
 * Identification: ``P`` is updated on its upper triangle and mirrored (the reference's
-  symmetrisation is then exact); sums run in a fixed order (rounding-level differences).
+  symmetrisation is then exact), ``(P phi)_i (P phi)_j / den`` as
+  ``((P phi)_i / den) (P phi)_j`` with one reciprocal; sums run in a fixed order
+  (rounding-level differences).
 
 Active faults and frozen spans live in arrays that Python grows (doubling) when a new fault
 needs room, so there is no fixed limit; memory is proportional to the number of faults
@@ -101,7 +103,8 @@ W_S1 = 1
 W_S2 = 2
 W_LASTZ = 3
 W_ROWSCALE = 4  # the scale s of the last short-span row
-N_FV = 5
+W_PMAX = 5  # max |P_ij| (bounds the next update, see _rls)
+N_FV = 6
 
 # ---- fault columns: fi (int), ff (float) ------------------------------------------------
 FI_ID, FI_REV, FI_IDX, FI_ONSET, FI_CHECK, FI_AGE = range(6)
@@ -285,20 +288,50 @@ def _rls(iv, fv, ci, cf, theta, P, phi, yr, pphi, thn, Pn):
         thn[i] = theta[i] + pphi[i] * g
         if not np.isfinite(thn[i]):
             ok = False
-    for i in range(npar):
-        for j in range(i, npar):
-            v = (P[i, j] - pphi[i] * pphi[j] / den) / lam
-            Pn[i, j] = v
-            Pn[j, i] = v
-            if not np.isfinite(v):
-                ok = False
     if not ok:
         iv[V_NREJ] += 1
         return e, False
+    inv_den = 1.0 / den
+    inv_lam = 1.0 / lam
+    mp = 0.0
+    for i in range(npar):
+        mp = max(mp, abs(pphi[i]))
+    # |P_ij - (P phi)_i (P phi)_j / den| / lambda <= (max|P| + max|P phi|^2 / den) / lambda:
+    # below 1e300 every new entry is finite, so P is updated in place
+    if (fv[W_PMAX] + mp * mp * inv_den) * inv_lam < 1e300:
+        pmax = 0.0
+        for i in range(npar):
+            wi = pphi[i] * inv_den
+            for j in range(i, npar):
+                v = P[i, j] - wi * pphi[j]
+                if lam != 1.0:
+                    v *= inv_lam
+                P[i, j] = v
+                P[j, i] = v
+                pmax = max(pmax, abs(v))
+    else:  # the careful path: new values aside, adopted only if all are finite
+        for i in range(npar):
+            wi = pphi[i] * inv_den
+            for j in range(i, npar):
+                v = P[i, j] - wi * pphi[j]
+                if lam != 1.0:
+                    v *= inv_lam
+                Pn[i, j] = v
+                if not np.isfinite(v):
+                    ok = False
+        if not ok:
+            iv[V_NREJ] += 1
+            return e, False
+        pmax = 0.0
+        for i in range(npar):
+            for j in range(i, npar):
+                v = Pn[i, j]
+                P[i, j] = v
+                P[j, i] = v
+                pmax = max(pmax, abs(v))
+    fv[W_PMAX] = pmax
     for i in range(npar):
         theta[i] = thn[i]
-        for j in range(npar):
-            P[i, j] = Pn[i, j]
     iv[V_TUPD] = tn
     iv[V_TAU] = tau
     fv[W_S1] = s1
@@ -399,6 +432,8 @@ def _glr(span, zbuf, g, glen, gram, gmax, linv, pl, pl_n, pp, pabs, persist, onl
                 r = hz * hz / hh
                 if r > rmax:
                     rmax = r
+                elif not np.isfinite(r):
+                    rmax = np.inf  # NaN: _absmax takes the exact path
     if skipped and rmax * BOUND_MARGIN < t2:
         return True, -1.0
     return True, rmax
@@ -407,7 +442,7 @@ def _glr(span, zbuf, g, glen, gram, gmax, linv, pl, pl_n, pp, pabs, persist, onl
 @njit(cache=True, error_model="numpy", _nrt=False, inline="always")
 def _absmax(hz, hh, scale, rmax):
     """``(max_i |g_i|, all finite)`` with ``g_i = H_i'Z / (s sqrt(H_i'H_i))`` (0 if ``H'H = 0``)."""
-    if scale > 0.0 and np.isfinite(scale):
+    if scale > 0.0 and np.isfinite(scale) and np.isfinite(rmax):
         return np.sqrt(rmax) / scale, True
     a = -1.0
     fin = True
@@ -649,6 +684,11 @@ def _run(S, K, X, y, u, k0, n, record, rz, rth, rt):
 
 
 # ============================================================================== Python side
+def _pmax(P: np.ndarray) -> float:
+    """``max |P_ij|`` (``inf`` if any entry is not finite: the careful path is then taken)."""
+    return float(np.max(np.abs(P))) if np.all(np.isfinite(P)) else np.inf
+
+
 def _entry_point(dispatcher, args):
     """The compiled function of ``dispatcher`` for the types of ``args``, called without the
     dispatcher's type resolution (about 6 us per call with this many arrays); the dispatcher
@@ -850,6 +890,7 @@ class DefaultKernelEngine:
         self._fv[W_LASTZ] = np.nan
         self._theta[:] = i0.theta
         self._P[:] = i0.P
+        self._fv[W_PMAX] = _pmax(self._P)
         self._raw_y[:] = np.nan
         self._raw_u[:] = np.nan
         self._zbuf[:] = np.nan
@@ -1093,6 +1134,7 @@ class DefaultKernelEngine:
         self._fv[W_SCALE2], self._fv[W_S1], self._fv[W_S2] = (float(x) for x in st["floats"])
         self._theta[:] = np.asarray(st["theta"], float)
         self._P[:] = np.asarray(st["P"], float).reshape(self._npar, self._npar)
+        self._fv[W_PMAX] = _pmax(self._P)
         self._set_frozen([(int(a), int(b)) for a, b in np.asarray(st["frozen"]).reshape(-1, 2)])
         fi = np.asarray(st["fault_int"], dtype=np.int64).reshape(-1, 6)
         ff = np.asarray(st["fault_float"], float).reshape(-1, 3)
