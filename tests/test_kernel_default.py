@@ -33,7 +33,11 @@ from arxfdi.simulate import prbs, simulate
 from arxfdi.structure import ARXStructure, InputSpec
 
 RTOL = 1e-9
-CUSTOM = {"temporary": {"num": [1.0], "den": [1.0, -0.7]}}
+CUSTOM = {
+    "temporary": {"num": [1.0], "den": [1.0, -0.7]},
+    "ramp2": {"num": [0.5, 0.5], "den": [1.0, -1.0]},  # numerator longer than one tap
+    "slow": {"num": [1.0], "den": [2.0, -1.6]},  # den[0] != 1
+}
 
 
 def _cfg(method="robust", p0=100.0, **detection):
@@ -139,14 +143,15 @@ def _plant(structure: ARXStructure, theta, n, seed, faults, sigma_e=0.1):
     u = np.column_stack([prbs(n, min_hold=2, max_hold=8, rng=rng) for _ in structure.inputs])
     y, _ = simulate(structure, np.asarray(theta, float), u, sigma_e=sigma_e, rng=rng)
     for loc, shape, onset, omega in faults:
-        if shape == "temporary":
-            shape = FaultShape.rational("temporary", **CUSTOM["temporary"])
+        if shape in CUSTOM:
+            shape = FaultShape.rational(shape, **CUSTOM[shape])
         y, u = inject_fault(structure, y, u, location=loc, shape=shape, onset=onset,
                             omega=omega, theta=np.asarray(theta, float))  # fmt: skip
     return y, u
 
 
-def _plant_cfg(structure, locations, *, method="robust", theta=None, m=8, **detection):
+def _plant_cfg(structure, locations, *, method="robust", theta=None, m=8, shapes=None,
+               **detection):  # fmt: skip
     ident = {"method": method, "p0": 100.0, "sigma1": 0.1}
     if theta is not None:
         ident["theta"] = [float(x) for x in theta]
@@ -156,7 +161,7 @@ def _plant_cfg(structure, locations, *, method="robust", theta=None, m=8, **dete
         "detection": {"mode": "default", "half_window": m, "warmup": 60, **detection},
         "faults": {
             "locations": locations,
-            "shapes": ["outlier", "step", "drift", "temporary"],
+            "shapes": shapes or ["outlier", "step", "drift", "temporary"],
             "custom": CUSTOM,
         },
     }
@@ -182,7 +187,7 @@ PLANTS = {
         ARXStructure("y", 3, [InputSpec("u1", 1, 1), InputSpec("u2", 2, 0)]),
         [0.6, -0.02, -0.03, 0.9, 0.7, -0.3],
         ["y", "u1", "u2"],
-        [("u2", "temporary", 600, 2.0), ("u1", "outlier", 1150, -1.5)],
+        [("u2", "temporary", 600, 2.0), ("u1", "outlier", 1150, -1.5), ("y", "slow", 900, 1.0)],
     ),
 }
 
@@ -191,7 +196,10 @@ PLANTS = {
 def test_structures_shapes_and_locations(name):
     structure, theta, locations, faults = PLANTS[name]
     y, u = _plant(structure, theta, 1400, seed=len(name) + 7, faults=faults)
-    cfg = _plant_cfg(structure, locations)
+    shapes = ["outlier", "step", "drift", "temporary"] + (
+        ["ramp2", "slow"] if name == "na3" else []
+    )
+    cfg = _plant_cfg(structure, locations, shapes=shapes)
     (dk, ek, tk), (_, er, tr) = _both(cfg, (y, u))
     assert supports_default(dk.spec)
     assert_same_events(ek, er)

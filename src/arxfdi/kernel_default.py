@@ -147,7 +147,12 @@ _STATE_INTS = (V_SEGSTART, V_SEGUPD, V_FIRST, V_SCALEN, V_SKIP, V_NEXTID, V_RESU
 
 
 def supports_default(spec: EngineSpec) -> bool:
-    """True for the configurations the tests cover: every method, shape and location."""
+    """True for the configurations ``tests/test_kernel_default.py`` covers.
+
+    Identification robust, rls or fixed (forgetting 1 or below), ``na = 0..3``, ``p = 0..4``
+    inputs with delays ``0..2``, built-in and rational custom shapes (numerators longer than
+    one tap, ``den[0] != 1``), faults on the output, the inputs and the equation noise.
+    """
     return (
         spec.method in _METHOD_CODE
         and spec.m >= 1
