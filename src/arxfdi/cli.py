@@ -221,6 +221,24 @@ def bench_reproduction(
     raise typer.Exit(guarded(run) or 0)
 
 
+@bench_app.command("default-mode")
+def bench_default_mode(
+    quick: bool = typer.Option(False, "--quick", help="Small sizes (a smoke run)."),
+    docs: Optional[Path] = typer.Option(None, "--docs", help="Docs folder (default: repo docs/)."),  # noqa: UP045
+    workers: Optional[int] = typer.Option(None, "--workers", help="Worker processes."),  # noqa: UP045
+) -> None:
+    """The default detection mode beside the paper's procedure: regenerate docs/default-mode.md."""
+    from arxfdi.bench_default import main as bench_main
+
+    def run() -> None:
+        _, path = bench_main(
+            quick=quick, docs=docs, workers=workers, progress=lambda msg: console.print(msg)
+        )
+        console.print(f"wrote {path}")
+
+    guarded(run)
+
+
 @bench_app.command("quality")
 def bench_quality(
     quick: bool = typer.Option(False, "--quick", help="Small sizes (CI; under 2 minutes)."),
