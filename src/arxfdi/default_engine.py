@@ -449,7 +449,7 @@ class DefaultEngine:
         )
         self.active.append(fault)
         self.next_id += 1
-        h_full = H[i_star]
+        h_full = self._signatures(t - onset + 1)[i_star]  # up to the decision time t >= b
         for q in range(max(onset, first), t + 1):
             if np.isfinite(self.zbuf[q - first]):
                 self.zbuf[q - first] -= (
