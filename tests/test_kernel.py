@@ -53,6 +53,7 @@ def _config(structure: ARXStructure, *, method="robust", theta=None, **kw) -> di
         "model": structure.to_dict(),
         "identification": ident,
         "detection": {
+            "mode": "paper",
             "half_window": kw.pop("m", 10),
             "threshold": kw.pop("threshold", 6.0),
             "warmup": kw.pop("warmup", 60),

@@ -24,7 +24,7 @@ THETA = np.array([0.7, 1.0, 0.5])
 CONFIG = {
     "model": STRUCTURE.to_dict(),
     "identification": {"method": "robust", "sigma1": 0.1},
-    "detection": {"half_window": 5, "threshold": 6.0, "warmup": 30},
+    "detection": {"mode": "paper", "half_window": 5, "threshold": 6.0, "warmup": 30},
 }
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -89,7 +89,10 @@ def test_report_without_events_and_with_unaligned_output(tmp_path):
     rng = np.random.default_rng(5)
     u = prbs(120, rng=rng)[:, None]
     y, _ = simulate(STRUCTURE, THETA, u, sigma_e=0.1, rng=rng)
-    cfg = {**CONFIG, "detection": {"half_window": 5, "threshold": 1e6, "warmup": 30}}
+    cfg = {
+        **CONFIG,
+        "detection": {"mode": "paper", "half_window": 5, "threshold": 1e6, "warmup": 30},
+    }
     result = Diagnoser.from_config(cfg).process(y, u)
     assert result.events == []
     # y on another grid than the trace (as after gaps): the output figure shows y alone

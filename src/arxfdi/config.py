@@ -42,7 +42,7 @@ class IdentificationConfig(_Strict):
 
 
 class DetectionConfig(_Strict):
-    mode: Literal["paper", "default"] = "paper"
+    mode: Literal["paper", "default"] = "default"
     half_window: int = Field(default=10, ge=1)
     threshold: float | None = Field(default=None, gt=0)  # paper: 6.0; default: derived
     warmup: int = Field(default=100, ge=0)
