@@ -310,6 +310,7 @@ def write_default_page(res: DefaultModeResults, docs: Path, *, command: str) -> 
         ax.set_title(f"{sh}s, annealing plant")
         ax.set_xlabel("SNR (||omega h||/sigma_e over m+1 samples)")
         ax.set_xscale("log")
+        ax.minorticks_off()
         ax.set_xticks(list(s.snrs), [f"{x:g}" for x in s.snrs])
         ax.grid(alpha=0.3)
         ax.set_ylim(0, 1.02)
