@@ -71,15 +71,27 @@ def test_replay_on_a_subset_equals_a_smaller_bank(faulty):
 
 
 def _brute_force(segments, m, target):
-    """Walk the recorded values downwards while the rate stays within the target."""
+    """Walk the recorded values downwards while the rate stays within the target.
+
+    The count only changes at recorded values (an alarm needs max|t| >= h), so when the rate at
+    a value ``v`` exceeds the target, the smallest admissible threshold is just above ``v``.
+    """
     n = sum(len(c) for c, _, _ in segments)
     values = np.unique(np.concatenate([a for _, a, _ in segments]))[::-1]
     best = np.nextafter(values[0], np.inf)  # above every value: no alarm
     for v in values:
         if 1e6 * count_alarms(segments, v, m) / n > target:
-            break
+            return np.nextafter(v, np.inf)
         best = v
     return best
+
+
+def test_calibration_threshold_may_lie_between_recorded_values():
+    # alarms at 5 and 9; one alarm allowed: any h in (5, 9] gives one alarm, 5.001 is the answer
+    a = np.zeros(100)
+    a[10], a[50] = 5.0, 9.0
+    cal = calibrate([(np.arange(100), a, False)], 1, 1e4)
+    assert cal.threshold == 5.001 and cal.n_alarms == 1
 
 
 def test_calibration_finds_the_smallest_threshold_within_the_target(rng):

@@ -282,6 +282,9 @@ def calibrate(
         raise DataError("the training data gave no evaluated window: nothing to calibrate on")
     values = np.unique(np.concatenate([np.asarray(a, dtype=float) for _, a, _ in segments]))
     values = values[np.isfinite(values) & (values >= minimum)]
+    # The alarm count only changes at recorded values (an alarm needs max|t| >= h), so the
+    # smallest threshold meeting the target is just above one of them: try those points.
+    values = np.unique(np.concatenate(([minimum], np.nextafter(values, np.inf))))
 
     def rate(h: float) -> float:
         return 1e6 * count_alarms(segments, h, m) / n
