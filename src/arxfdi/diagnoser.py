@@ -1,6 +1,15 @@
 """The on-line diagnoser of one MISO subsystem (paper section 3.4, Assumption 4).
 
-Per sample ``t`` (0-based row of the data), in this order:
+:class:`Diagnoser` holds the configuration, the signature bank, the events and the trace; the
+per-sample numerics run in an *engine* chosen by ``[detection] mode`` and ``engine``:
+
+* ``mode = "paper"``: the paper's procedure, :class:`~arxfdi.reference.ReferenceEngine` (the
+  readable specification) or the compiled :mod:`arxfdi.kernel`;
+* ``mode = "default"``: the improved decision, :class:`~arxfdi.default_engine.DefaultEngine`
+  (specification) or the compiled :mod:`arxfdi.kernel_default`.
+
+Compiled and readable engines give the same events and trace (tests say so) and share one
+checkpoint format.  Per sample ``t`` (0-based row of the data) the paper mode does:
 
 1. the regressor ``phi(t)`` from the last ``max_lag`` samples; it is *complete* when every value
    it uses is finite and belongs to the current data segment;
@@ -12,9 +21,9 @@ Per sample ``t`` (0-based row of the data), in this order:
    first residual lies at least ``warmup`` samples after the segment's first complete regressor;
 4. the decision (section 3.3, :mod:`arxfdi.decision`) turns the rows into fault events.
 
-The streaming contract (frozen): ``update(y, u) -> list[FaultEvent]`` for one sample,
-``process(data) -> DiagnosisResult`` equal to a loop of ``update`` calls, ``save``/``load``
-checkpoint the full state.
+The default mode's steps are in :mod:`arxfdi.default_engine`.  The streaming contract (frozen):
+``update(y, u) -> list[FaultEvent]`` for one sample, ``process(data) -> DiagnosisResult`` equal
+to a loop of ``update`` calls, ``save``/``load`` checkpoint the full state.
 """
 
 from __future__ import annotations
@@ -47,14 +56,16 @@ PAPER_THRESHOLD = 6.0  # [detection] threshold of the paper mode when none is gi
 
 @dataclass(frozen=True)
 class FaultEvent:
-    """A diagnosed fault.
+    """A diagnosed fault (the schema is documented in ``docs/events.md``).
 
     ``detected_at`` is the window centre ``t_D`` where ``max |t_i|`` first reached the
-    threshold, ``occurred_at`` the estimated onset ``t_M``, ``magnitude`` the estimate of
-    ``omega`` at the fault's point of application (``location``: output, input or ``noise``),
-    ``t_statistic`` the signed ``t_{i_M}(t_M)``, and ``reported_at`` the sample whose arrival
-    completed the event.  ``id`` numbers the faults of one diagnoser; ``revision`` is 0 for a
-    first report.  ``candidates`` lists the alternative explanations (empty in paper mode).
+    threshold (default mode: the onset hypothesis that crossed it), ``occurred_at`` the
+    estimated onset, ``magnitude`` the estimate of ``omega`` at the fault's point of application
+    (``location``: output, input or ``noise``), ``t_statistic`` the signed test statistic of the
+    best fit, and ``reported_at`` the sample whose arrival completed the event.  ``id`` numbers
+    the faults of one diagnoser; ``revision`` is 0 for a first report and counts later estimates
+    of the same fault.  ``candidates`` lists the explanations not significantly worse than the
+    best (default mode; empty in paper mode).
     """
 
     id: int
