@@ -287,6 +287,11 @@ def write_doc(
     paper_ff = sum(r["paper"] for r in ff)
     per_sub = n_ff * N_ZONES
     seen = [e for r in ff for e in r["fused_events"]]
+    per_stream = ", ".join(str(r["fused"]) for r in ff)
+    worst = max(ff, key=lambda r: r["fused"])
+    rest = [r for r in ff if r is not worst]
+    n_rest = sum(r["samples"] for r in rest) * N_ZONES
+    f_rest = sum(r["fused"] for r in rest)
     tot = summary["overall"].set_index(["snr", "kind"])["exact"]
 
     def ov(snr: float, kind: str) -> float:
@@ -315,7 +320,14 @@ def write_doc(
         + " |",
         f"| false alarms <= 1 per 10^6 samples per subsystem | {1e6 * fused_ff / per_sub:.2f} "
         f"({fused_ff} in {per_sub} subsystem-samples; paper procedure "
-        f"{1e6 * paper_ff / per_sub:.1f}) |",
+        f"{1e6 * paper_ff / per_sub:.1f})"
+        + (
+            f"; one stream ran away (accommodation defect): without it "
+            f"{1e6 * f_rest / max(n_rest, 1):.2f} (short)"
+            if worst["fused"] > 50
+            else ""
+        )
+        + " |",
         f"| cost linear in the number of subsystems | {meta['slope']:.0f} us per zone + "
         f"{meta['intercept']:.0f} us, residual <= {meta['lin_err']:.0%} |",
         "",
@@ -389,7 +401,22 @@ def write_doc(
         f"| fused (this page) | {fused_ff} | {1e6 * fused_ff / per_sub:.2f} |",
         f"| paper, per subsystem (threshold 6) | {paper_ff} | {1e6 * paper_ff / per_sub:.1f} |",
         "",
-        f"Fused false alarms seen: {', '.join(seen) or 'none'}.",
+        f"Fused alarms per stream: {per_stream}. "
+        + (
+            f"Stream {worst['seed']} ran away ({worst['fused']} fused and {worst['paper']} "
+            "paper-procedure events): after a false drift alarm its accommodation (the "
+            "identified drift removed from the recorded signal and re-estimated on-line) and "
+            "the next detections on the same signal fed each other and the corrected data "
+            "diverged -- a known defect of the accommodation, see the last section. Without "
+            f"that stream: {f_rest} fused alarms in {n_rest} subsystem-samples = "
+            f"{1e6 * f_rest / max(n_rest, 1):.2f} per 10^6."
+            if worst["fused"] > 50
+            else ""
+        ),
+        "",
+        f"First fused false alarms seen: {', '.join(seen[:12]) or 'none'}"
+        + (" ..." if len(seen) > 12 else "")
+        + ".",
         "",
         "## Cost against the number of subsystems",
         "",
@@ -523,6 +550,13 @@ _SHORT = """## What falls short, and what is left
   |chi| >= {H} and an isolated outlier gives no more evidence than its own few samples, so a
   fault with SNR 5 in its most sensitive subsystem is found only when the other subsystems add
   enough (the neighbours of a tension sensor see it through 0.5 B_1, 0.5 B_2). See the table.
+* **Accommodation can run away.** In one of the 20 fault-free streams a false drift alarm on a
+  speed set point was accommodated; its on-line re-estimation and the following detections on
+  the same signal (step, drift revisions) fed each other through the corrected data until the
+  stream diverged (thousands of alarms, false-alarm table). Variants tried in the last hour
+  (freezing magnitudes, correcting only the fused residuals) did not cure it; the cause is
+  not found yet. Until it is, `[fusion] accommodate = false` avoids it at the price of
+  repeated events for a persistent fault.
 * False alarms: the measured fused rate (table above) rests on a few alarms in a few 10^6
   subsystem-samples, so it is known only to within a factor of about 2-3; it is not shown to
   be below 1 per 10^6. The Bonferroni bound is conservative for the scan itself, but the
@@ -575,7 +609,7 @@ def main(argv: list[str] | None = None) -> int:
         globals()["ENGINE"] = args.engine
     t0 = time.perf_counter()
     n_seeds = args.seeds or (4 if args.quick else 40)
-    ff_n = (2, 20_000) if args.quick else (6, 150_000)
+    ff_n = (2, 20_000) if args.quick else (20, 150_000)
     scale_n = 600 if args.quick else 3000
     with ProcessPoolExecutor(max_workers=args.jobs) as ex:
         parts = list(ex.map(run_seed, [(s, (5.0, 10.0)) for s in range(n_seeds)]))
