@@ -322,8 +322,8 @@ def write_doc(
         f"({fused_ff} in {per_sub} subsystem-samples; paper procedure "
         f"{1e6 * paper_ff / per_sub:.1f})"
         + (
-            f"; one stream ran away (accommodation defect): without it "
-            f"{1e6 * f_rest / max(n_rest, 1):.2f} (short)"
+            f"; one stream ran away (accommodation defect), so the target is missed; "
+            f"without that stream {1e6 * f_rest / max(n_rest, 1):.2f}"
             if worst["fused"] > 50
             else ""
         )
@@ -553,10 +553,12 @@ _SHORT = """## What falls short, and what is left
 * **Accommodation can run away.** In one of the 20 fault-free streams a false drift alarm on a
   speed set point was accommodated; its on-line re-estimation and the following detections on
   the same signal (step, drift revisions) fed each other through the corrected data until the
-  stream diverged (thousands of alarms, false-alarm table). Variants tried in the last hour
-  (freezing magnitudes, correcting only the fused residuals) did not cure it; the cause is
-  not found yet. Until it is, `[fusion] accommodate = false` avoids it at the price of
-  repeated events for a persistent fault.
+  stream diverged (thousands of alarms, false-alarm table). Variants tried (freezing older
+  magnitudes, no recursive re-estimation, correcting only the fused residuals instead of the
+  data, fitting each component with the others removed) all still diverged on that stream, so
+  the defect lies in how accommodated components and later detections on the same signal
+  interact; the cause is not found yet. Until it is, `[fusion] accommodate = false` avoids it
+  at the price of repeated events for a persistent fault.
 * False alarms: the measured fused rate (table above) rests on a few alarms in a few 10^6
   subsystem-samples, so it is known only to within a factor of about 2-3; it is not shown to
   be below 1 per 10^6. The Bonferroni bound is conservative for the scan itself, but the
