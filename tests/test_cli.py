@@ -166,3 +166,17 @@ def test_missing_files_and_console_script(case):
         text=True,
     )
     assert proc.returncode == 2 and "Traceback" not in proc.stderr and "not found" in proc.stderr
+
+
+def test_diagnose_accepts_a_plant_configuration(tmp_path):
+    out = tmp_path / "line"
+    assert _run("demo", "line", "--out", out).exit_code == 0
+    res = _run(
+        "diagnose", out / "data.csv", "-c", out / "config.toml", "--events", tmp_path / "e.jsonl"
+    )
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "e.jsonl").read_text() == (out / "events.jsonl").read_text()
+    _expect_error(
+        _run("diagnose", out / "data.csv", "-c", out / "config.toml", "--report", tmp_path / "r"),
+        "--report is not available for plant configurations",
+    )

@@ -40,7 +40,7 @@ def test_robust_rls_update_follows_eqs_12_13():
     np.testing.assert_allclose(new.theta, st.theta + K * e)
     np.testing.assert_allclose(new.P, P - np.outer(K, phi @ P))
     # now a large error: delta = 1, tau = 1, sigma_2 updated with gain 1/tau, weight s2(t)
-    new2, e2, _ = update(new, phi, float(phi @ new.theta) + 5.0, method="robust")
+    new2, _, _ = update(new, phi, float(phi @ new.theta) + 5.0, method="robust")
     assert new2.tau == 1 and new2.s1 == new.s1
     assert new2.s2 == pytest.approx(0.36 + (25.0 - 0.36) / 1)
     K2 = new.P @ phi / (new2.s2 + phi @ new.P @ phi)
@@ -102,5 +102,5 @@ def test_bad_settings_are_named():
         init_state(2, sigma1=0)
     with pytest.raises(ConfigError, match=r"theta\(0\) has shape"):
         init_state(2, theta0=[1.0])
-    with pytest.raises(ConfigError, match="'lms'.*allowed"):
+    with pytest.raises(ConfigError, match=r"'lms'.*allowed"):
         update(init_state(1), np.ones(1), 1.0, method="lms")

@@ -50,7 +50,7 @@ def test_gaps_and_missing_rows_map_back_to_data_rows(tmp_path):
     assert res.n_skipped == 0  # missing grid samples and gaps are not skipped data rows
     assert len(res.trace) == len(df)
     np.testing.assert_array_equal(res.trace["sample"], np.arange(len(df)))
-    ev = [e for e in res.events if e.location == "T2" and e.shape == "step"][0]
+    ev = next(e for e in res.events if e.location == "T2" and e.shape == "step")
     # onset 600 in the original timeline is data row 600 - 42 after the dropped rows
     assert ev.occurred_at == 558
     assert ev.extra["occurred_time"] == "2026-01-01T00:10:00"

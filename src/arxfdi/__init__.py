@@ -10,6 +10,8 @@ from arxfdi.config import Config, load_config
 from arxfdi.diagnoser import Diagnoser, DiagnosisResult, FaultEvent
 from arxfdi.errors import ArxfdiError, ConfigError, DataError, ShapeError
 from arxfdi.faults import BUILTIN_SHAPES, FaultShape, SignatureBank, inject_fault, signature
+from arxfdi.fusion import FusedEvent
+from arxfdi.plant import PlantDiagnoser, load_plant_config
 from arxfdi.structure import ARXStructure, InputSpec
 
 __version__ = "0.1.0"
@@ -25,10 +27,13 @@ __all__ = [
     "DiagnosisResult",
     "FaultEvent",
     "FaultShape",
+    "FusedEvent",
     "InputSpec",
+    "PlantDiagnoser",
     "ShapeError",
     "SignatureBank",
     "inject_fault",
     "load_config",
+    "load_plant_config",
     "signature",
 ]

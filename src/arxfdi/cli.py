@@ -64,6 +64,9 @@ def _diagnose(
     for target in (events, trace):
         if target is not None and target.exists() and not force:
             raise ArxfdiError(f"{target}: already exists; pass --force to overwrite it")
+    if _is_plant_config(config):
+        _diagnose_plant(data, config, events, trace, report, force)
+        return
     diag = Diagnoser.from_config(config)
     run = load_run_data(data, diag)
     for line in run.messages:
@@ -98,6 +101,40 @@ def _diagnose(
         err_console.print(f"wrote report to {path}", highlight=False)
 
 
+def _is_plant_config(config: Path) -> bool:
+    """A configuration with ``[[subsystems]]`` describes a plant of several MISO subsystems."""
+    import tomllib
+
+    try:
+        return "subsystems" in tomllib.loads(config.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return False  # the single-subsystem loader reports the problem in one line
+
+
+def _diagnose_plant(data, config, events, trace, report, force) -> None:
+    from arxfdi.data import read_table
+    from arxfdi.output import events_table, write_events, write_trace
+    from arxfdi.plant import PlantDiagnoser
+
+    if report is not None:
+        raise ArxfdiError(f"{config}: --report is not available for plant configurations yet")
+    plant = PlantDiagnoser.from_config(config)
+    result = plant.process(read_table(data), trace=trace is not None)
+    err_console.print(
+        escape(f"plant of {len(plant.config.subsystems)} subsystems; fusion threshold "
+               f"{result.threshold:.3f}"),
+        highlight=False,
+    )  # fmt: skip
+    if events is not None:
+        write_events(events, result.events, overwrite=force)
+        err_console.print(f"wrote {len(result.events)} event(s) to {events}", highlight=False)
+    else:
+        console.print(events_table(result.events, title=f"Fault events in {data.name}"))
+    if trace is not None:
+        write_trace(trace, result.trace, overwrite=force)
+        err_console.print(f"wrote trace ({len(result.trace)} rows) to {trace}", highlight=False)
+
+
 def _threshold_line(diag) -> str:
     dc = diag.config.detection
     if diag.mode == "default" and dc.threshold is None:
@@ -118,7 +155,10 @@ def diagnose(
     report: Optional[Path] = typer.Option(None, "--report", help="Write an HTML report into DIR."),  # noqa: UP045
     force: bool = typer.Option(False, "--force", help="Overwrite existing output files."),
 ) -> None:
-    """Diagnose faults in DATA with the model and settings of CONFIG."""
+    """Diagnose faults in DATA with the model and settings of CONFIG.
+
+    CONFIG is one subsystem ([model]) or a plant of several ([[subsystems]]).
+    """
     guarded(_diagnose, data, config, events, trace, report, force)
 
 
