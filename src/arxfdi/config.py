@@ -14,7 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from arxfdi.errors import ConfigError
 
-__all__ = ["Config", "config_to_toml", "load_config"]
+__all__ = ["Config", "config_to_toml", "load_config", "read_toml"]
 
 
 class _Strict(BaseModel):
@@ -134,6 +134,19 @@ _SECTION_MODELS = {
 }
 
 
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """The mapping in a TOML file; a missing, unreadable or invalid file is a one-line error."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: config file not found")
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a UTF-8 text file") from None
+
+
 def load_config(source: str | Path | dict[str, Any] | Config) -> Config:
     """Read and validate a configuration from a TOML path or a mapping."""
     if isinstance(source, Config):
@@ -141,16 +154,7 @@ def load_config(source: str | Path | dict[str, Any] | Config) -> Config:
     if isinstance(source, dict):
         name, raw = "config", source
     else:
-        path = Path(source)
-        name = str(path)
-        if not path.is_file():
-            raise ConfigError(f"{name}: config file not found")
-        try:
-            raw = tomllib.loads(path.read_text(encoding="utf-8"))
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{name}: not valid TOML: {exc}") from None
-        except UnicodeDecodeError:
-            raise ConfigError(f"{name}: not a UTF-8 text file") from None
+        name, raw = str(source), read_toml(source)
     try:
         return Config.model_validate(raw)
     except ValidationError as exc:

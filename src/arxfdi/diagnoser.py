@@ -479,14 +479,7 @@ class Diagnoser:
     @classmethod
     def load(cls, path: str | Path, *, engine: str = "auto") -> Diagnoser:
         """Restore a diagnoser saved with :meth:`save`; it continues exactly where it stopped."""
-        path = Path(path)
-        if not path.is_file():
-            raise ConfigError(f"{path}: checkpoint file not found")
-        try:
-            with np.load(path, allow_pickle=False) as npz:
-                st = {k: npz[k] for k in npz.files}
-        except (ValueError, OSError) as exc:
-            raise ConfigError(f"{path}: not an arxfdi checkpoint ({exc})") from None
+        st = read_checkpoint(path)
         if "format" not in st or int(st["format"]) != CHECKPOINT_FORMAT:
             raise ConfigError(f"{path}: not an arxfdi checkpoint of format {CHECKPOINT_FORMAT}")
         diag = cls(load_config(json.loads(str(st["config"]))), engine=engine)
@@ -498,6 +491,18 @@ class Diagnoser:
             st["pending_theta"].astype(float).reshape(-1, diag.structure.n_params),
         )
         return diag
+
+
+def read_checkpoint(path: str | Path) -> dict[str, np.ndarray]:
+    """The arrays of a checkpoint file (NumPy ``.npz``, no pickle), or a one-line error."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: checkpoint file not found")
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            return {k: npz[k] for k in npz.files}
+    except (ValueError, OSError) as exc:
+        raise ConfigError(f"{path}: not an arxfdi checkpoint ({exc})") from None
 
 
 def _make_default_engine(spec: EngineSpec, engine: str, dc, sigma1: float):

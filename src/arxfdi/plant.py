@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import json
 import tempfile
-import tomllib
 import types
 import typing
 from collections.abc import Mapping, Sequence
@@ -58,9 +57,10 @@ from arxfdi.config import (
     FaultsConfig,
     IdentificationConfig,
     InputConfig,
+    read_toml,
 )
 from arxfdi.data import signals_from_frame
-from arxfdi.diagnoser import Diagnoser, FaultEvent
+from arxfdi.diagnoser import Diagnoser, FaultEvent, read_checkpoint
 from arxfdi.errors import ConfigError, ShapeError
 from arxfdi.faults import BUILTIN_SHAPES, NOISE, FaultShape, location_polynomial, resolve_shapes
 from arxfdi.fusion import (
@@ -325,16 +325,7 @@ def load_plant_config(source: str | Path | Mapping[str, Any] | PlantConfig) -> P
     if isinstance(source, Mapping):
         name, raw = "plant config", dict(source)
     else:
-        path = Path(source)
-        name = str(path)
-        if not path.is_file():
-            raise ConfigError(f"{name}: config file not found")
-        try:
-            raw = tomllib.loads(path.read_text(encoding="utf-8"))
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{name}: not valid TOML: {exc}") from None
-        except UnicodeDecodeError:
-            raise ConfigError(f"{name}: not a UTF-8 text file") from None
+        name, raw = str(source), read_toml(source)
     try:
         cfg = PlantConfig.model_validate(raw)
     except ValidationError as exc:
@@ -1022,14 +1013,7 @@ class PlantDiagnoser:
     @classmethod
     def load(cls, path: str | Path, *, engine: str = "auto") -> PlantDiagnoser:
         """Restore a diagnoser saved with :meth:`save`; it continues exactly where it stopped."""
-        path = Path(path)
-        if not path.is_file():
-            raise ConfigError(f"{path}: checkpoint file not found")
-        try:
-            with np.load(path, allow_pickle=False) as npz:
-                st = {k: npz[k] for k in npz.files}
-        except (ValueError, OSError) as exc:
-            raise ConfigError(f"{path}: not an arxfdi checkpoint ({exc})") from None
+        st = read_checkpoint(path)
         if str(st.get("kind", "")) != "arxfdi-plant" or int(st["format"]) != CHECKPOINT_FORMAT:
             raise ConfigError(
                 f"{path}: not an arxfdi plant checkpoint of format {CHECKPOINT_FORMAT}"
