@@ -80,7 +80,11 @@ QUICK = DefaultModeSettings(
 )
 
 
-def _config(plant, mode: str, sigma1: float, m: int) -> dict:
+#: the paper's own bank on the annealing plant: output and inputs, no noise location (N = 15)
+PAPER_BANK = "annealing-15"
+
+
+def _config(plant, mode: str, sigma1: float, m: int, *, noise: bool = True) -> dict:
     det = {"mode": mode, "half_window": m, "warmup": 100}
     if mode == "paper":
         det["threshold"] = 6.0
@@ -88,12 +92,12 @@ def _config(plant, mode: str, sigma1: float, m: int) -> dict:
         "model": plant.structure.to_dict(),
         "identification": {"method": "robust", "p0": 1e4, "sigma1": sigma1},
         "detection": det,
-        "faults": {"locations": list(plant.locations)},
+        "faults": {"locations": [x for x in plant.locations if noise or x != "noise"]},
     }
 
 
 def _plant(name: str, sigma_e: float):
-    if name == "annealing":
+    if name in ("annealing", PAPER_BANK):
         return annealing_plant(sigma_e)
     return random_plant(int(name.split("-")[1]), sigma_e)
 
@@ -115,8 +119,8 @@ def _fault_job(args) -> list[dict]:
     tol = 3 if shape == "drift" else 1
     rows = []
     for mode in MODES:
-        diag = Diagnoser.from_config(_config(plant, mode, s.sigma_e, s.m))
-        events = diag.process(sc.y, sc.u, trace=False).events
+        cfg = _config(plant, mode, s.sigma_e, s.m, noise=plant_name != PAPER_BANK)
+        events = Diagnoser.from_config(cfg).process(sc.y, sc.u, trace=False).events
         firsts = [
             e for e in events if e.revision == 0 and tr.onset <= e.reported_at <= tr.onset + 200
         ]
@@ -219,6 +223,8 @@ def run_default_mode(s: DefaultModeSettings = FULL, *, progress=None) -> Default
     iso_ann = _isolable(ann, s)
     jobs = [("annealing", loc, sh, snr, k, s, iso_ann) for loc, sh in ann.fault_types
             for snr in s.snrs for k in range(s.per_cell)]  # fmt: skip
+    jobs += [(PAPER_BANK, loc, sh, 10.0, 20_000 + k, s, set()) for loc, sh in ann.fault_types
+             if loc != "noise" for k in range(s.per_cell)]  # fmt: skip
     for p in range(s.random_plants):
         rp = random_plant(p, s.sigma_e)
         iso = _isolable(rp, s)
@@ -285,7 +291,8 @@ def write_default_page(res: DefaultModeResults, docs: Path, *, command: str) -> 
     (docs / "figures").mkdir(parents=True, exist_ok=True)
     f = res.faults
     ann = f[f["plant"] == "annealing"]
-    rnd = f[f["plant"] != "annealing"]
+    a15 = f[f["plant"] == PAPER_BANK]
+    rnd = f[~f["plant"].isin(["annealing", PAPER_BANK])]
     fr = res.free.groupby(["plant", "mode"]).agg(
         samples=("samples", "sum"), alarms=("alarms", "sum")
     )
@@ -362,6 +369,14 @@ def write_default_page(res: DefaultModeResults, docs: Path, *, command: str) -> 
         "(df1 and df2 are collinear; steps and drifts on the tensions differ only in their first "
         "samples), which is why the default mode answers with candidate sets.\n"
     )
+    if len(a15):
+        w.append("## Annealing plant with the paper's bank (15 signatures, no noise) at SNR 10\n")
+        w.append(
+            "The paper's application uses the output and the four inputs as locations (N = 15). "
+            f"{s.per_cell} scenarios per fault type, the same definitions:\n"
+        )
+        w.append(_table(summary_by(a15, ["shape", "mode"])) + "\n")
+        w.append(_table(summary_by(a15, ["mode"])) + "\n")
     if len(rnd):
         w.append("## Random plants at SNR 10, by shape\n")
         w.append(_table(summary_by(rnd, ["shape", "mode"])) + "\n")
