@@ -144,3 +144,30 @@ def test_cli_calibrate_writes_a_new_config_and_never_overwrites_silently(tmp_pat
     assert res.exit_code == 0
     bad = runner.invoke(app, [*args[:-1], "-5", "--out", str(tmp_path / "x.toml")])
     assert bad.exit_code == 2 and "false alarms per million" in bad.output
+
+
+def test_calibrate_default_mode_runs_the_real_decision(tmp_path):
+    """The default mode cannot be replayed from a trace: each threshold is a full run."""
+    from arxfdi.calibration import calibrate_default_run
+    from arxfdi.pipeline import load_run_data
+
+    y, u = simulate_annealing(6000, sigma_e=0.2, rng=8)
+    data = tmp_path / "train.csv"
+    pd.DataFrame({"T2": y, "T1": u[:, 0], "T3": u[:, 1], "df1": u[:, 2], "df2": u[:, 3]}).to_csv(
+        data, index=False
+    )
+    cfg = annealing_config(sigma1=0.2)
+    cfg["detection"] = {"mode": "default", "half_window": 10, "warmup": 100}
+    diag = Diagnoser.from_config(cfg)
+    run = load_run_data(data, diag)
+    # a generous target (1000 per 1e6 = 6 alarms here) makes the threshold bite
+    cal = calibrate_default_run(diag.config, run, 1000.0)
+    assert cal.n_alarms <= 6 and np.isnan(cal.exceedance_per_million)
+    below = cal.threshold - 0.01
+    det = diag.config.detection.model_copy(update={"threshold": below})
+    more = Diagnoser(diag.config.model_copy(update={"detection": det})).process_run(run).events
+    assert len([e for e in more if e.revision == 0]) > 6 or below < 2.0
+    # Bonferroni over the 25 statistics per sample is conservative: calibration finds less
+    from arxfdi.default_engine import default_threshold
+
+    assert cal.threshold < default_threshold(1000.0, 25)

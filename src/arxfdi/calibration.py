@@ -326,6 +326,58 @@ def calibrate_run(diag, run, target_per_million: float) -> Calibration:
     return calibrate(segs, diag.m, target_per_million)
 
 
+def calibrate_default_run(
+    config, run, target_per_million: float, *, low: float = 2.0, high: float = 12.0
+) -> Calibration:
+    """Calibrate the default mode's threshold on a :class:`~arxfdi.pipeline.RunData`.
+
+    The default mode's decision (common-span isolation, accommodation) cannot be replayed from
+    a trace, so each candidate threshold is a full run: bisection on ``[low, high]`` to 0.001
+    for the smallest threshold whose first reports (revision 0) stay within the target.  The
+    alarm count is taken as non-increasing in the threshold (it is, up to the rare case where an
+    accommodated false alarm changes what follows).  ``exceedance_per_million`` is ``NaN``: the
+    default mode's statistics are not one number per window.
+    """
+    from arxfdi.diagnoser import Diagnoser
+
+    if not (np.isfinite(target_per_million) and target_per_million >= 0):
+        raise ConfigError(
+            f"false alarms per million = {target_per_million!r} must be a finite number >= 0"
+        )
+    n = int(run.timebase.n_grid)
+
+    def alarms(h: float) -> int:
+        det = config.detection.model_copy(update={"threshold": float(h)})
+        res = Diagnoser(config.model_copy(update={"detection": det})).process_run(run)
+        return sum(1 for e in res.events if e.revision == 0)
+
+    budget = target_per_million * n / 1e6
+    lo, hi = low, high
+    n_hi = alarms(hi)
+    if n_hi > budget:
+        raise DataError(
+            f"even threshold {high:g} gives {n_hi} alarm(s) on {n} samples, more than the target "
+            f"{target_per_million:g} per 1e6: the training data are not fault-free, or the model "
+            "does not fit them"
+        )
+    while hi - lo > 1e-3:
+        mid = 0.5 * (lo + hi)
+        if alarms(mid) <= budget:
+            hi = mid
+        else:
+            lo = mid
+    h = float(np.ceil(hi * 1000.0) / 1000.0)
+    k = alarms(h)
+    return Calibration(
+        threshold=h,
+        target_per_million=float(target_per_million),
+        rate_per_million=1e6 * k / n,
+        n_alarms=k,
+        n_monitored=n,
+        exceedance_per_million=float("nan"),
+    )
+
+
 def calibrate_config(
     data: str | Path,
     config: str | Path,
@@ -355,7 +407,10 @@ def calibrate_config(
         raise ArxfdiError(f"{target}: already exists; pass --force to overwrite it{hint}")
     diag = Diagnoser.from_config(config)
     run = load_run_data(data, diag)
-    cal = calibrate_run(diag, run, target_per_million)
+    if diag.mode == "default":
+        cal = calibrate_default_run(diag.config, run, target_per_million)
+    else:
+        cal = calibrate_run(diag, run, target_per_million)
     raw = tomllib.loads(config.read_text(encoding="utf-8"))
     raw.setdefault("detection", {})["threshold"] = cal.threshold
     load_config(raw)  # still valid

@@ -356,13 +356,14 @@ def calibrate(
         from arxfdi.calibration import calibrate_config
 
         cal, path = calibrate_config(data, config, false_alarms_per_million, out=out, force=force)
-        console.print(
+        text = (
             f"threshold = {cal.threshold:g}: {cal.rate_per_million:.3g} false alarms per 1e6 "
             f"samples measured ({cal.n_alarms} in {cal.n_monitored} monitored samples; "
-            f"target {cal.target_per_million:g}); windows with max|t| >= threshold: "
-            f"{cal.exceedance_per_million:.3g} per 1e6",
-            highlight=False,
+            f"target {cal.target_per_million:g})"
         )
+        if cal.exceedance_per_million == cal.exceedance_per_million:  # paper mode: not NaN
+            text += f"; windows with max|t| >= threshold: {cal.exceedance_per_million:.3g} per 1e6"
+        console.print(text, highlight=False)
         if cal.expected_alarms < 5:
             err_console.print(
                 f"warning: the target means only {cal.expected_alarms:.2g} alarm(s) on these "
