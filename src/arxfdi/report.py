@@ -554,6 +554,12 @@ def _fig_span_window(run: ReportRun, ev: FaultEvent, path: Path) -> dict[str, An
         )
     ax.axvline(ev.occurred_at, color="0.4", lw=1.0, ls=":", label=f"onset {ev.occurred_at}")
     ax.set_title(f"Event {_ev_key(ev)}: residual on the common span, fitted shapes ω H")
+    _finish_window_figure(fig, ax, run, path)
+    return fit
+
+
+def _finish_window_figure(fig, ax, run: ReportRun, path: Path) -> None:
+    """Integer sample ticks, axis labels with the residual's unit, legend; save."""
     from matplotlib.ticker import MaxNLocator
 
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
@@ -561,7 +567,6 @@ def _fig_span_window(run: ReportRun, ev: FaultEvent, path: Path) -> dict[str, An
     ax.set_ylabel(f"z ({_unit_of(run)})")
     ax.legend(loc="best", fontsize=9, framealpha=0.85)
     fig.savefig(path)
-    return fit
 
 
 def _fig_event_window(run: ReportRun, ev: FaultEvent, path: Path) -> dict[str, Any]:
@@ -589,13 +594,7 @@ def _fig_event_window(run: ReportRun, ev: FaultEvent, path: Path) -> dict[str, A
         )
     ax.axvline(ev.occurred_at, color="0.4", lw=1.0, ls=":", label=f"centre t_M = {ev.occurred_at}")
     ax.set_title(f"Event {ev.id}: residual window at the estimated onset, fitted shapes ω_i H_i")
-    from matplotlib.ticker import MaxNLocator
-
-    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-    ax.set_xlabel("sample")
-    ax.set_ylabel(f"z ({_unit_of(run)})")
-    ax.legend(loc="best", fontsize=9, framealpha=0.85)
-    fig.savefig(path)
+    _finish_window_figure(fig, ax, run, path)
     return fit
 
 
