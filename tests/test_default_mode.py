@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 
 from arxfdi import Diagnoser
-from arxfdi.default_engine import KAPPA, default_threshold
+from arxfdi.default_engine import KAPPA, default_threshold, scale_dof, scale_gain
 from arxfdi.faults import inject_fault
 from arxfdi.plants import ANNEALING_STRUCTURE as S
 from arxfdi.plants import ANNEALING_THETA as TH
@@ -39,6 +39,24 @@ def test_threshold_follows_the_false_alarm_target():
     assert KAPPA == pytest.approx(0.99501, abs=1e-5)  # E[min(Z^2, 9)]
     diag = _diag(_cfg())
     assert diag.detection_threshold > 5.5  # before the scale has data: Student, conservative
+
+
+def test_ramped_scale_forgets_the_start_up_and_has_the_stated_dof():
+    """The scale's gain ``max(min(1, 3/k), 1/K)``: transient forgotten, ESS = 5k/9 (seeded MC)."""
+    rng = np.random.default_rng(3)
+    n, reps, K = 3000, 4000, 5000
+    x = rng.standard_normal((n, reps)) ** 2  # e^2 under H0, unit variance
+    x[:100] *= 25.0  # a start-up transient: errors 5x the noise for 100 samples
+    ramp = np.zeros(reps)
+    flat = np.zeros(reps)
+    for k in range(1, n + 1):
+        ramp += (x[k - 1] - ramp) * scale_gain(k, K)
+        flat += (x[k - 1] - flat) / k
+    assert flat.mean() == pytest.approx(1.8, abs=0.02)  # equal weights keep 100 * 24 / 3000
+    assert ramp.mean() == pytest.approx(1.0, abs=0.01)
+    ess = 2.0 / ramp.var()  # var of a mean of chi2_1 = 2 / ESS
+    assert ess == pytest.approx(scale_dof(n, K) + 1, rel=0.08)
+    assert scale_gain(1, K) == 1.0 and scale_gain(10**6, K) == 1.0 / K
 
 
 def test_no_alarm_on_fault_free_data_and_scale_is_right(stream):

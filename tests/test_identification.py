@@ -67,6 +67,65 @@ def test_robust_rls_resists_measurement_outliers():
     assert sum(r >= 3.0 for r in ratios) >= 6, ratios
 
 
+def test_default_reading_of_eq13_classifies_against_the_given_scale():
+    """The default mode's eq. 13: classification ``|e| > 3 s`` and weight ``s^2`` from outside."""
+    st = init_state(2, theta0=[0.5, 0.0], p0=10.0, sigma1=0.2)
+    phi = np.array([1.0, 2.0])
+    # e = 0.5 > 3 sigma_1(0) = 0.6? no; but > 3 s = 0.3 for s^2 = 0.01: a large sample
+    new, e, ok = update(st, phi, 0.5 + 0.5, method="robust", scale2=0.01)
+    assert ok and new.tau == 1 and new.s2 == pytest.approx(0.25)
+    K = st.P @ phi / (0.25 + phi @ st.P @ phi)
+    np.testing.assert_allclose(new.theta, st.theta + K * e)
+    # a regular sample is weighted with the given scale, not with sigma_1
+    reg, e, _ = update(st, phi, 0.5 + 0.1, method="robust", scale2=0.01)
+    assert reg.tau == 0 and reg.s1 == pytest.approx(0.01)  # sigma_1 keeps its recursion
+    K = st.P @ phi / (0.01 + phi @ st.P @ phi)
+    np.testing.assert_allclose(reg.theta, st.theta + K * e)
+    # before the scale is established: no classification at all
+    off, _, _ = update(st, phi, 0.5 + 5.0, method="robust", scale2=0.04, classify=False)
+    assert off.tau == 0
+
+
+def test_default_reading_has_no_start_up_pathology():
+    """Literal eq. 13 vs the default mode's reading vs plain RLS, 40 streams of 400 samples.
+
+    The literal recursion classifies against its own sigma_1, which the start-up transient
+    (theta from 0) drives away from the noise level; on some streams half the samples are then
+    classified large and theta ends several times worse than plain RLS (seeds 0..199: 8.5 % of
+    streams > 2x).  Classifying against an established scale after 50 plain updates never
+    did (worst 1.49x).
+    """
+    ratio_lit, ratio_new = [], []
+    for seed in range(40):
+        rng = np.random.default_rng(seed)
+        u = annealing_inputs(400, rng)
+        y, _ = simulate(S, TH, u, sigma_e=0.2, rng=rng)
+        Phi, Y = S.regressor_matrix(y, u), y[S.max_lag :]
+        lit, new, rls = (init_state(S.n_params, p0=1e4, sigma1=0.2) for _ in range(3))
+        for i in range(len(Y)):
+            lit, _, _ = update(lit, Phi[i], Y[i], method="robust")
+            new, _, _ = update(new, Phi[i], Y[i], method="robust", scale2=0.04, classify=i >= 50)
+            rls, _, _ = update(rls, Phi[i], Y[i], method="rls")
+        err = np.linalg.norm(rls.theta - TH)
+        ratio_lit.append(np.linalg.norm(lit.theta - TH) / err)
+        ratio_new.append(np.linalg.norm(new.theta - TH) / err)
+    assert max(ratio_lit) > 2.0  # the pathology exists on these seeds (6, 36)
+    assert max(ratio_new) < 1.6, ratio_new
+
+
+def test_default_reading_resists_measurement_outliers():
+    """Same contaminated stream as the literal test: outliers rejected against the scale."""
+    ratios = []
+    for seed in range(8):
+        Phi, Y = _stream(seed, 10_000, outliers=0.05)
+        rls = identify_batch(init_state(S.n_params, p0=1e4, sigma1=0.1), Phi, Y, method="rls")[0]
+        st = init_state(S.n_params, p0=1e4, sigma1=0.1)
+        for i in range(len(Y)):
+            st, _, _ = update(st, Phi[i], Y[i], method="robust", scale2=0.01, classify=i >= 50)
+        ratios.append(np.linalg.norm(rls.theta - TH) / np.linalg.norm(st.theta - TH))
+    assert min(ratios) >= 3.0, ratios
+
+
 def test_forgetting_factor_tracks_a_change():
     rng = np.random.default_rng(3)
     n = 3000

@@ -16,8 +16,18 @@ so identification never sees an undiagnosed fault's onset; the common span of ev
 disturbs the parameters.
 
 **Noise scale.**  ``s^2`` is a clipped running mean of identification's a-priori errors:
-``s^2 += (min(e^2, 9 s^2) / kappa - s^2) / min(k, K)`` with ``kappa = E[min(Z^2, 9)] = 0.9950``
-for Gaussian ``Z`` (unbiased under H0), ``K = scale_memory``, over samples not frozen.
+``s^2 += (min(e^2, 9 s^2) / kappa - s^2) g_k`` with ``kappa = E[min(Z^2, 9)] = 0.9950``
+for Gaussian ``Z`` (unbiased under H0), over samples not frozen, with the gain
+``g_k = max(min(1, c / k), 1 / K)``, ``c = 3``, ``K = scale_memory``.  The ramp ``c / k`` weights
+the ``j``-th of ``k`` errors like ``(j / k)^(c - 1)``: the start-up transient of identification
+(theta from 0, errors many times the noise) fades out instead of staying in an equally weighted
+mean (it kept ``s`` at 1.7 sigma_e for hundreds of samples on slowly excited streams, masking
+faults), at the price of an effective sample size of ``(2c - 1) k / c^2 = 0.56 k``, which the
+threshold's degrees of freedom use; after ``cK`` updates the gain is ``1 / K`` (memory ``K``).
+The robust identification (``method = "robust"``) classifies against this scale: eq. 13's
+``delta(t) = 1`` iff ``|e| > 3 s`` and a regular sample has weight ``r(t) = s^2``
+(:func:`arxfdi.identification.update` with ``scale2``); before the scale is established (the
+first ``warmup / 2`` scale updates) every sample is regular with ``r = sigma_1(0)^2``.
 
 **Detection** (generalised likelihood ratio with known variance).  For signature ``h_i`` and
 onset ``d``, over ``L`` samples: ``g_i(d, L) = sum_k h_i(k) z(d + k) / (s ||h_i[0:L]||)``.  At
@@ -60,7 +70,29 @@ from arxfdi.faults import NOISE
 from arxfdi.identification import IdentificationState, update
 from arxfdi.reference import EngineSpec, RunOutput, run_by_steps
 
-__all__ = ["DefaultEngine", "default_threshold", "persistent_signatures"]
+__all__ = ["DefaultEngine", "default_threshold", "persistent_signatures", "scale_dof", "scale_gain"]
+
+#: Ramp of the scale's gain: ``gain_n = max(min(1, SCALE_RAMP / n), 1 / K)`` (see the module
+#: docstring, *Noise scale*).
+SCALE_RAMP = 3.0
+
+
+def scale_gain(n: int, memory: int) -> float:
+    """Gain of the ``n``-th update of the noise scale (``n >= 1``)."""
+    return max(min(1.0, SCALE_RAMP / n), 1.0 / memory)
+
+
+def scale_dof(n: int, memory: int) -> int:
+    """Degrees of freedom of the scale after ``n`` updates, for the Student threshold.
+
+    The weights of the ramped mean grow like ``j^(c-1)`` (``c = SCALE_RAMP``): its effective
+    sample size is ``(2c - 1) n / c^2``; an exponentially weighted mean of memory ``K`` has
+    ``2K - 1``.  Returns ``min(max(ESS - 1, 1), 2K - 1)``.
+    """
+    c = SCALE_RAMP
+    ess = int((2.0 * c - 1.0) * n / (c * c))
+    return min(max(ess - 1, 1), 2 * memory - 1)
+
 
 #: E[min(Z^2, 9)] for standard normal Z: the clipped second moment.
 KAPPA = float(
@@ -200,8 +232,7 @@ class DefaultEngine:
     def threshold(self) -> float:
         if self.fixed_threshold is not None:
             return self.fixed_threshold
-        dof = min(max(self.scale_n - 1, 1), 2 * self.K - 1)
-        return float(self._thr_table[dof - 1])
+        return float(self._thr_table[scale_dof(self.scale_n, self.K) - 1])
 
     # -------------------------------------------------------------- corrections
     def _correction(self, loc_index: int, sample: int) -> float:
@@ -347,8 +378,15 @@ class DefaultEngine:
         if cur is None:
             return
         phi, _, yr = cur
+        established = self.scale_n >= max(2, self.spec.warmup // 2)
         self.ident, e, ok = update(
-            self.ident, phi, yr, method=self.spec.method, forgetting=self.spec.forgetting
+            self.ident,
+            phi,
+            yr,
+            method=self.spec.method,
+            forgetting=self.spec.forgetting,
+            scale2=self.scale2 if established else self.sigma1**2,
+            classify=established,
         )
         if not ok:
             return
@@ -358,7 +396,7 @@ class DefaultEngine:
         if self.seg_updates > self.spec.warmup // 2 or self.scale_n > 0:
             c2 = 9.0 * self.scale2
             self.scale_n += 1
-            gain = 1.0 / min(self.scale_n, self.K)
+            gain = scale_gain(self.scale_n, self.K)
             self.scale2 += (min(e * e, c2) / KAPPA - self.scale2) * gain
 
     # --------------------------------------------------------------- isolation

@@ -84,11 +84,24 @@ def update(
     *,
     method: str = "robust",
     forgetting: float = 1.0,
+    scale2: float | None = None,
+    classify: bool = True,
 ) -> tuple[IdentificationState, float, bool]:
     """One identification step; returns ``(new_state, e, accepted)``.
 
     ``e`` is the a-priori error ``y - phi' theta(t-1)`` (``NaN`` if not computable).  With
     ``method = "fixed"`` the parameters are not changed (Assumption 3) but ``t`` counts.
+
+    ``scale2`` selects the default mode's reading of eq. 13 (``method = "robust"`` only): the
+    error is classified against a noise variance estimated elsewhere (the default mode's robust
+    scale ``s^2``, :mod:`arxfdi.default_engine`): ``delta(t) = 1`` iff ``classify`` and
+    ``|e| > 3 s``, and a regular sample is weighted with ``r(t) = s^2``; ``sigma_1`` and
+    ``sigma_2`` keep their recursions.  Before that scale is established the engine passes
+    ``classify = False`` and the configured ``sigma_1(0)^2``: every sample regular, equal
+    weights (plain RLS).  The literal recursion (``scale2 = None``) classifies against its own
+    ``sigma_1``, which the start-up transient of theta from 0 can drive far from the noise level:
+    then half of the samples are classified large and the estimate rests on the few with small
+    errors under a wrong theta (PAPER-NOTES item 4; docs/detection-modes.md).
     """
     e = float(y - phi @ state.theta) if np.all(np.isfinite(phi)) and np.isfinite(y) else np.nan
     if not np.isfinite(e):
@@ -101,7 +114,15 @@ def update(
         return new, e, True
     t = state.t + 1
     tau, s1, s2 = state.tau, state.s1, state.s2
-    if method == "robust":
+    if method == "robust" and scale2 is not None:
+        if classify and abs(e) > 3.0 * np.sqrt(scale2):
+            tau += 1
+            s2 = s2 + (e * e - s2) / tau
+            r = s2
+        else:
+            s1 = s1 + (e * e - s1) / (t - tau)
+            r = scale2
+    elif method == "robust":
         if abs(e) > 3.0 * np.sqrt(s1):
             tau += 1
             s2 = s2 + (e * e - s2) / tau

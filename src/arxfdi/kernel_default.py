@@ -52,7 +52,13 @@ from numba import njit
 from scipy import stats
 
 from arxfdi.decision import Detection
-from arxfdi.default_engine import KAPPA, DefaultEngine, persistent_signatures
+from arxfdi.default_engine import (
+    KAPPA,
+    SCALE_RAMP,
+    DefaultEngine,
+    persistent_signatures,
+    scale_dof,
+)
 from arxfdi.faults import NOISE, _shape_response
 from arxfdi.reference import EngineSpec, RunOutput
 
@@ -137,7 +143,8 @@ K_SIGMA1 = 1
 K_THR = 2
 K_KAPPA = 3
 K_CANCEL = 4
-N_CF = 5
+K_RAMP = 5  # SCALE_RAMP of the noise scale's gain
+N_CF = 6
 
 _RUN_DONE, _RUN_DECIDE, _RUN_REVISION = 0, 1, 2
 
@@ -248,7 +255,9 @@ def _is_frozen(iv, ci, frozen, sample):
 
 @njit(cache=True, error_model="numpy", fastmath=_FM, _nrt=False, inline="always")
 def _rls(iv, fv, ci, cf, theta, P, phi, yr, pphi, thn, Pn):
-    """:func:`arxfdi.identification.update` in place; returns ``(e, accepted)``."""
+    """:func:`arxfdi.identification.update` in place with the default mode's ``scale2``
+    (classification against the robust noise scale once established); returns
+    ``(e, accepted)``."""
     npar = ci[C_NPAR]
     acc = 0.0
     for k in range(npar):
@@ -266,13 +275,16 @@ def _rls(iv, fv, ci, cf, theta, P, phi, yr, pphi, thn, Pn):
     s1 = fv[W_S1]
     s2 = fv[W_S2]
     if method == 0:
-        if abs(e) > 3.0 * np.sqrt(s1):
+        warm = ci[C_WARMUP] // 2
+        classify = iv[V_SCALEN] >= max(2, warm)
+        sc2 = fv[W_SCALE2] if classify else cf[K_SIGMA1] * cf[K_SIGMA1]
+        if classify and abs(e) > 3.0 * np.sqrt(sc2):
             tau += 1
             s2 = s2 + (e * e - s2) / tau
             r = s2
         else:
             s1 = s1 + (e * e - s1) / (tn - tau)
-            r = s1
+            r = sc2
     else:
         r = 1.0
     lam = cf[K_LAM]
@@ -467,11 +479,17 @@ def _g_row(hz, hh, scale, out):
 
 
 @njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+def _scale_dof(n, memory, ramp):
+    """:func:`arxfdi.default_engine.scale_dof` (same integer arithmetic)."""
+    ess = int((2.0 * ramp - 1.0) * n / (ramp * ramp))
+    return min(max(ess - 1, 1), 2 * memory - 1)
+
+
+@njit(cache=True, error_model="numpy", _nrt=False, inline="always")
 def _threshold(iv, ci, cf, thr):
     if ci[C_FIXEDTHR] == 1:
         return cf[K_THR]
-    dof = min(max(iv[V_SCALEN] - 1, 1), 2 * ci[C_K] - 1)
-    return thr[dof - 1]
+    return thr[_scale_dof(iv[V_SCALEN], ci[C_K], cf[K_RAMP]) - 1]
 
 
 @njit(cache=True, error_model="numpy", _nrt=False, inline="always")
@@ -560,7 +578,7 @@ def _part_a(S, K, X, y, u, need_row):
                     s2 = fv[W_SCALE2]
                     c2 = 9.0 * s2
                     iv[V_SCALEN] += 1
-                    gain = 1.0 / min(iv[V_SCALEN], ci[C_K])
+                    gain = max(min(1.0, cf[K_RAMP] / iv[V_SCALEN]), 1.0 / ci[C_K])
                     fv[W_SCALE2] = s2 + (min(e * e, c2) / cf[K_KAPPA] - s2) * gain
     # 4. detection statistics for the onsets completed now
     iv[V_HASROW] = 0
@@ -830,7 +848,7 @@ class DefaultKernelEngine:
         cf = np.zeros(N_CF)
         cf[K_LAM], cf[K_SIGMA1] = spec.forgetting, sigma1
         cf[K_THR] = threshold if threshold is not None else np.nan
-        cf[K_KAPPA], cf[K_CANCEL] = KAPPA, GRAM_CANCELLATION
+        cf[K_KAPPA], cf[K_CANCEL], cf[K_RAMP] = KAPPA, GRAM_CANCELLATION, SCALE_RAMP
         self._th0 = np.array(spec.ident0.theta, dtype=float)
         self._K = (
             ci, cf, self._thr_table, self._th0, np.array(lags, dtype=np.int64),
@@ -949,8 +967,7 @@ class DefaultKernelEngine:
     def threshold(self) -> float:
         if self.fixed_threshold is not None:
             return self.fixed_threshold
-        dof = min(max(int(self._iv[V_SCALEN]) - 1, 1), 2 * self.K - 1)
-        return float(self._thr_table[dof - 1])
+        return float(self._thr_table[scale_dof(int(self._iv[V_SCALEN]), self.K) - 1])
 
     def _sig_theta(self) -> np.ndarray:
         return self.spec.ident0.theta if self.spec.fixed_h is not None else self._theta.copy()
