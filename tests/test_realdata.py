@@ -21,10 +21,15 @@ from arxfdi.plants import annealing_config, simulate_annealing
 from arxfdi.realdata import (
     DAISY,
     FA_BUDGET,
+    NO_ALARM,
     SKAB_RENAME,
+    _bench_score,
     _calibrate,
+    _head,
     _segments,
     daisy_study,
+    default_study,
+    residual_inflation,
     skab_study,
 )
 
@@ -47,6 +52,76 @@ def test_calibration_segments_split_the_trace_by_centre():
     assert count_alarms([(c1, a1, False)], thr, 10) <= FA_BUDGET * c1.size / 1000
     # a threshold just below gives more alarms: it is the smallest within the budget
     assert count_alarms([(c1, a1, False)], thr - 0.01, 10) > FA_BUDGET * c1.size / 1000
+
+
+def _quiet_annealing(n: int = 4000, seed: int = 11):
+    cfg = annealing_config(sigma1=0.2)
+    cfg["detection"].update(mode="default", threshold=NO_ALARM)
+    y, u = simulate_annealing(n, sigma_e=0.2, rng=seed)
+    diag = Diagnoser.from_config(cfg)
+    res = diag.process(y, u, trace=True)
+    return diag, res.trace
+
+
+def test_residual_inflation_is_one_on_white_residuals_and_grows_with_correlation():
+    diag, trace = _quiet_annealing()
+    white = residual_inflation(diag, trace, 500, 4000)
+    assert abs(white["var_ratio"] - 1.0) < 0.1
+    assert np.all(np.abs(white["k_short"] - 1.0) < 0.25)
+    assert np.nanmax(np.abs(white["k_long"] - 1.0)) < 0.35
+    assert 0.9 < white["factor"] < 1.2
+    # the measured SD of the statistics agrees with the white-noise prediction
+    assert np.all(np.abs(white["g_sd"] - 1.0) < 0.15)
+    # positively correlated residuals of the same variance: steps and drifts inflate most
+    rng = np.random.default_rng(3)
+    e = rng.standard_normal(len(trace))
+    ar = np.empty_like(e)
+    ar[0] = e[0]
+    for k in range(1, e.size):
+        ar[k] = 0.5 * ar[k - 1] + e[k]
+    corr = trace.copy()
+    corr["z"] = ar * diag.noise_scale / np.std(ar)
+    k = residual_inflation(diag, corr, 500, 4000)
+    assert k["acf"][0] > 0.4
+    steps = [i for i, lab in enumerate(k["labels"]) if lab.endswith("/step")]
+    assert np.nanmax(k["k_long"][steps]) > 1.8  # (1 + 0.5) / (1 - 0.5) = 3 in the limit
+    assert k["factor"] > 1.3
+
+
+class _Ev:
+    def __init__(self, **kw):
+        self.__dict__.update(dict(revision=0, candidates=(), id=0), **kw)
+
+
+def test_bench_score_exact_coverage_and_window():
+    cands = (
+        {"location": "T3", "shape": "step", "onset_range": [498, 503]},
+        {"location": "T2", "shape": "step", "onset_range": [500, 500]},
+    )
+    ev = _Ev(detected_at=505, occurred_at=503, location="T3", shape="step", magnitude=2.2,
+             reported_at=540, candidates=cands)  # fmt: skip
+    r = _bench_score([ev], "T2", "step", 500, 2.0, 10)
+    assert r["detected"] and not r["type_right"] and not r["exact"]
+    assert r["coverage"] and r["size"] == 2.0 and np.isnan(r["mag_err"])
+    r = _bench_score([ev], "T3", "step", 500, 2.0, 10)
+    assert r["type_right"] and not r["exact"]  # onset 3 samples off, tolerance 1 for steps
+    assert r["mag_err"] == pytest.approx(0.1)
+    # a report detected before d - m is not this fault's diagnosis
+    early = _Ev(detected_at=480, occurred_at=480, location="T3", shape="step", magnitude=1.0,
+                reported_at=520)  # fmt: skip
+    assert not _bench_score([early], "T3", "step", 500, 2.0, 10)["detected"]
+
+
+def test_head_cuts_a_run_with_segments():
+    from arxfdi.pipeline import RunData, TimeBase
+
+    tb = TimeBase(grid_of_row=np.array([0, 1, 2, 5, 6, 7]), n_grid=8, segment_starts=[0, 5])
+    run = RunData(pd.DataFrame({"a": range(6)}), np.arange(8.0), np.zeros((8, 1)), tb)
+    h = _head(run, 6)
+    assert h.timebase.n_grid == 6 and h.y.size == 6
+    assert list(h.timebase.grid_of_row) == [0, 1, 2, 5] and len(h.frame) == 4
+    assert h.timebase.segment_starts == [0, 5]
+    assert _head(run, 4).timebase.segment_starts == [0]
 
 
 # ----------------------------------------------------------------------------- SKAB time base
@@ -171,3 +246,26 @@ def test_skab_study_matches_the_labels():
             if rec_v["detected"]:
                 assert rec_v["delay_detect"] >= 0.0
                 assert rec_v["delay_report"] >= rec_v["delay_detect"]
+
+
+@needs_data
+def test_glass_furnace_default_mode_beside_paper_mode():
+    spec = next(s for s in DAISY if s.key == "glassfurnace")
+    rec = daisy_study(spec, DATA, EXAMPLES, onsets=2, snrs=(20.0,))
+    dr = default_study(rec, DATA, EXAMPLES, snrs=(20.0,))
+    fa = dr["fa"]
+    assert set(fa["threshold_kind"]) == {"derived", "derived x factor", "calibrated"}
+    cal = fa[fa["threshold_kind"] == "calibrated"].iloc[0]
+    # calibrated on the estimation part within the budget of 1 per 1000 samples
+    assert 0 <= cal.fa_est <= FA_BUDGET * dr["n_est"] / 1000
+    derived = fa[(fa["threshold_kind"] == "derived") & (fa["target"] == 1.0)].iloc[0]
+    assert 4.0 < derived.threshold < 7.0
+    t = dr["trials"]
+    assert set(t["config"]) == set(dr["chance"])
+    assert len(t) == len(dr["chance"]) * 2 * 4 * 3
+    d = t[t["config"] == "default, derived (1 per 1e6)"]
+    assert d["detected"].mean() >= 0.8
+    assert (d["coverage"] >= d["exact"]).all()  # the exact diagnosis is always a candidate
+    p = t[t["config"] == "paper, calibrated"]
+    assert (p["coverage"] == p["exact"]).all() and (p.loc[p["detected"], "size"] == 1).all()
+    assert 0.8 < dr["inflation"]["factor"] < 2.0

@@ -40,6 +40,28 @@ Real dynamics and real noise, known truth.  For each data set (one MISO subsyste
    detections.  *Chance* is the fraction of the same windows in which the untouched data
    already raise an alarm: detection rates near it mean nothing.
 
+Default detection mode beside the paper mode (:func:`default_study`)
+--------------------------------------------------------------------
+The configuration default, ``[detection] mode = "default"`` (:mod:`arxfdi.default_engine`),
+with the same structure, ``theta(0)``, ``sigma1`` and ``p0`` as above:
+
+* **Thresholds.**  *derived*: the engine's own threshold from ``false_alarms_per_million``
+  (:data:`DEFAULT_TARGETS`: 1, the configuration default, and 1000, the paper-mode budget);
+  the value shown is the one in force at the end of the estimation part.  *calibrated*:
+  :func:`arxfdi.calibration.calibrate_default_run` at 1000 per 1e6 on the estimation part alone
+  (what ``arxfdi calibrate`` does; bisection over full runs, upper end 40).  *derived x
+  factor*: the prototype of :func:`residual_inflation` (not in the engine).
+* **False alarms**: first reports (revision 0) by ``detected_at`` on both halves of the
+  untouched run, per 1e6 and per 1000 samples.
+* **Residual analysis** (:func:`residual_inflation`) on each half, engine run with detection
+  disabled.
+* **Faults**: the onsets, faults and magnitudes of the paper-mode study, for the calibrated
+  paper mode and the default-mode thresholds, scored as in :mod:`arxfdi.bench_default`
+  (:func:`_bench_score`: detected, type right, exact, coverage, candidate-set size, magnitude
+  error); each trial runs ``6m + 2`` samples from the diagnoser's state at the onset.
+* **SKAB**: the same thresholds from the first half of ``anomaly-free.csv``; variants A and B
+  on the labelled files; only first reports count.
+
 SKAB (labelled real faults, irregular timestamps)
 -------------------------------------------------
 Output ``Volume Flow RateRMS`` (renamed ``flow``: arxfdi names cannot contain spaces), inputs
@@ -73,7 +95,7 @@ import math
 import sys
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -264,6 +286,293 @@ def daisy_study(
     }
 
 
+# ----------------------------------------------------------------------------- default mode
+#: false-alarm targets of the default mode's derived threshold (per 10^6 samples): the
+#: configuration default, and the paper-mode calibration budget FA_BUDGET per 1000 samples
+DEFAULT_TARGETS = (1.0, 1000.0 * FA_BUDGET)
+NO_ALARM = 1e6  # an explicit threshold no statistic reaches: the engine runs without detections
+
+
+def _default_config(
+    sel: SelectionResult, base, *, target: float = 1.0, threshold: float | None = None
+) -> dict:
+    """The default-mode configuration of the study (same model and identification as paper)."""
+    d = _config_dict(sel, base)
+    det = d["detection"]
+    det["mode"] = "default"
+    det["false_alarms_per_million"] = float(target)
+    det["threshold"] = None if threshold is None else float(threshold)
+    return d
+
+
+def _head(run: RunData, g: int) -> RunData:
+    """The first ``g`` grid samples of ``run`` (the calibration part)."""
+    tb = run.timebase
+    nrow = int(np.sum(tb.grid_of_row < g))
+    tv = None if tb.time_values is None else tb.time_values[:nrow]
+    tb2 = replace(
+        tb,
+        grid_of_row=tb.grid_of_row[:nrow],
+        n_grid=int(g),
+        segment_starts=[s for s in tb.segment_starts if s < g],
+        time_values=tv,
+        messages=[],
+    )
+    return RunData(run.frame.iloc[:nrow], run.y[:g], run.u[:g], tb2)
+
+
+def _first_reports(events, lo: int, hi: int) -> int:
+    """First reports (revision 0) whose ``detected_at`` lies in ``[lo, hi)``."""
+    return sum(1 for e in events if e.revision == 0 and lo <= e.detected_at < hi)
+
+
+def _robust_sd(x: np.ndarray) -> float:
+    """``1.4826 MAD``: the SD of the bulk, unaffected by a few genuine anomalies."""
+    x = x[np.isfinite(x)]
+    return float(1.4826 * np.median(np.abs(x - np.median(x)))) if x.size else math.nan
+
+
+def residual_inflation(diag: Diagnoser, trace: pd.DataFrame, lo: int, hi: int) -> dict:
+    """How far the default mode's statistics are from the white-noise assumption.
+
+    ``diag`` has just processed the fault-free stretch whose trace rows ``[lo, hi)`` are
+    used, with detection disabled (threshold :data:`NO_ALARM`), so ``z`` is the plain on-line
+    residual and ``s = diag.noise_scale`` the engine's robust scale at the end of the stretch.
+
+    * ``acf``: the lag-1..5 autocorrelations of ``z``; ``ljung_box_p`` its Ljung-Box p-value
+      (20 lags, :func:`arxfdi.selection.ljung_box`).
+    * ``k_short`` / ``k_long`` per signature: the variance of the detection statistic
+      ``g_i(d, L) = h_i[0:L]' Z / (s ||h_i[0:L]||)`` (default_engine docstring) under the
+      residuals' own second moments,
+      ``k_i(L) = h' R h / (s^2 ||h||^2)`` with ``R_jk = r(|j - k|)`` and
+      ``r(k) = mean(zc(t) zc(t + k))`` of ``zc = clip(z, -3 s, 3 s)`` (clipped like the
+      engine's scale, so a few genuine anomalies do not dominate; not de-meaned, as ``g`` is
+      not).  ``k = 1`` under the engine's assumption (white ``z`` of variance ``s^2``);
+      ``k_long`` only for signatures that persist (steps, drifts), ``NaN`` otherwise.
+      ``var_ratio = r(0) / s^2`` is the part of ``k`` due to the scale alone.
+    * ``g_sd``: the measured robust SD (:func:`_robust_sd`) of the short-span statistics in
+      the trace (columns ``t:<loc>/<shape>``), the direct check of ``sqrt(k_short)``.
+    * ``factor = sqrt(max_i max(k_short_i, k_long_i))``: the prototype threshold inflation
+      (the derived threshold times ``factor`` is the threshold of statistics whose variance
+      is ``k`` instead of 1; the largest ``k`` decides, since ``max_i |g_i|`` is compared).
+    """
+    from types import SimpleNamespace
+
+    from arxfdi.default_engine import persistent_signatures
+    from arxfdi.selection import ljung_box
+
+    m = diag.m
+    rows = trace[(trace["sample"] >= lo) & (trace["sample"] < hi)]
+    z = rows["z"].to_numpy(dtype=float)
+    z = z[np.isfinite(z)]
+    s = float(diag.noise_scale)
+    acf = [float(np.corrcoef(z[:-k], z[k:])[0, 1]) for k in range(1, 6)]
+    _, _, lb_p = ljung_box(z, 20)
+    zc = np.clip(z, -3.0 * s, 3.0 * s)
+    L = 3 * m + 1
+    r = np.array([zc[: zc.size - k] @ zc[k:] / zc.size for k in range(L)])
+    R = r[np.abs(np.subtract.outer(np.arange(L), np.arange(L)))]
+    H = diag.bank.matrix(diag.structure, diag.theta, L)
+    pers = persistent_signatures(SimpleNamespace(m=m, bank=diag.bank))
+
+    def k_of(h: np.ndarray) -> float:
+        hh = float(h @ h)
+        return float(h @ R[: h.size, : h.size] @ h / (s * s * hh)) if hh > 0 else math.nan
+
+    k_short = np.array([k_of(h[: m + 1]) for h in H])
+    k_long = np.array([k_of(h) if p else math.nan for h, p in zip(H, pers, strict=True)])
+    g = rows[[f"t:{lab}" for lab in diag.bank.labels]].to_numpy(dtype=float)
+    g_sd = np.array([_robust_sd(col) for col in g.T])
+    return {
+        "n": int(z.size),
+        "scale": s,
+        "sd_z": float(np.std(z)),
+        "robust_sd_z": _robust_sd(z),
+        "acf": acf,
+        "ljung_box_p": float(lb_p),
+        "var_ratio": float(r[0] / (s * s)),
+        "labels": list(diag.bank.labels),
+        "k_short": k_short,
+        "k_long": k_long,
+        "g_sd": g_sd,
+        "max_abs_g": float(np.nanmax(np.abs(g))) if np.isfinite(g).any() else math.nan,
+        "factor": float(np.sqrt(np.nanmax(np.concatenate((k_short, k_long))))),
+    }
+
+
+def _bench_score(events, loc: str, shape: str, d: int, omega: float, m: int) -> dict:
+    """One trial scored as :mod:`arxfdi.bench_default` does, in both modes.
+
+    The diagnosis is the first report (revision 0) whose ``detected_at`` lies in
+    ``[d - m, d + 2m]`` (paper mode: the detection window contains the onset and the alarm
+    ``t_D + m`` comes within ``3m`` samples, as in the paper-mode tables; default mode:
+    ``detected_at`` is the onset hypothesis that crossed the threshold).  *Exact*: best location
+    and shape right and ``|occurred_at - d| <= 1`` (3 for drifts); *coverage*: the true
+    (location, shape) is a candidate whose ``onset_range`` reaches within that tolerance of
+    ``d`` (paper mode: coverage = exact, set size 1); magnitude error of the last revision of
+    the diagnosis, when its best is right.
+    """
+    tol = 3 if shape == "drift" else 1
+    firsts = [e for e in events if e.revision == 0 and d - m <= e.detected_at <= d + 2 * m]
+    if not firsts:
+        return {"detected": False, "type_right": False, "exact": False, "coverage": False,
+                "size": math.nan, "mag_err": math.nan, "delay": math.nan}  # fmt: skip
+    e = firsts[0]
+    right = e.location == loc and e.shape == shape
+    exact = right and abs(e.occurred_at - d) <= tol
+    if e.candidates:
+        cov = any(
+            c["location"] == loc
+            and c["shape"] == shape
+            and c["onset_range"][0] - tol <= d <= c["onset_range"][1] + tol
+            for c in e.candidates
+        )
+        size = len(e.candidates)
+    else:
+        cov, size = exact, 1
+    last = [x for x in events if x.id == e.id][-1]
+    return {
+        "detected": True,
+        "type_right": right,
+        "exact": exact,
+        "coverage": cov,
+        "size": float(size),
+        "mag_err": abs(last.magnitude - omega) / abs(omega) if right else math.nan,
+        "delay": float(e.reported_at - d),
+    }
+
+
+def _mode_trials(
+    cfgs: dict[str, dict], y, u, sel: SelectionResult, ds: np.ndarray, snrs, m: int
+) -> pd.DataFrame:
+    """Every fault of the paper-mode study at onsets ``ds``, for each configuration.
+
+    The magnitude comes from the first configuration's on-line ``theta`` at the onset (the
+    paper-mode study's rule), so all configurations see the same faulted signals.  Each trial
+    continues each diagnoser from its own state just before the onset for ``6m + 2`` samples
+    (the default mode reports at ``max(d* + 3m, t_D + m) <= d + 6m``).
+    """
+    diags = {k: Diagnoser.from_config(c) for k, c in cfgs.items()}
+    s = next(iter(diags.values())).structure
+    H = 6 * m + 2
+    locations = [s.output, *s.input_names]
+    rows, pos, sign = [], 0, 1.0
+    for d in ds:
+        for dg in diags.values():
+            dg.process(y[pos:d], u[pos:d], trace=False)
+        pos = int(d)
+        snaps = {k: copy.deepcopy(dg) for k, dg in diags.items()}
+        theta = next(iter(snaps.values())).theta
+        plant = Plant("real", 0, s, theta, sel.sigma_e, ())
+        for loc in locations:
+            for shape in SHAPES:
+                for snr in snrs:
+                    omega = sign * magnitude_for_snr(plant, loc, shape, float(snr), m)
+                    sign = -sign
+                    yf, uf = inject_fault(
+                        s, y[: d + H], u[: d + H], location=loc, shape=shape, onset=int(d),
+                        omega=omega,
+                    )  # fmt: skip
+                    for k, snap in snaps.items():
+                        r = copy.deepcopy(snap).process(yf[d:], uf[d:], trace=False)
+                        row = _bench_score(r.events, loc, shape, int(d), omega, m)
+                        row.update(config=k, type=f"{loc}/{shape}", shape=shape, snr=float(snr))
+                        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _chance(events, ds: np.ndarray, m: int) -> float:
+    """Fraction of onsets ``d`` at which the untouched data already give a first report
+    with ``detected_at`` in ``[d - m, d + 2m]`` (what :func:`_bench_score` would count)."""
+    det = np.array([e.detected_at for e in events if e.revision == 0])
+    return float(np.mean([np.any((det >= d - m) & (det <= d + 2 * m)) for d in ds]))
+
+
+def default_study(rec: dict, root: Path, examples: Path, *, snrs=SNR_GRID) -> dict:
+    """The default mode beside the paper mode on one DaISy data set (module docstring).
+
+    ``rec`` is the paper-mode record of :func:`daisy_study` (its structure, split, calibrated
+    paper configuration and onsets are reused).  Returns the thresholds, the false alarms on
+    both halves of the untouched data, the residual analysis and the fault trials.
+    """
+    from arxfdi.calibration import calibrate_default_run
+    from arxfdi.errors import DataError
+
+    spec, sel = rec["spec"], rec["selection"]
+    base = load_config(examples / f"{spec.config}.toml")
+    run = load_run_data(root / spec.folder / spec.file, Diagnoser.from_config(base))
+    y, u = run.y, run.u
+    n, n_est = rec["n"], rec["n_est"]
+    m = rec["config"]["detection"]["half_window"]
+    # residual analysis on the estimation part, detection disabled
+    quiet = Diagnoser.from_config(_default_config(sel, base, threshold=NO_ALARM))
+    q_res = quiet.process(y[:n_est], u[:n_est], trace=True)
+    infl = residual_inflation(quiet, q_res.trace, 0, n_est)
+    quiet_test = quiet.process(y[n_est:], u[n_est:], trace=True)
+    infl_test = residual_inflation(quiet, quiet_test.trace, n_est, n)
+    rows = []
+    cfgs = {}
+    for target in DEFAULT_TARGETS:
+        probe = Diagnoser.from_config(_default_config(sel, base, target=target))
+        probe.process(y[:n_est], u[:n_est], trace=False)
+        derived = probe.detection_threshold  # what the engine uses at the end of the part
+        variants = [("derived", None, derived)]
+        variants.append(("derived x factor", derived * infl["factor"], derived * infl["factor"]))
+        if target == 1000.0 * FA_BUDGET:
+            try:
+                cal = calibrate_default_run(
+                    load_config(_default_config(sel, base, target=target)),
+                    _head(run, n_est),
+                    target,
+                    high=40.0,
+                )
+                variants.append(("calibrated", cal.threshold, cal.threshold))
+            except DataError:
+                variants.append(("calibrated", None, math.nan))
+        for name, explicit, shown in variants:
+            if name == "calibrated" and explicit is None:
+                rows.append({"target": target, "threshold_kind": name, "threshold": math.nan,
+                             "fa_est": -1, "fa_test": -1})  # fmt: skip
+                continue
+            cfg = _default_config(sel, base, target=target, threshold=explicit)
+            ev = Diagnoser.from_config(cfg).process(y, u, trace=False).events
+            rows.append(
+                {
+                    "target": target,
+                    "threshold_kind": name,
+                    "threshold": float(shown),
+                    "fa_est": _first_reports(ev, 0, n_est),
+                    "fa_test": _first_reports(ev, n_est, n),
+                }
+            )
+            cfgs[(target, name)] = (cfg, ev)
+    fa = pd.DataFrame(rows)
+    trial_cfgs = {"paper, calibrated": rec["config"]}
+    clean = {"paper, calibrated": Diagnoser.from_config(rec["config"]).process(y, u, trace=False)}
+    for key, label in (
+        ((1.0, "derived"), "default, derived (1 per 1e6)"),
+        ((1.0, "derived x factor"), "default, derived x factor (1 per 1e6)"),
+        ((1000.0 * FA_BUDGET, "calibrated"), "default, calibrated (1000 per 1e6)"),
+    ):
+        if key in cfgs:
+            trial_cfgs[label] = cfgs[key][0]
+            clean[label] = cfgs[key][1]
+    ds = rec["onsets"]
+    chance = {k: _chance(v.events if hasattr(v, "events") else v, ds, m) for k, v in clean.items()}
+    trials = _mode_trials(trial_cfgs, y, u, sel, ds, snrs, m)
+    cal_key = (1000.0 * FA_BUDGET, "calibrated")
+    return {
+        "calibrated_config": cfgs[cal_key][0] if cal_key in cfgs else None,
+        "fa": fa,
+        "inflation": infl,
+        "inflation_test": infl_test,
+        "trials": trials,
+        "chance": chance,
+        "n_est": n_est,
+        "n_test": n - n_est,
+    }
+
+
 # ----------------------------------------------------------------------------- SKAB
 SKAB_INPUTS = ("Current", "Voltage", "Pressure")
 
@@ -326,62 +635,21 @@ def skab_study(root: Path, examples: Path) -> dict:
         free_fa_6 = count_alarms(free_seg, 6.0, m)
         period = run.timebase.period
         free_hours = (n_rows - len(est_rows)) * period / 3600.0
+        default = _skab_default(sel, base, run, g_est, n_rows, len(est_rows))
+        configs = {"paper": cfg, **{k: v["config"] for k, v in default.items()}}
         files = []
         for folder in ("valve1", "valve2", "other"):
             for src in sorted((skab / folder).glob("*.csv"), key=lambda p: int(p.stem)):
                 path, df = _renamed_copy(src, tmp)
                 flags = pd.to_numeric(df["anomaly"]).to_numpy() > 0.5
                 spans = _spans(flags)
-                first = spans[0][0] if spans else len(df)
-                times = pd.to_datetime(df["datetime"]).to_numpy()
-                normal_h = (~flags).sum() * period / 3600.0
                 rec = {"file": f"{folder}/{src.name}", "rows": len(df), "spans": spans}
-                s_lag = Diagnoser.from_config(cfg).structure.max_lag
-                for variant in ("A", "B"):
-                    c = dict(cfg)
-                    raw = load_run_data(path, Diagnoser.from_config(c))
-                    run_f = _centre(raw, np.arange(max(first, 2)))
-                    if variant == "B":
-                        g_first = int(run_f.timebase.grid_of_row[max(first, 2) - 1]) + 1
-                        s = Diagnoser.from_config(c).structure
-
-                        rows = _common_rows(run_f.y[:g_first], run_f.u[:g_first], s.max_lag)
-                        if rows.size > 3 * s.n_params:
-                            th, e = fit_arx(s, run_f.y, run_f.u, rows)
-                            c = copy.deepcopy(cfg)
-                            c["identification"]["theta"] = [float(v) for v in th]
-                            sig = float(np.sqrt(e @ e / max(rows.size - s.n_params, 1)))
-                            c["identification"]["sigma1"] = max(sig, 1e-9)
-                    diag = Diagnoser.from_config(c)
-                    r = diag.process_run(run_f)
-                    # rows before the first window can raise no alarm: not monitored
-                    raw_start = s_lag + c["detection"]["warmup"] + 2 * m
-                    inside, outside, before = [], [], 0
-                    for ev in r.events:
-                        hit = any(a <= ev.detected_at <= b for a, b in spans)
-                        (inside if hit else outside).append(ev)
-                        before += int(ev.detected_at < first)
-                    delay_d = delay_r = math.nan
-                    if spans and inside:
-                        a0 = spans[0][0]
-                        t0 = times[a0]
-                        ev = min(inside, key=lambda e: e.detected_at)
-                        delay_d = float((times[ev.detected_at] - t0) / np.timedelta64(1, "s"))
-                        delay_r = float(
-                            (times[min(ev.reported_at, len(df) - 1)] - t0) / np.timedelta64(1, "s")
-                        )
-                    rec[variant] = {
-                        "detected": bool(inside),
-                        "n_inside": len(inside),
-                        "false": len(outside),
-                        "false_before": before,
-                        "before_hours": max(first - raw_start, 0) * period / 3600.0,
-                        "span_hours": sum(b - a + 1 for a, b in spans) * period / 3600.0,
-                        "normal_hours": normal_h,
-                        "delay_detect": delay_d,
-                        "delay_report": delay_r,
-                        "first": (inside[0].location, inside[0].shape) if inside else None,
+                rec["modes"] = {}
+                for label, c in configs.items():
+                    rec["modes"][label] = {
+                        v: _skab_file(path, df, flags, spans, c, v, period) for v in ("A", "B")
                     }
+                rec.update(rec["modes"]["paper"])  # rec["A"], rec["B"]: the paper mode
                 files.append(rec)
     return {
         "selection": sel,
@@ -393,6 +661,104 @@ def skab_study(root: Path, examples: Path) -> dict:
         "free_rows_test": n_rows - len(est_rows),
         "messages": [line.replace(str(free_path), "anomaly-free.csv") for line in run.messages],
         "files": files,
+        "default": default,
+    }
+
+
+def _skab_default(sel, base, run: RunData, g_est: int, n_rows: int, n_est_rows: int) -> dict:
+    """The default mode's thresholds on SKAB anomaly-free (first half: estimation part).
+
+    As for DaISy (:func:`default_study`): the derived threshold (1 per 1e6), the same times the
+    inflation factor of :func:`residual_inflation` estimated on the first half, and
+    :func:`arxfdi.calibration.calibrate_default_run` at 1000 per 1e6 on the first half; false
+    alarms counted on the second half.
+    """
+    from arxfdi.calibration import calibrate_default_run
+    from arxfdi.errors import DataError
+
+    head = _head(run, g_est)
+    quiet = Diagnoser.from_config(_default_config(sel, base, threshold=NO_ALARM))
+    q_res = quiet.process_run(head)
+    infl = residual_inflation(quiet, q_res.trace, 0, n_est_rows)
+    probe = Diagnoser.from_config(_default_config(sel, base))
+    probe.process_run(head)
+    derived = probe.detection_threshold
+    out = {}
+    for label, thr in (
+        ("default, derived (1 per 1e6)", None),
+        ("default, derived x factor (1 per 1e6)", derived * infl["factor"]),
+        ("default, calibrated (1000 per 1e6)", "cal"),
+    ):
+        if thr == "cal":
+            target = 1000.0 * FA_BUDGET
+            try:
+                cal = calibrate_default_run(
+                    load_config(_default_config(sel, base, target=target)), head, target,
+                    high=40.0,
+                )  # fmt: skip
+            except DataError:
+                continue
+            thr = cal.threshold
+        cfg = _default_config(sel, base, threshold=thr)
+        ev = Diagnoser.from_config(cfg).process_run(run).events
+        out[label] = {
+            "config": cfg,
+            "threshold": derived if thr is None else float(thr),
+            "fa_est": _first_reports(ev, 0, n_est_rows),
+            "fa_test": _first_reports(ev, n_est_rows, n_rows),
+            "inflation": infl,
+        }
+    return out
+
+
+def _skab_file(path: Path, df: pd.DataFrame, flags, spans, cfg: dict, variant: str, period):
+    """One labelled SKAB file with configuration ``cfg`` (variant A or B, module docstring)."""
+    m = cfg["detection"]["half_window"]
+    first = spans[0][0] if spans else len(df)
+    times = pd.to_datetime(df["datetime"]).to_numpy()
+    normal_h = (~flags).sum() * period / 3600.0
+    c = cfg
+    raw = load_run_data(path, Diagnoser.from_config(c))
+    run_f = _centre(raw, np.arange(max(first, 2)))
+    s = Diagnoser.from_config(c).structure
+    if variant == "B":
+        g_first = int(run_f.timebase.grid_of_row[max(first, 2) - 1]) + 1
+        rows = _common_rows(run_f.y[:g_first], run_f.u[:g_first], s.max_lag)
+        if rows.size > 3 * s.n_params:
+            th, e = fit_arx(s, run_f.y, run_f.u, rows)
+            c = copy.deepcopy(cfg)
+            c["identification"]["theta"] = [float(v) for v in th]
+            sig = float(np.sqrt(e @ e / max(rows.size - s.n_params, 1)))
+            c["identification"]["sigma1"] = max(sig, 1e-9)
+    r = Diagnoser.from_config(c).process_run(run_f)
+    # rows before the first statistic can raise no alarm: not monitored (the default mode's
+    # identification runs 5m + 1 samples behind, and its warm-up counts identification updates)
+    lag = 0 if c["detection"]["mode"] == "paper" else 5 * m + 1 - m
+    raw_start = s.max_lag + c["detection"]["warmup"] + 2 * m + lag
+    inside, outside, before = [], [], 0
+    for ev in r.events:
+        if ev.revision != 0:
+            continue
+        hit = any(a <= ev.detected_at <= b for a, b in spans)
+        (inside if hit else outside).append(ev)
+        before += int(ev.detected_at < first)
+    delay_d = delay_r = math.nan
+    if spans and inside:
+        t0 = times[spans[0][0]]
+        ev = min(inside, key=lambda e: e.detected_at)
+        delay_d = float((times[ev.detected_at] - t0) / np.timedelta64(1, "s"))
+        delay_r = float((times[min(ev.reported_at, len(df) - 1)] - t0) / np.timedelta64(1, "s"))
+    return {
+        "detected": bool(inside),
+        "n_inside": len(inside),
+        "false": len(outside),
+        "false_before": before,
+        "before_hours": max(first - raw_start, 0) * period / 3600.0,
+        "span_hours": sum(b - a + 1 for a, b in spans) * period / 3600.0,
+        "normal_hours": normal_h,
+        "delay_detect": delay_d,
+        "delay_report": delay_r,
+        "first": (inside[0].location, inside[0].shape) if inside else None,
     }
 
 
@@ -535,6 +901,156 @@ def _skab_section(rec: dict) -> list[str]:
     return out
 
 
+def _rates(count: int, n: int) -> str:
+    if count < 0:
+        return "–"
+    return f"{count} ({1e6 * count / n:,.0f} per 1e6; {1000 * count / n:.2f} per 1000)"
+
+
+KIND_TEXT = {
+    "derived": "derived (out of the box)",
+    "derived x factor": "derived x inflation factor (prototype)",
+    "calibrated": "calibrated on the estimation part (`calibrate_default_run`)",
+}
+
+
+def _default_section(rec: dict, dr: dict) -> list[str]:
+    """The default-mode subsection of one DaISy data set."""
+    n_est, n_test = dr["n_est"], dr["n_test"]
+    out = [
+        "#### Default mode beside the paper mode",
+        "",
+        f"False alarms (first reports, by `detected_at`) on the untouched data: estimation part "
+        f"({n_est} samples) and test part ({n_test} samples, not used for any choice).",
+        "",
+        "| mode | target (per 1e6) | threshold | false alarms, estimation part | "
+        "false alarms, test part |",
+        "|---|---|---|---|---|",
+        f"| paper, calibrated on the estimation part | {1000 * FA_BUDGET:g} | "
+        f"{rec['threshold']:.2f} | – | {_rates(rec['fa_test'], n_test)} |",
+    ]
+    for _, r in dr["fa"].iterrows():
+        thr = "not calibratable" if not np.isfinite(r.threshold) else f"{r.threshold:.2f}"
+        out.append(
+            f"| default, {KIND_TEXT[r.threshold_kind]} | {r.target:g} | {thr} | "
+            f"{_rates(int(r.fa_est), n_est)} | {_rates(int(r.fa_test), n_test)} |"
+        )
+    out += ["", *_inflation_table(dr), ""]
+    out += [
+        "Semi-synthetic faults (same onsets, faults and magnitudes as above, scored as in "
+        "`arxfdi bench default-mode`: *exact* = best location and shape right and onset within "
+        "±1 sample, ±3 for drifts; *coverage* = the true fault among the candidates with its "
+        "onset range; *set size* = mean number of candidates of the detections; paper mode: one "
+        "candidate, coverage = exact). *Chance* = onsets at which the untouched data already "
+        "give a report in the scoring window.",
+        "",
+        "| configuration | chance | SNR | detected | type right | exact | coverage | set size | "
+        "median magnitude error |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    t = dr["trials"]
+    for cfg_name in t["config"].unique():
+        sub = t[t["config"] == cfg_name]
+        for snr in sorted(sub["snr"].unique()):
+            x = sub[sub["snr"] == snr]
+            det = x[x["detected"]]
+            out.append(
+                f"| {cfg_name} | {_pct(dr['chance'][cfg_name])} | {snr:g} | "
+                f"{_pct(x['detected'].mean())} | {_pct(x['type_right'].mean())} | "
+                f"{_pct(x['exact'].mean())} | {_pct(x['coverage'].mean())} | "
+                f"{_num(det['size'].mean() if len(det) else math.nan, '.1f')} | "
+                f"{_pct(x['mag_err'].median())} |"
+            )
+    out.append("")
+    return out
+
+
+def _inflation_table(dr: dict) -> list[str]:
+    out = [
+        "Residual analysis (default-mode engine with detection disabled; "
+        "`residual_inflation` in `src/arxfdi/realdata.py`): `s` the engine's noise scale at the "
+        "end of the part, `k` the variance of the detection statistic implied by the residuals' "
+        "clipped autocovariance (1 for white residuals of variance `s^2`), `measured` the robust "
+        "variance of the short-span statistics `g_i(d, m + 1)` of the trace (the largest over the "
+        "signatures), `max abs g` the largest of those statistics.",
+        "",
+        "| part | s | SD z (robust) | r(0) / s^2 | autocorrelation lags 1..5 | Ljung-Box p | "
+        "max k, m + 1 samples | measured | max k, 3m + 1 samples | factor sqrt(max k) | "
+        "max abs g |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, i in (("estimation", dr["inflation"]), ("test", dr["inflation_test"])):
+        out.append(_inflation_row(name, i))
+    return out
+
+
+def _inflation_row(name: str, i: dict) -> str:
+    acf = " ".join(f"{a:+.2f}" for a in i["acf"])
+    return (
+        f"| {name} | {i['scale']:.4g} | {i['sd_z']:.4g} ({i['robust_sd_z']:.4g}) | "
+        f"{i['var_ratio']:.2f} | {acf} | {i['ljung_box_p']:.2g} | {np.nanmax(i['k_short']):.2f} "
+        f"| {np.nanmax(i['g_sd'] ** 2):.2f} | {np.nanmax(i['k_long']):.2f} | {i['factor']:.2f} | "
+        f"{i['max_abs_g']:.1f} |"
+    )
+
+
+def _skab_default_section(rec: dict) -> list[str]:
+    files = rec["files"]
+    out = [
+        "### Default mode beside the paper mode (SKAB)",
+        "",
+        "Thresholds from the first half of anomaly-free (as for DaISy); false alarms on its "
+        "second half; then both variants on the 22 labelled files. *Inside / before*: first "
+        "reports per hour inside the labelled spans and in the monitored rows before them (the "
+        "faults raise alarms when the first is well above the second). The default mode's "
+        "`detected_at` is the onset hypothesis, so only the delay to the complete report is "
+        "given.",
+        "",
+        "| configuration | threshold | false alarms, 2nd half of anomaly-free | variant | files "
+        "detected | false alarms per hour (normal rows) | inside / before (per hour) | median "
+        "delay to the report (s) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    labels = list(files[0]["modes"])
+    for label in labels:
+        if label == "paper":
+            thr, fa = rec["threshold"], rec["free_fa"]
+            name = "paper, calibrated (1000 per 1e6)"
+        else:
+            d = rec["default"][label]
+            thr, fa = d["threshold"], d["fa_test"]
+            name = label
+        for v in ("A", "B"):
+            fs = [f["modes"][label][v] for f in files]
+            det = [f for f in fs if f["detected"]]
+            n_false = sum(f["false"] for f in fs)
+            hours = sum(f["normal_hours"] for f in fs)
+            n_in = sum(f["n_inside"] for f in fs)
+            h_in = sum(f["span_hours"] for f in fs)
+            n_bf = sum(f["false_before"] for f in fs)
+            h_bf = sum(f["before_hours"] for f in fs)
+            delays = [f["delay_report"] for f in det]
+            med = float(np.median(delays)) if delays else math.nan
+            out.append(
+                f"| {name} | {thr:.2f} | {fa} | {v} | {len(det)} of {len(fs)} | "
+                f"{n_false / hours:.1f} | {n_in / h_in:.1f} / {n_bf / h_bf:.1f} | "
+                f"{_num(med, '.0f')} |"
+            )
+    infl = next(iter(rec["default"].values()))["inflation"]
+    out += [
+        "",
+        "Residual analysis on the first half of anomaly-free (as for DaISy):",
+        "",
+        "| part | s | SD z (robust) | r(0) / s^2 | autocorrelation lags 1..5 | Ljung-Box p | "
+        "max k, m + 1 samples | measured | max k, 3m + 1 samples | factor sqrt(max k) | "
+        "max abs g |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+        _inflation_row("anomaly-free, first half", infl),
+        "",
+    ]
+    return out
+
+
 CAVEATS = [
     "## Caveats (read before quoting a number)",
     "",
@@ -581,13 +1097,20 @@ def write_page(daisy: list[dict], skab: dict | None, out: Path, elapsed: float) 
         "- **SKAB (real labelled faults):** flow from current, voltage and pressure; every file "
         "centred on the means of its leading normal part; detection and false alarms against "
         "the `anomaly` labels.",
+        '- **Both detection modes.** The tables first give the paper mode (`mode = "paper"`, '
+        "threshold calibrated by replaying its statistic); each data set then has a *Default "
+        'mode beside the paper mode* part for the configuration default (`mode = "default"`): '
+        "its derived threshold out of the box, the same after `arxfdi calibrate`'s procedure on "
+        "the first half, false alarms on the held-out half, a residual analysis, and the fault "
+        "trials with candidate sets. The summary is [below](#the-default-mode-on-real-data-why-"
+        "the-derived-threshold-misses-what-to-do).",
         "",
         "## On your own data",
         "",
         "```sh",
         "arxfdi identify normal.csv --config start.toml --out model.toml   # na, nb, nd by BIC",
         "arxfdi calibrate normal.csv --config model.toml --false-alarms-per-million 1000 \\",
-        "    --out tuned.toml",
+        "    --out tuned.toml                                              # both modes",
         "arxfdi diagnose new.csv --config tuned.toml --events events.jsonl",
         "```",
         "",
@@ -595,7 +1118,8 @@ def write_page(daisy: list[dict], skab: dict | None, out: Path, elapsed: float) 
         "column); its orders are only the starting point of the search. `identify` prints the "
         "fits, the Ljung-Box test and the noise level, and writes them as comments into the "
         "new config. The configs used below are in `examples/real/` (starting points) and "
-        "`examples/real/identified/` (results). `identify` keeps the start config's "
+        "`examples/real/identified/` (results; `*-default.toml` in the default detection mode "
+        "with its calibrated threshold). `identify` keeps the start config's "
         "`[identification] p0`; since `theta(0)` is then the batch estimate, a small `p0` "
         "(the study uses 0.01) keeps the on-line estimate from jumping away from it in the "
         "first samples (see *Sensitivity to P(0)* below).",
@@ -605,11 +1129,17 @@ def write_page(daisy: list[dict], skab: dict | None, out: Path, elapsed: float) 
     ]
     for rec in daisy:
         lines += _daisy_section(rec)
+        if "default" in rec:
+            lines += _default_section(rec, rec["default"])
     if skab is not None:
         lines += _skab_section(skab)
+        if skab.get("default"):
+            lines += _skab_default_section(skab)
     if daisy and all("sensitivity" in r for r in daisy):
         lines += _sensitivity(daisy)
     lines += _verdict(daisy, skab)
+    if any("default" in r for r in daisy):
+        lines += _default_verdict(daisy, skab)
     lines += CAVEATS
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text("\n".join(lines) + "\n", encoding="utf-8")
@@ -688,6 +1218,140 @@ def _verdict(daisy: list[dict], skab: dict | None) -> list[str]:
     return out
 
 
+def _fa_row(dr: dict, target: float, kind: str) -> pd.Series | None:
+    fa = dr["fa"]
+    x = fa[(fa["target"] == target) & (fa["threshold_kind"] == kind)]
+    return None if x.empty else x.iloc[0]
+
+
+def _default_verdict(daisy: list[dict], skab: dict | None) -> list[str]:
+    """Summary of the default mode on real data, the analysis and the advice (numbers: this run)."""
+    big = 1000.0 * FA_BUDGET
+    n_lo = min(r["default"]["n_test"] for r in daisy if "default" in r)
+    n_hi = max(r["default"]["n_test"] for r in daisy if "default" in r)
+    out = [
+        "## The default mode on real data: why the derived threshold misses, what to do",
+        "",
+        "The default mode derives its threshold from `false_alarms_per_million` assuming that "
+        "the residual is white and Gaussian with the variance `s^2` of its robust long-run "
+        "scale (Bonferroni over the statistics: conservative on white data, see "
+        "[default-mode.md](default-mode.md)). Measured on the held-out test parts (false "
+        f"alarms per 1e6 samples; the test parts hold {n_lo} to {n_hi} samples, so one alarm is "
+        f"{1e6 / n_hi:,.0f} to {1e6 / n_lo:,.0f} per 1e6):",
+        "",
+        "| data set | derived, target 1 | derived, target 1000 | calibrated at 1000 | "
+        "inflation factor (estimation part) | derived x factor, target 1 / 1000 |",
+        "|---|---|---|---|---|---|",
+    ]
+
+    def cell(r, n):
+        if r is None or r.fa_test < 0:
+            return "–"
+        return f"{1e6 * r.fa_test / n:,.0f} (threshold {r.threshold:.2f})"
+
+    for rec in daisy:
+        dr = rec["default"]
+        n = dr["n_test"]
+        a, b = _fa_row(dr, 1.0, "derived"), _fa_row(dr, big, "derived")
+        c = _fa_row(dr, big, "calibrated")
+        f1, f2 = _fa_row(dr, 1.0, "derived x factor"), _fa_row(dr, big, "derived x factor")
+        out.append(
+            f"| {rec['spec'].title} | {cell(a, n)} | {cell(b, n)} | {cell(c, n)} | "
+            f"{dr['inflation']['factor']:.2f} | {1e6 * f1.fa_test / n:,.0f} / "
+            f"{1e6 * f2.fa_test / n:,.0f} |"
+        )
+    out += [
+        "",
+        "**Why.** The statistic `g_i = h_i' Z / (s ||h_i||)` has variance "
+        "`k_i = h_i' R h_i / (s^2 ||h_i||^2)` when the residuals have autocovariance `R` (the "
+        "tables *Residual analysis* above); the derived threshold assumes `k_i = 1`. What moves "
+        "`k_i` or the tail on these data:",
+        "",
+    ]
+    for rec in daisy:
+        dr = rec["default"]
+        e, t = dr["inflation"], dr["inflation_test"]
+        a = _fa_row(dr, 1.0, "derived")
+        why = []
+        if abs(t["var_ratio"] - 1.0) > 0.1:
+            why.append(
+                f"the scale `s` = {t['scale']:.3g} is {'above' if t['var_ratio'] < 1 else 'below'}"
+                f" the level of the test part's residuals (`r(0) / s^2` = {t['var_ratio']:.2f}; "
+                f"estimation part {e['var_ratio']:.2f})"
+            )
+        if t["ljung_box_p"] < 0.05 or e["ljung_box_p"] < 0.05:
+            why.append(
+                f"the residuals are correlated (Ljung-Box p = {e['ljung_box_p']:.2g} / "
+                f"{t['ljung_box_p']:.2g}, estimation / test), so `k` of the persistent signatures "
+                f"reaches {np.nanmax(e['k_long']):.2f} / {np.nanmax(t['k_long']):.2f} over "
+                "`3m + 1` samples"
+            )
+        if np.isfinite(t["max_abs_g"]) and t["max_abs_g"] > 2.0 * a.threshold:
+            why.append(
+                f"the 'fault-free' test part holds an event with `|g|` = {t['max_abs_g']:.0f}, "
+                "more than twice the derived threshold: a real disturbance, counted as a "
+                "false alarm"
+            )
+        outcome = (
+            "no false alarm on the test part" if a.fa_test == 0 else f"{a.fa_test} false alarm(s)"
+        )
+        out.append(
+            f"- {rec['spec'].title}: derived threshold {a.threshold:.2f} (target 1 per 1e6), "
+            f"{outcome}; " + ("; ".join(why) if why else "residuals close to the assumption") + "."
+        )
+    out += [
+        "",
+        "So the derived threshold under-shoots (too many alarms) where residuals are correlated "
+        "or heavier-tailed than Gaussian, and over-shoots where the scale was learnt on noisier "
+        "data than those monitored; correlation enters through `k`, which for steps and drifts "
+        "sums the autocorrelations over many lags, while outlier signatures stay near 1.",
+        "",
+        "**What to do on your own data.** (1) `arxfdi identify` on normal data for the orders "
+        "(its Ljung-Box line: *not white* means the derived threshold will be too low for steps "
+        "and drifts); (2) `arxfdi calibrate` on normal data (in the default mode it bisects over "
+        "full runs of the real decision) with a target the data can check: with `n` samples the "
+        "smallest meaningful target is about `1e6 / n` per 1e6 (a few alarms must be allowed), "
+        "for example 1000 per 1e6 on a few thousand samples; (3) count the false alarms on a "
+        "second normal record that calibration did not see, as above, since a threshold "
+        "calibrated on a few thousand samples is uncertain.",
+        "",
+        "**Prototype of an engine fix (not in the engine).** Estimate `k_i` on the warm-up or "
+        "calibration data from the clipped residual autocovariance and multiply the derived "
+        "threshold by `sqrt(max_i k_i)` (column *inflation factor*; rows *derived x inflation "
+        "factor* above and in the trial tables). It addresses correlation only, not a scale that "
+        "changes after the estimation or genuine events in the data; one factor for all "
+        "signatures raises the threshold of the outlier signatures too (their `k` stays near 1), "
+        "so dividing each `g_i` by its own `sqrt(k_i)` would keep their power.",
+        "",
+    ]
+    if skab is not None and skab.get("default"):
+        sd = skab["default"]
+        files = skab["files"]
+
+        def rates(label: str, v: str) -> tuple[float, float, float]:
+            fs = [f["modes"][label][v] for f in files]
+            hours = sum(f["normal_hours"] for f in fs)
+            r_in = sum(f["n_inside"] for f in fs) / sum(f["span_hours"] for f in fs)
+            r_bf = sum(f["false_before"] for f in fs) / sum(f["before_hours"] for f in fs)
+            return sum(f["false"] for f in fs) / hours, r_in, r_bf
+
+        lab = "default, derived (1 per 1e6)"
+        if lab in sd:
+            fa_p, in_p, bf_p = rates("paper", "A")
+            fa_d, in_d, bf_d = rates(lab, "A")
+            infl = sd[lab]["inflation"]
+            out += [
+                f"- SKAB (variant A): the derived threshold {sd[lab]['threshold']:.2f} gives "
+                f"{fa_d:.1f} false alarms per hour in the labelled files' normal rows against "
+                f"{fa_p:.1f} for the calibrated paper mode; inside the labelled spans "
+                f"{in_d:.1f} reports per hour against {bf_d:.1f} before them (paper mode: "
+                f"{in_p:.1f} against {bf_p:.1f}). Inflation factor {infl['factor']:.2f} "
+                f"(lag-1..5 autocorrelations {' '.join(f'{x:+.2f}' for x in infl['acf'])}).",
+                "",
+            ]
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         prog="python -m arxfdi.realdata", description=__doc__.split("\n")[0]
@@ -711,23 +1375,48 @@ def main(argv: list[str] | None = None) -> int:
         if only and spec.key not in only:
             continue
         rec = daisy_study(spec, root, args.examples, onsets=args.onsets)
+        rec["default"] = default_study(rec, root, args.examples)
         alt = daisy_study(spec, root, args.examples, onsets=max(args.onsets // 2, 2), p0=1e4)
         rec["sensitivity"] = alt
         daisy.append(rec)
         _write_config(configs / f"{spec.config}.toml", rec["config"], rec["selection"], spec.file)
+        if rec["default"]["calibrated_config"] is not None:
+            _write_config(
+                configs / f"{spec.config}-default.toml",
+                rec["default"]["calibrated_config"],
+                rec["selection"],
+                spec.file,
+                mode="default",
+            )
         print(f"{spec.key}: done ({time.perf_counter() - t0:.0f} s)", file=sys.stderr)
     skab = None
     if not only or "skab" in only:
         skab = skab_study(root, args.examples)
         _write_config(configs / "skab.toml", skab["config"], skab["selection"], "anomaly-free.csv")
+        cal = skab["default"].get("default, calibrated (1000 per 1e6)")
+        if cal is not None:
+            _write_config(
+                configs / "skab-default.toml",
+                cal["config"],
+                skab["selection"],
+                "anomaly-free.csv",
+                mode="default",
+            )
         print(f"skab: done ({time.perf_counter() - t0:.0f} s)", file=sys.stderr)
     write_page(daisy, skab, args.out, time.perf_counter() - t0)
     print(f"wrote {args.out}", file=sys.stderr)
     return 0
 
 
-def _write_config(path: Path, cfg: dict, sel: SelectionResult, source: str) -> None:
+def _write_config(
+    path: Path, cfg: dict, sel: SelectionResult, source: str, *, mode: str = "paper"
+) -> None:
     header = [f"# identified by `python -m arxfdi.realdata` from the first half of {source}"]
+    if mode == "default":
+        header += [
+            "# default detection mode; [detection] threshold calibrated on the same half by "
+            "arxfdi.calibration.calibrate_default_run (1000 false alarms per 1e6 samples)"
+        ]
     header += [f"# {line}" for line in sel.summary_lines()]
     header += [f"# note: {line}" for line in sel.messages]
     path.parent.mkdir(parents=True, exist_ok=True)
