@@ -116,6 +116,39 @@ def test_non_finite_samples_are_skipped_and_reported(engine):
     )
 
 
+@pytest.mark.parametrize("mode", ["paper", "default"])
+@pytest.mark.parametrize("engine", ENGINES)
+def test_values_that_would_overflow_are_missing_not_nan_statistics(engine, mode):
+    """|y| ~ 1e200 squared overflows the window sums: such a sample is missing, like NaN."""
+    y, u = _faulty()
+    cfg = annealing_config(warmup=60)
+    if mode == "default":
+        cfg["detection"].pop("threshold")
+        cfg["detection"]["mode"] = "default"
+    huge, nan = y.copy(), y.copy()
+    huge[200], nan[200] = -1e200, np.nan
+    u_huge = u.copy()
+    u_huge[300, 1] = 3e160
+    u_nan = u.copy()
+    u_nan[300, 1] = np.nan
+    res = Diagnoser.from_config(cfg, engine=engine).process(huge, u_huge)
+    ref = Diagnoser.from_config(cfg, engine=engine).process(nan, u_nan)
+    assert huge[200] == -1e200 and u_huge[300, 1] == 3e160  # the caller's data is kept
+    assert res.n_skipped == 2
+    t_cols = res.trace.filter(like="t:").to_numpy()
+    assert not np.isnan(t_cols[np.isfinite(res.trace["max_abs_t"].to_numpy())]).any()
+    pd.testing.assert_frame_equal(res.trace, ref.trace)
+    assert [(e.location, e.shape, e.occurred_at) for e in res.events] == [
+        (e.location, e.shape, e.occurred_at) for e in ref.events
+    ]
+    step = Diagnoser.from_config(cfg, engine=engine)
+    looped = [ev for k in range(len(y)) for ev in step.update(huge[k], u_huge[k])]
+    assert [(e.location, e.occurred_at) for e in looped] == [
+        (e.location, e.occurred_at) for e in res.events
+    ]
+    assert np.all(np.isfinite(step.theta))
+
+
 def test_new_segment_restarts_regressors_and_warmup():
     y, u = _faulty()
     diag = Diagnoser.from_config(annealing_config(warmup=30))

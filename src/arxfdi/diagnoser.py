@@ -52,6 +52,10 @@ __all__ = ["Diagnoser", "DiagnosisResult", "FaultEvent", "StepRecord"]
 
 CHECKPOINT_FORMAT = 1
 PAPER_THRESHOLD = 6.0  # [detection] threshold of the paper mode when none is given
+#: Samples with a value beyond +-MAX_ABS_VALUE are treated as missing (like NaN; counted in
+#: ``n_skipped``): squares of such values overflow the window sums (eqs. 14-16) and would turn
+#: the statistics into NaN.  Real measurements never come near it; historian sentinels do.
+MAX_ABS_VALUE = 1e150
 
 
 @dataclass(frozen=True)
@@ -324,7 +328,12 @@ class Diagnoser:
                 f"u has {u_arr.size} value(s), expected {self.structure.p} for inputs "
                 f"{list(self.structure.input_names)}"
             )
-        dets = self._engine.step(float(y), u_arr)
+        y = float(y)
+        if abs(y) > MAX_ABS_VALUE:
+            y = np.nan
+        if np.any(np.abs(u_arr) > MAX_ABS_VALUE):
+            u_arr = np.where(np.abs(u_arr) > MAX_ABS_VALUE, np.nan, u_arr)
+        dets = self._engine.step(y, u_arr)
         return [self._event(d, r) for d, r in dets] if dets else []
 
     # -------------------------------------------------------------------- batch
@@ -347,7 +356,15 @@ class Diagnoser:
             raise ShapeError(
                 f"u has {u.shape[1]} columns, expected {s.p} for {list(s.input_names)}"
             )
-        return np.ascontiguousarray(y, dtype=float), np.ascontiguousarray(u, dtype=float)
+        y = np.ascontiguousarray(y, dtype=float)
+        u = np.ascontiguousarray(u, dtype=float)
+        # beyond MAX_ABS_VALUE a sample is treated as missing (new arrays: the caller's are kept)
+        with np.errstate(invalid="ignore"):
+            if np.any(np.abs(y) > MAX_ABS_VALUE):
+                y = np.where(np.abs(y) > MAX_ABS_VALUE, np.nan, y)
+            if np.any(np.abs(u) > MAX_ABS_VALUE):
+                u = np.where(np.abs(u) > MAX_ABS_VALUE, np.nan, u)
+        return y, u
 
     def process(self, data: Any, u: Any = None, *, trace: bool = True) -> DiagnosisResult:
         """Run the samples of ``data`` as a loop of :meth:`update` would; events and trace.
