@@ -156,7 +156,10 @@ class DiagnosisResult:
     def summary(self) -> str:
         lines = [f"{len(self.events)} fault event(s)"]
         if self.n_skipped:
-            lines.append(f"{self.n_skipped} sample(s) with non-finite values were skipped")
+            lines.append(
+                f"{self.n_skipped} sample(s) with missing, non-finite or out-of-range "
+                "(|x| > 1e150) values were skipped"
+            )
         return "; ".join(lines)
 
 
