@@ -13,8 +13,12 @@ from arxfdi.metrics import (
     MISSED,
     Alarm,
     alarms_from_events,
+    alarms_from_reports,
     confusion_matrix,
     false_alarms_per_million,
+    holm,
+    onset_tolerance,
+    paired_comparison,
     score,
     summarise,
 )
@@ -115,3 +119,74 @@ def test_false_alarm_rate():
     assert false_alarms_per_million(5, 100_000) == 50.0
     with pytest.raises(ConfigError):
         false_alarms_per_million(1, 0)
+
+
+# ------------------------------------------------------------------ default mode (issue 9)
+def _event(id_, rev, reported, loc="T2", shape="step", onset=500, mag=2.0, cands=()):
+    return SimpleNamespace(
+        id=id_, revision=rev, reported_at=reported, detected_at=onset, occurred_at=onset,
+        location=loc, shape=shape, magnitude=mag, candidates=cands,
+    )  # fmt: skip
+
+
+def _cand(loc, shape, lo, hi):
+    return {"location": loc, "shape": shape, "onset_range": [lo, hi]}
+
+
+def test_reports_are_first_revisions_at_their_report_with_the_last_magnitude():
+    events = [
+        _event(0, 0, 530, mag=1.6),
+        _event(0, 1, 560, mag=1.9),
+        _event(1, 0, 700, loc="T1", mag=5.0),
+        _event(0, 2, 620, mag=2.1),
+    ]
+    alarms = alarms_from_reports(events)
+    assert [a.time for a in alarms] == [530, 700]
+    assert alarms[0].magnitude == 1.6 and alarms[0].final_magnitude == 2.1
+    o = score(alarms, TRUTH, horizon=100)
+    assert o.delay == 30.0 and o.report_delay == 30.0 and o.repeats == 1
+    assert o.magnitude_error == pytest.approx(0.2)
+    assert o.final_magnitude_error == pytest.approx(0.05)
+
+
+def test_coverage_needs_the_true_type_with_an_onset_range_within_the_tolerance():
+    near = (_cand("T1", "step", 500, 500), _cand("T2", "step", 496, 499))
+    o = score(alarms_from_reports([_event(0, 0, 530, loc="T1", cands=near)]), TRUTH, horizon=99)
+    assert not o.type_right and o.covered and o.set_size == 2.0  # 499 + 1 reaches 500
+    far = (_cand("T1", "step", 500, 500), _cand("T2", "step", 490, 498))
+    o = score(alarms_from_reports([_event(0, 0, 530, loc="T1", cands=far)]), TRUTH, horizon=99)
+    assert not o.covered
+    drift = FaultTruth("T2", "drift", 500, 0.1, 10.0, "output")
+    cands = (_cand("T2", "drift", 503, 506),)
+    ev = _event(0, 0, 530, shape="drift", onset=504, cands=cands)
+    assert onset_tolerance("drift") == 3 and onset_tolerance("step") == 1
+    assert score(alarms_from_reports([ev]), drift, horizon=99).covered
+
+
+def test_a_single_diagnosis_covers_when_type_and_onset_are_right():
+    o = score([Alarm(507, "T2", "step", 501, 2.0, reported=527)], TRUTH, horizon=100)
+    assert o.covered and o.set_size == 1.0 and o.report_delay == 27.0
+    o = score([Alarm(507, "T2", "step", 502, 2.0)], TRUTH, horizon=100)
+    assert not o.covered and math.isnan(o.report_delay)
+    o = score([Alarm(503)], TRUTH, horizon=10)
+    assert not o.covered and math.isnan(o.set_size)
+
+
+def test_paired_comparison_is_the_exact_mcnemar_test():
+    a = [True] * 5 + [False] * 3 + [True] * 4
+    b = [False] * 5 + [False] * 3 + [True] * 4
+    r = paired_comparison(a, b)
+    assert (r["n"], r["a_only"], r["b_only"]) == (12, 5, 0)
+    assert r["p_worse"] == pytest.approx(1 / 32) and r["p_two_sided"] == pytest.approx(1 / 16)
+    # 6 against 2: P(X >= 6), X ~ Bin(8, 1/2) = (28 + 8 + 1) / 256
+    a = [True] * 6 + [False] * 2
+    r = paired_comparison(a, [not x for x in a])
+    assert r["p_worse"] == pytest.approx(37 / 256)
+    assert paired_comparison([True, False], [True, False])["p_worse"] == 1.0
+    with pytest.raises(ConfigError, match="one length"):
+        paired_comparison([True], [True, False])
+
+
+def test_holm_adjustment():
+    assert holm([0.01, 0.04, 0.03]).tolist() == pytest.approx([0.03, 0.06, 0.06])
+    assert holm([0.5, 0.9]).tolist() == pytest.approx([1.0, 1.0])

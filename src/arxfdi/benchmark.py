@@ -14,7 +14,14 @@ Methods
       identification can give);
     * ``CUSUM``, ``GLR`` (:mod:`arxfdi.baselines`) and, when the optional ``river`` package is
       installed, river's ``PageHinkley`` and ``ADWIN``, all on ``z / sigma_e`` of the
-      ``paper`` run, for detection only.
+      ``paper`` run, for detection only;
+    * ``default``: the default detection mode (issue 9, :mod:`arxfdi.default_engine`;
+      ``[detection] mode = "default"``, robust identification) at
+      ``false_alarms_per_million = default_rate`` (1), and at each equal-false-alarm target.
+      Its decision cannot be replayed from a trace, so every rate is a run of its own; its
+      alarms are its first reports (:func:`arxfdi.metrics.alarms_from_reports`).  On the
+      annealing plant at the SNRs of ``bank15_snrs``, both modes also run with the paper's own
+      bank of 15 signatures (no noise location; the paper mode by replay on that subset).
 
 All diagnoser runs go through :class:`arxfdi.Diagnoser` (``from_config`` + ``process``).  Each
 stream is run once per diagnoser method with ``trace=True``; other thresholds are applied
@@ -27,6 +34,7 @@ their number (every stream has its own seed).
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import os
@@ -57,7 +65,10 @@ from arxfdi.metrics import (
     MISSED,
     Alarm,
     alarms_from_events,
+    alarms_from_reports,
     confusion_matrix,
+    holm,
+    paired_comparison,
     score,
     summarise,
 )
@@ -84,6 +95,12 @@ DETECTORS = ("CUSUM", "GLR")
 #: the paper's procedure with the paper's bank (output and inputs, no noise location)
 PAPER_BANK = "paper-no-noise-bank"
 RIVER = ("PageHinkley", "ADWIN")
+#: the default detection mode (issue 9)
+DEFAULT = "default"
+#: the window methods (one diagnosis per alarm) and the default mode
+DIAGNOSERS = (*DIAG_METHODS, DEFAULT)
+#: both modes with the paper's own 15-signature bank (annealing plant, ``bank15_snrs``)
+BANK15 = {"paper": "paper (15)", DEFAULT: "default (15)"}
 
 
 @dataclass(frozen=True)
@@ -114,8 +131,13 @@ class QualitySettings:
     glr_sweep: tuple[float, ...] = (4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0, 12.0, 15.0, 20.0)
     cusum_drift: float = 0.5
     glr_window: int = 50
-    #: equal-false-alarm comparison: targets per 10^6 samples (calibrated on even streams)
-    targets: tuple[float, ...] = (10.0, 50.0, 200.0)
+    #: equal-false-alarm comparison: targets per 10^6 samples (calibrated on even streams;
+    #: the default mode runs at its own ``false_alarms_per_million`` = each target)
+    targets: tuple[float, ...] = (1.0, 10.0, 50.0, 200.0)
+    #: the default mode's ``false_alarms_per_million`` (the configuration default)
+    default_rate: float = 1.0
+    #: SNRs at which both modes also run with the paper's 15-signature bank (annealing)
+    bank15_snrs: tuple[float, ...] = (10.0,)
     #: river sweeps on the standardised residual: PageHinkley lambda (its drift ``delta`` is
     #: ``ph_delta``, in standard deviations, like CUSUM's k) and ADWIN's confidence delta
     river: bool = True
@@ -163,7 +185,8 @@ QUICK = QualitySettings(
     sweep=(4.0, 5.0, 6.0, 8.0),
     cusum_sweep=(5.0, 8.0, 12.0),
     glr_sweep=(6.0, 9.0, 12.0),
-    targets=(50.0,),
+    targets=(1.0, 50.0),
+    bank15_snrs=(20.0,),
     ph_thresholds=(10.0, 20.0),
     adwin_deltas=(0.002, 0.1),
     workers=1,
@@ -173,6 +196,52 @@ QUICK = QualitySettings(
 def _plant(key: tuple[str, int], sigma_e: float) -> Plant:
     kind, seed = key
     return annealing_plant(sigma_e) if kind == "annealing" else random_plant(seed, sigma_e)
+
+
+#: fresh diagnosers per configuration in this process (see :func:`_fresh`)
+_PROTOTYPES: dict[str, Diagnoser] = {}
+
+
+def _fresh(cfg: dict) -> Diagnoser:
+    """A fresh diagnoser of ``cfg``: a copy of one built once per process.
+
+    Building a diagnoser costs ~8 ms (the default mode's kernel tabulates its thresholds);
+    a copy of an unused one is the same object state in ~0.5 ms (tested:
+    ``tests/test_bench_quality.py``).
+    """
+    key = json.dumps(cfg, sort_keys=True)
+    proto = _PROTOTYPES.get(key)
+    if proto is None:
+        if len(_PROTOTYPES) > 256:
+            _PROTOTYPES.clear()
+        proto = _PROTOTYPES[key] = Diagnoser.from_config(cfg)
+    return copy.deepcopy(proto)
+
+
+def _default_config(plant: Plant, s: QualitySettings, rate: float, *, noise: bool = True):
+    """The default mode on ``plant``: robust identification, ``false_alarms_per_million``."""
+    cfg = plant.config("robust", half_window=s.half_window, warmup=s.warmup)
+    cfg["detection"] = {
+        "mode": "default",
+        "half_window": s.half_window,
+        "warmup": s.warmup,
+        "false_alarms_per_million": float(rate),
+    }
+    if not noise:
+        cfg["faults"]["locations"] = [x for x in plant.locations if x != "noise"]
+    return cfg
+
+
+def _default_rates(plant: Plant, s: QualitySettings) -> list[tuple[str, float]]:
+    """``(setting, false_alarms_per_million)`` runs of the default mode on ``plant``.
+
+    ``"default"`` is ``default_rate``; on the annealing plant also ``"cal:<target>"`` for the
+    equal-false-alarm targets (a target equal to ``default_rate`` reuses that run).
+    """
+    out = [("default", s.default_rate)]
+    if plant.plant_id == 0:
+        out += [(f"cal:{t:g}", t) for t in s.targets]
+    return out
 
 
 def _monitor_start(plant: Plant, s: QualitySettings) -> int:
@@ -224,6 +293,19 @@ def _ff_job(args: tuple) -> dict[str, Any]:
                 (det, v): int(river_alarms(x, det, **params).size)
                 for det, v, params in _river_settings(s)
             }
+    runs: dict[float, int] = {}
+    for setting, rate in _default_rates(plant, s):
+        if rate not in runs:
+            diag = Diagnoser.from_config(_default_config(plant, s, rate))
+            main = setting == "default"
+            t0 = time.perf_counter()
+            res = diag.process(sc.y, sc.u, trace=main)
+            if main:
+                out["seconds"][DEFAULT] = time.perf_counter() - t0
+                out[f"{DEFAULT}:threshold"] = float(diag.detection_threshold)
+            runs[rate] = sum(1 for e in res.events if e.revision == 0)
+            out[f"{DEFAULT}:threshold@{rate:g}"] = float(diag.detection_threshold)
+        out[f"{DEFAULT}@{setting}"] = runs[rate]
     return out
 
 
@@ -252,18 +334,18 @@ def _fault_job(args: tuple) -> list[dict[str, Any]]:
         o = score(alarms, truth, horizon=s.horizon).to_dict()
         recs.append({**base, "method": method, "setting": setting, "threshold": threshold, **o})
 
+    bank15 = plant.plant_id == 0 and snr in s.bank15_snrs and loc != "noise"
     for name, method in DIAG_METHODS.items():
-        diag = Diagnoser.from_config(_config(plant, method, s))
+        diag = _fresh(_config(plant, method, s))
         res = diag.process(sc.y, sc.u, trace=True)
         add(name, "default", s.threshold, alarms_from_events(res.events, m))
         rec = Recording.from_trace(diag, res.trace)
         for setting, h in thresholds.get(name, []):
-            dets = replay(diag, rec, h)
-            alarms = [
-                Alarm(d.detected_at + m, *lab.split("/"), d.occurred_at, d.magnitude)
-                for d, lab in dets
-            ]
-            add(name, setting, h, alarms)
+            add(name, setting, h, _replayed(replay(diag, rec, h), m))
+        if name == "paper" and bank15:
+            labels = [lab for lab in diag.bank.labels if not lab.startswith("noise/")]
+            dets = replay(diag, rec, s.threshold, labels=labels)
+            add(BANK15["paper"], "default", s.threshold, _replayed(dets, m))
         if name == "paper":
             s0 = _monitor_start(plant, s)
             x = res.trace["z"].to_numpy(dtype=float)[s0:] / s.sigma_e
@@ -274,7 +356,27 @@ def _fault_job(args: tuple) -> list[dict[str, Any]]:
             for det, v, params in _river_settings(s):
                 idx = river_alarms(x, det, **params)
                 add(det, "grid", v, [Alarm(int(s0 + i)) for i in idx])
+    # the default mode: one run per false-alarm rate (the "threshold" column holds the rate)
+    runs: dict[float, list[Alarm]] = {}
+    for setting, rate in _default_rates(plant, s):
+        if rate not in runs:
+            diag = _fresh(_default_config(plant, s, rate))
+            runs[rate] = alarms_from_reports(diag.process(sc.y, sc.u, trace=False).events)
+        add(DEFAULT, setting, rate, runs[rate])
+    if bank15:
+        diag = _fresh(_default_config(plant, s, s.default_rate, noise=False))
+        events = diag.process(sc.y, sc.u, trace=False).events
+        add(BANK15[DEFAULT], "default", s.default_rate, alarms_from_reports(events))
     return recs
+
+
+def _replayed(dets, m: int) -> list[Alarm]:
+    """Alarms of replayed detections (known at ``t_D + m``, reported at ``t_D + 3m``)."""
+    return [
+        Alarm(d.detected_at + m, *lab.split("/"), d.occurred_at, d.magnitude,
+              reported=d.detected_at + 3 * m)
+        for d, lab in dets
+    ]  # fmt: skip
 
 
 def _detector(name: str, x: np.ndarray, h: float, s: QualitySettings) -> np.ndarray:
@@ -309,24 +411,35 @@ class QualityResults:
     speed: dict[str, float]  # samples/s of Diagnoser.process per method (fault-free runs)
     river: bool
     info: dict[str, Any] = field(default_factory=dict)
+    #: per plant: the fault types the isolability analysis calls isolable (max rho < 0.9)
+    isolable: dict[str, list[str]] = field(default_factory=dict)
+    #: the default mode's threshold in force at the end of the first fault-free stream
+    default_threshold: float = math.nan
 
     def headline(self) -> dict[str, float]:
         """Figures the quick test asserts (annealing plant, threshold 6)."""
         o = self.outcomes
         a = o[(o["plant"] == "annealing") & (o["setting"] == "default")]
         out: dict[str, float] = {}
-        for name in DIAG_METHODS:
+        for name in DIAGNOSERS:
             g = a[a["method"] == name]
             top = g[g["snr"] == max(self.settings.snrs)]
             out[f"{name}:detection@max_snr"] = float(top["detected"].mean())
             out[f"{name}:isolation@max_snr"] = float(top["isolated"].mean())
             steps = top[top["type"] == "T2/step"]
             out[f"{name}:T2/step:isolation@max_snr"] = float(steps["isolated"].mean())
+            out[f"{name}:coverage@max_snr"] = float(top["covered"].mean())
         fa = self.false_alarms
-        for name in DIAG_METHODS:
+        for name in DIAGNOSERS:
             row = fa[(fa["plant"] == "annealing") & (fa["method"] == name)]
             row = row[row["setting"] == "default"]
             out[f"{name}:fa_per_million"] = float(row["rate"].iloc[0])
+        rnd = fa[(fa["plant"] != "annealing") & (fa["method"] == DEFAULT)]
+        rnd = rnd[rnd["setting"] == "default"]
+        if len(rnd):
+            out[f"{DEFAULT}:fa_per_million:random"] = float(
+                1e6 * rnd["alarms"].sum() / rnd["monitored"].sum()
+            )
         return out
 
 
@@ -364,7 +477,7 @@ def run_quality(settings: QualitySettings = FULL, *, progress=None) -> QualityRe
     ff = _map(_ff_job, ff_jobs, s.workers)
     speed = {
         name: sum(r["n"] for r in ff) / max(sum(r["seconds"][name] for r in ff), 1e-12)
-        for name in DIAG_METHODS
+        for name in DIAGNOSERS
     }
     fa_rows: list[dict] = []
     by_plant: dict[str, list[dict]] = {}
@@ -428,6 +541,23 @@ def run_quality(settings: QualitySettings = FULL, *, progress=None) -> QualityRe
             )
             lst.append((f"cal:{target:g}", h))
         thresholds[det] = lst
+    # the default mode is not calibrated: its rates on the even and the odd streams
+    for target in s.targets:
+        key = f"{DEFAULT}@cal:{target:g}"
+        n_tr, n_te = sum(r["n"] for r in train), sum(r["n"] for r in test)
+        cal_rows.append(
+            {
+                "method": DEFAULT,
+                "target": target,
+                "threshold": train[0][f"{DEFAULT}:threshold@{target:g}"],
+                "train_rate": 1e6 * sum(r[key] for r in train) / n_tr,
+                "test_rate": 1e6 * sum(r[key] for r in test) / n_te,
+                "train_exceedance": math.nan,
+                "cluster_factor": math.nan,
+                "train_samples": n_tr,
+                "test_samples": n_te,
+            }
+        )
 
     # false-alarm rates on every plant for every threshold used
     for plant_name, rows in by_plant.items():
@@ -454,6 +584,15 @@ def run_quality(settings: QualitySettings = FULL, *, progress=None) -> QualityRe
             for det, v in rows[0]["river"]:
                 cnt = sum(r["river"][(det, v)] for r in rows)
                 fa_rows.append(_fa_rows(plant_name, det, "grid", v, cnt, n))
+        # the default mode: first reports per 10^6 stream samples ("threshold": in force)
+        n = sum(r["n"] for r in rows)
+        for key in rows[0]:
+            if key.startswith(f"{DEFAULT}@"):
+                setting = key.split("@", 1)[1]
+                rate = s.default_rate if setting == "default" else float(setting[4:])
+                h = rows[0][f"{DEFAULT}:threshold@{rate:g}"]
+                cnt = sum(r[key] for r in rows)
+                fa_rows.append(_fa_rows(plant_name, DEFAULT, setting, h, cnt, n))
     false_alarms = pd.DataFrame(fa_rows)
     curve_rows = []
     for name in DIAG_METHODS:
@@ -492,10 +631,12 @@ def run_quality(settings: QualitySettings = FULL, *, progress=None) -> QualityRe
     # 4. isolability ------------------------------------------------------------------------
     diag = Diagnoser.from_config(_config(anneal, "fixed", s))
     rho = correlation_matrix(anneal.structure, anneal.theta, diag.bank, m)
+    isolable = {anneal.name: _isolable(rho)}
     rand_rows = []
     for plant in randoms:
         d = Diagnoser.from_config(_config(plant, "fixed", s))
         r = correlation_matrix(plant.structure, plant.theta, d.bank, m)
+        isolable[plant.name] = _isolable(r)
         pairs = indistinguishable_pairs(r, 0.99)
         st = plant.structure
         rand_rows.append(
@@ -531,11 +672,24 @@ def run_quality(settings: QualitySettings = FULL, *, progress=None) -> QualityRe
         speed=speed,
         river=use_river,
         info=info,
+        isolable=isolable,
+        default_threshold=float(a_ff[0][f"{DEFAULT}:threshold"]),
     )
+
+
+def _isolable(rho: pd.DataFrame, level: float = 0.9) -> list[str]:
+    """Fault types with no other signature correlated ``level`` or more (onset shifts allowed;
+    the definition of ``arxfdi.bench_default``)."""
+    off = np.abs(rho.to_numpy())
+    np.fill_diagonal(off, 0.0)
+    return [lab for lab, mx in zip(rho.index, off.max(axis=1), strict=True) if mx < level]
 
 
 # ---------------------------------------------------------------- page
 METHOD_TEXT = {
+    "default": "the default detection mode (issue 9; docs/detection-modes.md): robust RLS, "
+    "likelihood-ratio tests on the robust long-run noise scale, threshold from "
+    "`false_alarms_per_million` (1 unless stated), candidate sets, accommodation",
     "paper": "paper's procedure (robust RLS, eqs. 12-13, + window t tests)",
     "rls": "plain RLS + window t tests",
     "known-theta": "known parameters (true theta) + window t tests",
@@ -556,6 +710,8 @@ def _fmt(v: Any, spec: str = ".3f") -> str:
     if isinstance(v, (float, np.floating)):
         if not np.isfinite(v):
             return "–"
+        if spec == "d":  # an integer column read through a mixed-type row
+            return str(round(float(v)))
         return format(float(v), spec)
     return str(v)
 
@@ -596,9 +752,61 @@ _FMT = {
 }
 
 
-def _metrics(df: pd.DataFrame, by: Sequence[str]) -> pd.DataFrame:
+_FMT.update({"report delay": ".1f", "coverage": ".3f", "set size": ".2f",
+             "mag err final": ".3f"})  # fmt: skip
+
+
+def _metrics(df: pd.DataFrame, by: Sequence[str], extra: bool = False) -> pd.DataFrame:
+    """:func:`arxfdi.metrics.summarise` with the page's column names; ``extra`` adds the
+    report delay (mean), coverage, mean candidate-set size (over detections) and the median
+    final magnitude error (over type-right detections)."""
     out = summarise(df, by).rename(columns=_METRIC_COLS)
     out["n"] = out["n"].astype(int)
+    if extra:
+        g = df.groupby(list(by), sort=True) if by else df.groupby(lambda _: "all")
+        out["report delay"] = g["report_delay"].mean()
+        out["coverage"] = g["covered"].mean()
+        out["set size"] = g["set_size"].mean()
+        right = df[df["type_right"]]
+        gr = right.groupby(list(by), sort=True) if by else right.groupby(lambda _: "all")
+        out["mag err final"] = gr["final_magnitude_error"].median()
+    return out
+
+
+def _holm_by(df: pd.DataFrame, key: str) -> pd.Series:
+    out = pd.Series(np.nan, index=df.index)
+    for _, g in df.groupby(key):
+        out[g.index] = holm(g["p_worse"].to_numpy())
+    return out
+
+
+def paired_types(
+    outcomes: pd.DataFrame, a: tuple[str, str], b: tuple[str, str], col: str = "isolated"
+) -> pd.DataFrame:
+    """Per (SNR, fault type): ``col`` of method ``a = (method, setting)`` against ``b`` on the
+    same scenarios, with the exact McNemar test (:func:`arxfdi.metrics.paired_comparison`);
+    ``p_holm`` adjusts ``p_worse`` over the types of one SNR (Holm).  ``a_only_scenarios``:
+    the scenario indices where only ``a`` is right."""
+    o = outcomes
+    keys = ["plant", "scenario"]
+
+    def pick(ms):
+        g = o[(o["method"] == ms[0]) & (o["setting"] == ms[1])]
+        return g.set_index(keys)
+
+    A, B = pick(a), pick(b)
+    common = A.index.intersection(B.index)
+    A, B = A.loc[common], B.loc[common]
+    rows = []
+    for (snr, typ), g in A.groupby(["snr", "type"], sort=True):
+        gb = B.loc[g.index]
+        r = paired_comparison(g[col].to_numpy(bool), gb[col].to_numpy(bool))
+        only = g.index[g[col].to_numpy(bool) & ~gb[col].to_numpy(bool)]
+        rows.append({"snr": snr, "type": typ, **r,
+                     "a_only_scenarios": [int(k[1]) for k in only]})  # fmt: skip
+    out = pd.DataFrame(rows)
+    if len(out):
+        out["p_holm"] = _holm_by(out, "snr")
     return out
 
 
@@ -638,6 +846,7 @@ def _figures(res: QualityResults, figdir: Path) -> dict[str, str]:
             order = np.argsort(xs)
             style = "-o" if meth in DIAG_METHODS else "--s"
             ax.plot(np.maximum(xs[order], 0.5), det.to_numpy()[order], style, ms=3, label=meth)
+        _default_line(ax, a, fa, snr, "detected")
         ax.set_xscale("log")
         ax.set_title(f"SNR {snr:g}")
         ax.set_xlabel("false alarms per 1e6 samples (0 drawn at 0.5)")
@@ -645,7 +854,8 @@ def _figures(res: QualityResults, figdir: Path) -> dict[str, str]:
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("detection rate")
     axes[0][-1].legend(fontsize=7, loc="lower right")
-    fig.suptitle("Annealing plant: detection rate against false-alarm rate (threshold sweeps)")
+    fig.suptitle("Annealing plant: detection rate against false-alarm rate (threshold sweeps; "
+                 "default mode: its false_alarms_per_million)")  # fmt: skip
     fig.tight_layout()
     names["roc"] = "benchmarks-detection-vs-false-alarms.png"
     fig.savefig(figdir / names["roc"], dpi=110)
@@ -661,6 +871,8 @@ def _figures(res: QualityResults, figdir: Path) -> dict[str, str]:
             xs = f.loc[iso.index, "rate"].to_numpy()
             order = np.argsort(xs)
             ax.plot(np.maximum(xs[order], 0.5), iso.to_numpy()[order], "-o", ms=3, label=meth)
+        _default_line(ax, a, fa, snr, "isolated")
+        _default_line(ax, a, fa, snr, "covered", label="default: coverage", style=":D")
         ax.set_xscale("log")
         ax.set_title(f"SNR {snr:g}")
         ax.set_xlabel("false alarms per 1e6 samples (0 drawn at 0.5)")
@@ -668,14 +880,15 @@ def _figures(res: QualityResults, figdir: Path) -> dict[str, str]:
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("isolation accuracy")
     axes[0][-1].legend(fontsize=7)
-    fig.suptitle("Annealing plant: isolation accuracy against false-alarm rate")
+    fig.suptitle("Annealing plant: isolation accuracy against false-alarm rate (default mode: "
+                 "also coverage)")  # fmt: skip
     fig.tight_layout()
     names["iso"] = "benchmarks-isolation-vs-false-alarms.png"
     fig.savefig(figdir / names["iso"], dpi=110)
     plt.close(fig)
 
     # calibration curve: alarms and window exceedances against the threshold
-    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 4.2))
     for meth in DIAG_METHODS:
         c = res.fa_curve[res.fa_curve["method"] == meth]
         (line,) = ax.plot(c["threshold"], np.maximum(c["rate"], 0.5), "-", label=f"{meth}: alarms")
@@ -691,6 +904,22 @@ def _figures(res: QualityResults, figdir: Path) -> dict[str, str]:
     ax.set_title("Annealing plant, fault-free: calibration curve")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
+    cal = res.calibrations
+    for meth in [*DIAG_METHODS, *DETECTORS, DEFAULT]:
+        c = cal[cal["method"] == meth].sort_values("target")
+        if c.empty:
+            continue
+        style = "-s" if meth == DEFAULT else "--o"
+        ax2.plot(c["target"], np.maximum(c["test_rate"], 0.5), style, ms=4, label=meth)
+    lim = [min(s.targets) * 0.5, max(s.targets) * 2]
+    ax2.plot(lim, lim, color="grey", lw=0.8, label="measured = target")
+    ax2.set_xscale("log")
+    ax2.set_yscale("log")
+    ax2.set_xlabel("target false alarms per 1e6 (default mode: false_alarms_per_million)")
+    ax2.set_ylabel("measured on the held-out (odd) streams (0 drawn at 0.5)")
+    ax2.set_title("Held-out false-alarm rate against the target")
+    ax2.grid(alpha=0.3)
+    ax2.legend(fontsize=7)
     fig.tight_layout()
     names["cal"] = "benchmarks-calibration.png"
     fig.savefig(figdir / names["cal"], dpi=110)
@@ -700,21 +929,362 @@ def _figures(res: QualityResults, figdir: Path) -> dict[str, str]:
     rho = res.isolability
     paper = a[(a["method"] == "paper") & (a["setting"] == "default")]
     conf = confusion_matrix(paper, list(rho.index))
-    fig, axes = plt.subplots(1, 2, figsize=(15, 6.8))
+    dflt = a[(a["method"] == DEFAULT) & (a["setting"] == "default")]
+    conf_d = confusion_matrix(dflt, list(rho.index))
+    fig, axes = plt.subplots(1, 3, figsize=(22, 6.8))
     im = axes[0].imshow(rho.to_numpy(), vmin=0, vmax=1, cmap="viridis")
     axes[0].set_title(f"isolability rho_ij (true i: rows), m = {s.half_window}")
     fig.colorbar(im, ax=axes[0], fraction=0.046)
     im = axes[1].imshow(conf.to_numpy(dtype=float), vmin=0, vmax=1, cmap="magma_r")
-    axes[1].set_title("paper's procedure, threshold 6, all SNR: diagnosed (columns)")
+    axes[1].set_title(f"paper's procedure, threshold {s.threshold:g}, all SNR: diagnosed (columns)")
     fig.colorbar(im, ax=axes[1], fraction=0.046)
-    for ax, cols in ((axes[0], list(rho.columns)), (axes[1], list(conf.columns))):
+    im = axes[2].imshow(conf_d.to_numpy(dtype=float), vmin=0, vmax=1, cmap="magma_r")
+    axes[2].set_title(f"default mode ({s.default_rate:g} FA / 1e6), all SNR: best candidate")
+    fig.colorbar(im, ax=axes[2], fraction=0.046)
+    for ax, cols in ((axes[0], list(rho.columns)), (axes[1], list(conf.columns)),
+                     (axes[2], list(conf_d.columns))):  # fmt: skip
         ax.set_yticks(range(len(rho.index)), list(rho.index), fontsize=7)
         ax.set_xticks(range(len(cols)), cols, rotation=90, fontsize=7)
     fig.tight_layout()
     names["matrix"] = "benchmarks-isolability-confusion.png"
     fig.savefig(figdir / names["matrix"], dpi=100)
     plt.close(fig)
+
+    # the two modes by shape and SNR: detection, exact isolation, coverage
+    d = a[a["setting"] == "default"]
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.9), sharey=True)
+    for ax, sh in zip(axes, ("outlier", "step", "drift"), strict=True):
+        for meth, colour in (("paper", "tab:gray"), (DEFAULT, "tab:blue")):
+            g = d[(d["method"] == meth) & d["type"].str.endswith("/" + sh)]
+            by = g.groupby("snr")[["detected", "isolated", "covered"]].mean()
+            ax.plot(by.index, by["detected"], ":", color=colour, label=f"{meth}: detection")
+            ax.plot(by.index, by["isolated"], "o--", color=colour, label=f"{meth}: isolation")
+            if meth == DEFAULT:
+                ax.plot(by.index, by["covered"], "s-", color=colour, label=f"{meth}: coverage")
+        ax.set_xscale("log")
+        ax.minorticks_off()
+        ax.set_xticks(list(s.snrs), [f"{x:g}" for x in s.snrs])
+        ax.set_title(f"{sh}s")
+        ax.set_xlabel("SNR")
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("fraction of scenarios")
+    axes[0].legend(fontsize=7, loc="lower right")
+    fig.suptitle(f"Annealing plant: paper mode (threshold {s.threshold:g}) and default mode "
+                 f"({s.default_rate:g} FA / 1e6) on the same scenarios")  # fmt: skip
+    fig.tight_layout()
+    names["modes"] = "benchmarks-default-vs-paper.png"
+    fig.savefig(figdir / names["modes"], dpi=110)
+    plt.close(fig)
     return names
+
+
+def _default_line(ax, a, fa, snr, col: str, *, label: str = "default", style: str = "-D"):
+    """The default mode at its false-alarm targets: ``col`` against the measured rate."""
+    xs, ys = [], []
+    for setting in sorted(set(a.loc[a["method"] == DEFAULT, "setting"])):
+        if not setting.startswith("cal:"):
+            continue
+        g = a[(a["method"] == DEFAULT) & (a["setting"] == setting) & (a["snr"] == snr)]
+        f = fa[(fa["method"] == DEFAULT) & (fa["setting"] == setting)]
+        if g.empty or f.empty:
+            continue
+        xs.append(float(f["rate"].iloc[0]))
+        ys.append(float(g[col].mean()))
+    if xs:
+        order = np.argsort(xs, kind="stable")
+        ax.plot(np.maximum(np.array(xs)[order], 0.5), np.array(ys)[order], style, ms=4,
+                color="k", label=label)  # fmt: skip
+
+
+def _snr_hi(s: QualitySettings) -> float:
+    return 10.0 if 10.0 in s.snrs else max(s.snrs)
+
+
+def _snr_lo(s: QualitySettings) -> float:
+    return 5.0 if 5.0 in s.snrs else min(s.snrs)
+
+
+def _pairs(res: QualityResults) -> dict[str, pd.DataFrame]:
+    """The paired per-type comparisons of the page (annealing plant)."""
+    s = res.settings
+    o = res.outcomes
+    a = o[o["plant"] == "annealing"]
+    out = {"thr": paired_types(a, ("paper", "default"), (DEFAULT, "default"))}
+    eq = f"cal:{s.default_rate:g}"
+    if s.default_rate in s.targets:
+        out["eq"] = paired_types(a, ("paper", eq), (DEFAULT, "default"))
+    if (a["method"] == BANK15[DEFAULT]).any():
+        out["bank15"] = paired_types(a, (BANK15["paper"], "default"), (BANK15[DEFAULT], "default"))
+    return out
+
+
+def _worse(p: pd.DataFrame, level: float = 0.05) -> pd.DataFrame:
+    return p[p["p_holm"] < level]
+
+
+def _write_targets(res: QualityResults, w) -> None:
+    """The issue-9 targets with the measured values (default settings of the default mode)."""
+    from scipy import stats
+
+    s = res.settings
+    o = res.outcomes
+    d = o[(o["setting"] == "default")]
+    a = d[d["plant"] == "annealing"]
+    r = d[d["plant"] != "annealing"]
+    A, R = a[a["method"] == DEFAULT], r[r["method"] == DEFAULT]
+    hi, lo = _snr_hi(s), _snr_lo(s)
+    fa = res.false_alarms
+    fa = fa[(fa["method"] == DEFAULT) & (fa["setting"] == "default")]
+    rows: list[tuple[str, str, str]] = []
+
+    def yes(ok: bool) -> str:
+        return "met" if ok else "**not met**"
+
+    fa_a = fa[fa["plant"] == "annealing"].iloc[0]
+    rows.append(("false alarms <= 1 per 10^6 fault-free samples, annealing plant",
+                 f"{fa_a['rate']:.2f} ({fa_a['alarms']} in {fa_a['monitored']:,})",
+                 yes(fa_a["rate"] <= 1.0)))  # fmt: skip
+    fr = fa[fa["plant"] != "annealing"]
+    if len(fr):
+        rate = 1e6 * fr["alarms"].sum() / fr["monitored"].sum()
+        rows.append((f"false alarms <= 1 per 10^6, random plants ({len(fr)}, pooled)",
+                     f"{rate:.2f} ({fr['alarms'].sum()} in {fr['monitored'].sum():,}; "
+                     f"plants with an alarm: {int((fr['alarms'] > 0).sum())})",
+                     yes(rate <= 1.0)))  # fmt: skip
+    for name, g in (("annealing", A), ("random plants", R)):
+        gh = g[g["snr"] == hi]
+        if len(gh):
+            v = gh["detected"].mean()
+            rows.append((f"detection >= 0.99 at SNR {hi:g}, {name}", f"{v:.3f} ({len(gh)})",
+                         yes(v >= 0.99)))  # fmt: skip
+    for name, g in (("annealing", A), ("random plants", R)):
+        gh = g[g["snr"] == hi]
+        if not len(gh):
+            continue
+        cov = gh.groupby(gh["type"].str.split("/").str[1])["covered"].mean()
+        rows.append((f"coverage >= 0.97 at SNR {hi:g} for every shape, {name}",
+                     ", ".join(f"{k} {v:.3f}" for k, v in cov.items()),
+                     yes(bool((cov >= 0.97).all()))))  # fmt: skip
+    gl = A[A["snr"] == lo]
+    if len(gl):
+        cov = gl.groupby(gl["type"].str.split("/").str[1])["covered"].mean()
+        sd = cov.reindex(["step", "drift"])
+        rows.append((f"coverage >= 0.9 at SNR {lo:g} for steps and drifts, annealing",
+                     ", ".join(f"{k} {v:.3f}" for k, v in sd.items()),
+                     yes(bool((sd >= 0.9).all()))))  # fmt: skip
+        c = res.default_threshold
+        bound = float(stats.norm.sf(c - lo) + stats.norm.cdf(-c - lo))
+        det = gl[gl["type"].str.endswith("/outlier")]["detected"].mean()
+        rows.append((f"outliers at SNR {lo:g}: detection near the bound P(|N({lo:g}, 1)| >= c), "
+                     f"c = {c:.3f}",
+                     f"detected {det:.3f}, bound {bound:.3f} (ratio {det / bound:.2f})",
+                     "reported"))  # fmt: skip
+    gh = A[A["snr"] == hi]
+    if len(gh):
+        size = gh["set_size"].mean()
+        rows.append((f"mean candidate-set size <= 3.5 at SNR {hi:g}, annealing, 18 signatures",
+                     f"{size:.2f}", yes(size <= 3.5)))  # fmt: skip
+    b15 = a[(a["method"] == BANK15[DEFAULT]) & (a["snr"] == hi)]
+    if len(b15):
+        rows.append((f"... with the paper's 15-signature bank (SNR {hi:g})",
+                     f"{b15['set_size'].mean():.2f} (coverage {b15['covered'].mean():.3f})",
+                     yes(b15["set_size"].mean() <= 3.5)))  # fmt: skip
+    pairs = _pairs(res)
+    for key, text in (("thr", f"paper at threshold {s.threshold:g}"),
+                      ("eq", f"paper at equal false alarms (calibrated to {s.default_rate:g} "
+                             "per 10^6)"),
+                      ("bank15", f"paper at threshold {s.threshold:g}, both with 15 "
+                                 "signatures")):  # fmt: skip
+        if key not in pairs:
+            continue
+        p = pairs[key]
+        parts = []
+        for snr, g in p.groupby("snr"):
+            bad = _worse(g)
+            lower = int((g["b"] < g["a"]).sum())
+            sig = f", significantly: {', '.join(bad['type'])}" if len(bad) else ""
+            parts.append(f"SNR {snr:g}: {lower} of {len(g)} lower{sig}")
+        sig_hi = p[(p["snr"] >= hi) & (p["p_holm"] < 0.05)]
+        sig_all = _worse(p)
+        ok = sig_all.empty if key != "thr" else sig_hi.empty
+        rows.append((f"exact isolation never worse than the paper mode for any fault type "
+                     f"({text}; exact McNemar, Holm 0.05 per SNR"
+                     + ("; the target is judged at SNR >= 10, where both modes detect" if
+                        key == "thr" else "") + ")",
+                     "; ".join(parts), yes(ok)))  # fmt: skip
+    iso = d[d["method"] == DEFAULT]
+    iso = iso[
+        [t in res.isolable.get(pl, []) for pl, t in zip(iso["plant"], iso["type"], strict=True)]
+    ]
+    gi = iso[iso["snr"] == hi]
+    if len(gi):
+        v = gi["isolated"].mean()
+        rows.append((f"exact isolation >= 0.9 for isolable fault types (max rho < 0.9), SNR {hi:g}",
+                     f"{v:.3f} ({len(gi)} scenarios of {gi.groupby(['plant', 'type']).ngroups} "
+                     f"types; annealing: {len(res.isolable.get('annealing', []))} isolable types)",
+                     yes(v >= 0.9)))  # fmt: skip
+    right = gh[gh["type_right"]]
+    if len(right):
+        sh = right["type"].str.split("/").str[1]
+        m0 = right.groupby(sh)["magnitude_error"].median()
+        m1 = right.groupby(sh)["final_magnitude_error"].median()
+        rows.append((f"median relative magnitude error <= 5% at SNR {hi:g} when the best is "
+                     "right, annealing (first report / last revision)",
+                     ", ".join(f"{k} {m0[k]:.3f} / {m1[k]:.3f}" for k in m0.index),
+                     yes(bool((m1 <= 0.05).all()))))  # fmt: skip
+    rows.append(("after an accommodated persistent fault: one event id, no further alarms, "
+                 "parameter error within 2x", "not measured by this benchmark: see "
+                 "[default-mode.md](default-mode.md)", "–"))  # fmt: skip
+    w("## Issue 9 targets (the default mode, measured on this page)")
+    w("")
+    w(
+        f"The default mode at its default settings (`false_alarms_per_million = "
+        f"{s.default_rate:g}`, robust identification) on this page's scenarios and fault-free "
+        "streams; the paper mode (threshold "
+        f"{s.threshold:g}) on the same streams.  Exact isolation = the page's *isolation* "
+        "(type right, onset within +-1 sample)."
+    )
+    w("")
+    w(_table(pd.DataFrame(rows, columns=["target", "measured", "verdict"]), index=False))
+    w("")
+
+
+def _write_isolable(res: QualityResults, rd: pd.DataFrame, w) -> None:
+    rows = []
+    keep = [t in res.isolable.get(pl, []) for pl, t in zip(rd["plant"], rd["type"], strict=True)]
+    iso = rd[keep]
+    for (snr, meth), g in iso.groupby(["snr", "method"]):
+        if meth not in ("paper", DEFAULT):
+            continue
+        rows.append({"snr": snr, "method": meth, "n": len(g), "types": g.groupby(
+            ["plant", "type"]).ngroups, "detection": g["detected"].mean(),
+            "isolation": g["isolated"].mean(), "coverage": g["covered"].mean(),
+            "set size": g["set_size"].mean()})  # fmt: skip
+    w("Fault types the isolability analysis calls isolable (no other signature with rho >= 0.9; "
+      "annealing plant: "
+      f"{len(res.isolable.get('annealing', [])) or 'none'}), on the random plants:")  # fmt: skip
+    w("")
+    if rows:
+        w(_table(pd.DataFrame(rows), {**_FMT, "snr": "g", "types": "d"}, index=False))
+    else:
+        w("None in this run.")
+    w("")
+
+
+def _write_paired(res: QualityResults, w) -> None:
+    s = res.settings
+    o = res.outcomes
+    a = o[o["plant"] == "annealing"]
+    pairs = _pairs(res)
+    types = [f"{loc}/{sh}" for loc, sh in annealing_plant(s.sigma_e).fault_types]
+    w("## 7. The default mode against the paper mode, per fault type (paired)")
+    w("")
+    w(
+        "On the *same* annealing scenarios: exact isolation (type right, onset within +-1) of "
+        f"the paper mode (A) and of the default mode at `false_alarms_per_million = "
+        f"{s.default_rate:g}` (B).  **A only** / **B only**: scenarios where just that mode "
+        "is right; **p (B worse)**: exact McNemar, P(X >= A only) for X ~ Binomial(A only + "
+        "B only, 1/2); **p Holm**: Holm-adjusted over the fault types of one SNR.  A type is "
+        "flagged **worse** when p Holm < 0.05 (*lower?* when only the raw p < 0.05)."
+    )
+    w("")
+    fa6 = _fa(res, "annealing", "paper", "default", s.threshold)
+    titles = {
+        "thr": f"Paper mode at threshold {s.threshold:g} ({fa6:.0f} false alarms per 10^6) "
+        "against the default mode",
+        "eq": f"At equal false-alarm rates: paper mode calibrated to {s.default_rate:g} per "
+        "10^6 (section 2) against the default mode",
+        "bank15": "Both modes with the paper's 15-signature bank (no noise location)",
+    }
+    for key, p in pairs.items():
+        if p.empty:
+            continue
+        w(f"### {titles[key]}")
+        w("")
+        if key == "eq":
+            c = res.calibrations
+            c = c[(c["method"] == "paper") & (c["target"] == s.default_rate)].iloc[0]
+            w(f"Paper threshold {c['threshold']:.3f} (held-out rate {c['test_rate']:.1f} per "
+              "10^6).")  # fmt: skip
+            w("")
+        meth_a = {"thr": ("paper", "default"), "eq": ("paper", f"cal:{s.default_rate:g}"),
+                  "bank15": (BANK15["paper"], "default")}[key]  # fmt: skip
+        meth_b = (BANK15[DEFAULT], "default") if key == "bank15" else (DEFAULT, "default")
+        ga = a[(a["method"] == meth_a[0]) & (a["setting"] == meth_a[1])]
+        gb = a[(a["method"] == meth_b[0]) & (a["setting"] == meth_b[1])]
+        det_a = ga.groupby(["snr", "type"])["detected"].mean()
+        det_b = gb.groupby(["snr", "type"])["detected"].mean()
+        order = {t: k for k, t in enumerate(types)}
+        p = p.assign(_o=p["type"].map(order)).sort_values(["snr", "_o"]).drop(columns="_o")
+        # compact: one row per type, exact isolation of both modes and the p-value per SNR
+        compact = pd.DataFrame(index=[t for t in types if t in set(p["type"])])
+        for snr, g in p.groupby("snr"):
+            g = g.set_index("type")
+            compact[f"A@{snr:g}"] = g["a"]
+            compact[f"B@{snr:g}"] = g["b"]
+            compact[f"p@{snr:g}"] = [
+                f"**{v:.2g}**" if h < 0.05 else (f"*{v:.2g}*" if v < 0.05 else f"{v:.2g}")
+                for v, h in zip(g["p_worse"], g["p_holm"], strict=True)
+            ]
+        compact.index.name = "fault type"
+        w("Exact isolation, A = paper mode, B = default mode; p = p (B worse) (bold: Holm "
+          "< 0.05; italics: raw < 0.05 only):")  # fmt: skip
+        w("")
+        w(_table(compact, {c: ".2f" for c in compact.columns if c[0] in "AB"}))
+        w("")
+        w("<details><summary>Per SNR: detection, the discordant pairs, p-values</summary>")
+        w("")
+        summary = []
+        for snr, g in p.groupby("snr", sort=True):
+            tab = pd.DataFrame({
+                "fault type": g["type"], "n": g["n"],
+                "det A": [det_a.get((snr, t), math.nan) for t in g["type"]],
+                "det B": [det_b.get((snr, t), math.nan) for t in g["type"]],
+                "iso A": g["a"], "iso B": g["b"], "A only": g["a_only"],
+                "B only": g["b_only"], "p (B worse)": g["p_worse"], "p Holm": g["p_holm"],
+                "verdict": ["**worse**" if ph < 0.05 else ("*lower?*" if pw < 0.05 else "")
+                            for pw, ph in zip(g["p_worse"], g["p_holm"], strict=True)],
+            })  # fmt: skip
+            w(f"SNR {snr:g}:")
+            w("")
+            w(_table(tab, {"n": "d", "A only": "d", "B only": "d", "det A": ".2f",
+                           "det B": ".2f", "iso A": ".2f", "iso B": ".2f",
+                           "p (B worse)": ".3g", "p Holm": ".3g"}, index=False))  # fmt: skip
+            w("")
+            summary.append({"snr": snr, "types": len(g), "B lower": int((g["b"] < g["a"]).sum()),
+                            "B higher": int((g["b"] > g["a"]).sum()),
+                            "raw p < 0.05": int((g["p_worse"] < 0.05).sum()),
+                            "Holm p < 0.05": int((g["p_holm"] < 0.05).sum()),
+                            "iso A (all)": ga[ga["snr"] == snr]["isolated"].mean(),
+                            "iso B (all)": gb[gb["snr"] == snr]["isolated"].mean()})  # fmt: skip
+        w("</details>")
+        w("")
+        w("Summary (types where B is lower / higher, significantly worse):")
+        w("")
+        w(_table(pd.DataFrame(summary), {"snr": "g", "types": "d", "B lower": "d",
+                                         "B higher": "d", "raw p < 0.05": "d",
+                                         "Holm p < 0.05": "d"}, index=False))  # fmt: skip
+        w("")
+    # where the paper mode is right and the default mode wrong: scenarios to debug
+    p = pairs["thr"]
+    bad = p[(p["a_only"] > 0) & (p["b"] < p["a"])]
+    if len(bad):
+        w("<details><summary>Scenarios where the paper mode (threshold "
+          f"{s.threshold:g}) isolates exactly and the default mode does not, for the types "
+          "where the default mode is lower (first 12 indices per type)</summary>")  # fmt: skip
+        w("")
+        w("Reproduce one with `arxfdi.scenarios.fault_scenario(annealing_plant("
+          f"{s.sigma_e:g}), loc, shape, snr, index, root_seed={s.root_seed}, m="
+          f"{s.half_window}, onset_range={s.onset_range}, tail={s.tail})`.")  # fmt: skip
+        w("")
+        tab = pd.DataFrame({"snr": bad["snr"], "fault type": bad["type"],
+                            "indices": [", ".join(str(k) for k in v[:12])
+                                        for v in bad["a_only_scenarios"]]})  # fmt: skip
+        w(_table(tab, {"snr": "g"}, index=False))
+        w("")
+        w("</details>")
+        w("")
 
 
 def write_page(res: QualityResults, out_dir: str | Path, *, command: str) -> Path:
@@ -754,6 +1324,7 @@ def write_page(res: QualityResults, out_dir: str | Path, *, command: str) -> Pat
         + "."
     )
     w("")
+    _write_targets(res, w)
     w("## Settings")
     w("")
     diff = {k: v for k, v in asdict(s).items() if asdict(FULL).get(k) != v}
@@ -775,6 +1346,11 @@ def write_page(res: QualityResults, out_dir: str | Path, *, command: str) -> Pat
         ("random plants: fault scenarios", n_rand),
         ("random plants: fault-free samples per plant", f"{s.random_ff_per_plant:,}"),
         ("CUSUM drift k / GLR window W", f"{s.cusum_drift:g} / {s.glr_window}"),
+        ("default mode: false_alarms_per_million / threshold in force", f"{s.default_rate:g} / "
+         f"{res.default_threshold:.3f} (end of the first fault-free stream)"),
+        ("equal-false-alarm targets per 10^6", ", ".join(f"{t:g}" for t in s.targets)),
+        ("both modes with the paper's 15-signature bank at SNR",
+         ", ".join(f"{v:g}" for v in s.bank15_snrs if v in s.snrs) or "none"),
         ("river baselines", "run" if res.river else "not run (package `river` not installed)"),
         ("software", ", ".join(f"{k} {v}" for k, v in res.info.items())),
     ]  # fmt: skip
@@ -810,13 +1386,15 @@ def write_page(res: QualityResults, out_dir: str | Path, *, command: str) -> Pat
     w(
         "Matching (`arxfdi.metrics`): an alarm's time is the sample at which it is known "
         "(window procedure: detection centre t_D + m; sequential detectors: the crossing "
-        "sample).  The first alarm with onset <= time <= onset + horizon detects the fault; "
+        "sample; the default mode: its report `reported_at`, first reports only — it emits "
+        "nothing earlier, and a revision is the same fault).  The first alarm with "
+        "onset <= time <= onset + horizon detects the fault; "
         "**delay** = time - onset.  **type right**: location and shape right; **isolation**: "
         "type right and estimated onset within +-1 sample; **|onset err|** (mean) and "
         "**mag err** (median of |omega_hat - omega| / |omega|) over type-right detections. "
         "Detection and isolation are fractions of all scenarios.  **FA / 1e6**: alarms per "
         "10^6 monitored samples of the fault-free streams (monitored: window centres "
-        "evaluated, resp. residuals fed to a detector)."
+        "evaluated, resp. residuals fed to a detector; the default mode: stream samples)."
     )
     w("")
 
@@ -824,7 +1402,7 @@ def write_page(res: QualityResults, out_dir: str | Path, *, command: str) -> Pat
     w(f"## 1. Annealing plant, threshold {s.threshold:g} (the paper's setting)")
     w("")
     d = a[a["setting"] == "default"]
-    t1 = _metrics(d, ["method"]).reindex(list(DIAG_METHODS))
+    t1 = _metrics(d, ["method"], extra=True).reindex(list(DIAGNOSERS))
     t1.insert(0, "FA / 1e6", [_fa(res, "annealing", mm, "default", s.threshold) for mm in t1.index])
     fa_paper = _fa(res, "annealing", "paper", "default", s.threshold)
     fa_bank = _fa(res, "annealing", PAPER_BANK, "default", s.threshold)
@@ -839,6 +1417,30 @@ def write_page(res: QualityResults, out_dir: str | Path, *, command: str) -> Pat
         f"{n_types - 3} signatures (no noise location; the same runs, replayed on that "
         "subset).  An independent implementation found about 50 per 10^6 "
         "(PAPER-NOTES)."
+    )
+    w("")
+    fd = res.false_alarms
+    fd = fd[(fd["plant"] == "annealing") & (fd["method"] == DEFAULT)]
+    fd = fd[fd["setting"] == "default"].iloc[0]
+    w(
+        f"The default mode (`false_alarms_per_million = {s.default_rate:g}`, threshold "
+        f"{res.default_threshold:.3f} in force) gives {fd['rate']:.1f} per 10^6 on the same "
+        f"streams ({fd['alarms']} first reports in {fd['monitored']:,} samples; its rate is "
+        "per stream sample).  So the paper mode at threshold "
+        f"{s.threshold:g} runs at {fa_paper / s.default_rate:.0f} times the default mode's "
+        "nominal rate: at low "
+        "SNR it detects more of the faults that only its many alarms reach (outliers above "
+        "all); the comparison at equal false-alarm rates is in sections 2 and 7."
+    )
+    w("")
+    w(
+        "Columns added for both modes: **report delay** = sample of the report (the event) - "
+        "onset (paper mode: t_D + 3m; the default mode emits nothing before its report, so "
+        "its alarm time *is* its report and its delay equals its report delay); "
+        "**coverage**: true (location, shape) among the event's candidates with the onset "
+        "within +-1 (+-3 for drifts) (a single diagnosis: type right and onset within that "
+        "tolerance); **set size**: mean number of candidates over detections (1 for a single "
+        "diagnosis); **mag err final**: as mag err with the fault's last revision."
     )
     w("")
     w("All SNR pooled:")
@@ -858,7 +1460,7 @@ def write_page(res: QualityResults, out_dir: str | Path, *, command: str) -> Pat
         w("")
     w("By SNR:")
     w("")
-    t2 = _metrics(d, ["method", "snr"]).reindex(list(DIAG_METHODS), level=0)
+    t2 = _metrics(d, ["method", "snr"], extra=True).reindex(list(DIAGNOSERS), level=0)
     w(_table(t2, {**_FMT, "snr": "g"}))
     w("")
 
@@ -870,13 +1472,15 @@ def write_page(res: QualityResults, out_dir: str | Path, *, command: str) -> Pat
         "fault-free annealing streams for a target rate, then the rate is measured on the "
         "odd-numbered (held-out) streams; detection and isolation are measured on all fault "
         "scenarios at that threshold.  The detection-only baselines run on z of the "
-        "paper's run."
+        "paper's run.  The default mode is not calibrated: it runs with "
+        "`false_alarms_per_million` = the target (threshold: the one in force), and its "
+        "'FA train' / 'FA test' are its measured rates on the even / odd streams."
     )
     w("")
     cal = res.calibrations
     for target in s.targets:
         rows = []
-        for meth in [*DIAG_METHODS, *DETECTORS]:
+        for meth in [*DIAG_METHODS, *DETECTORS, DEFAULT]:
             c = cal[(cal["method"] == meth) & (cal["target"] == target)].iloc[0]
             g = a[(a["method"] == meth) & (a["setting"] == f"cal:{target:g}")]
             sm = summarise(g).iloc[0]
@@ -891,7 +1495,8 @@ def write_page(res: QualityResults, out_dir: str | Path, *, command: str) -> Pat
                 row[f"det@{snr:g}"] = g[g["snr"] == snr]["detected"].mean()
             row["delay mean"] = sm["delay_mean"]
             row["delay p95"] = sm["delay_p95"]
-            row["isolation"] = sm["isolation_accuracy"] if meth in DIAG_METHODS else math.nan
+            row["isolation"] = sm["isolation_accuracy"] if meth in DIAGNOSERS else math.nan
+            row["coverage"] = g["covered"].mean() if meth in DIAGNOSERS else math.nan
             rows.append(row)
         w(f"Target {target:g} false alarms per 10^6 samples:")
         w("")
@@ -927,7 +1532,7 @@ def write_page(res: QualityResults, out_dir: str | Path, *, command: str) -> Pat
     w(f"## 3. Per fault type (annealing plant, threshold {s.threshold:g})")
     w("")
     types = [f"{loc}/{sh}" for loc, sh in annealing_plant(s.sigma_e).fault_types]
-    for meth in DIAG_METHODS:
+    for meth in (DEFAULT, *DIAG_METHODS):
         g = d[d["method"] == meth]
         tab = pd.DataFrame(index=types)
         for snr in s.snrs:
@@ -936,8 +1541,15 @@ def write_page(res: QualityResults, out_dir: str | Path, *, command: str) -> Pat
         for snr in s.snrs:
             gs = g[g["snr"] == snr].groupby("type")
             tab[f"iso@{snr:g}"] = gs["isolated"].mean()
-        sm = _metrics(g, ["type"])
-        for col in ("delay mean", "delay p95", "type right", "|onset err|", "mag err (median)"):
+        if meth == DEFAULT:
+            for snr in s.snrs:
+                gs = g[g["snr"] == snr].groupby("type")
+                tab[f"cov@{snr:g}"] = gs["covered"].mean()
+        sm = _metrics(g, ["type"], extra=meth == DEFAULT)
+        cols = ["delay mean", "delay p95", "type right", "|onset err|", "mag err (median)"]
+        if meth == DEFAULT:
+            cols += ["set size", "mag err final"]
+        for col in cols:
             tab[col] = sm[col]
         tab.index.name = "fault type"
         w(f"`{meth}`:")
@@ -1005,7 +1617,7 @@ def write_page(res: QualityResults, out_dir: str | Path, *, command: str) -> Pat
     classes = isolability_classes(rho, 0.99)
     cls_of = {lab: k for k, c in enumerate(classes) for lab in c}
     rows = []
-    for meth in DIAG_METHODS:
+    for meth in DIAGNOSERS:
         g = d[d["method"] == meth]
         same = [
             (dg == tt) or (dg in cls_of and cls_of.get(tt) == cls_of[dg])
@@ -1031,19 +1643,32 @@ def write_page(res: QualityResults, out_dir: str | Path, *, command: str) -> Pat
         rd = r[r["setting"] == "default"]
         w("Pooled over plants; fault type = location kind / shape:")
         w("")
-        w(_table(_metrics(rd, ["method", "snr"]).reindex(list(DIAG_METHODS), level=0),
+        w(_table(_metrics(rd, ["method", "snr"], extra=True).reindex(list(DIAGNOSERS), level=0),
                  {**_FMT, "snr": "g"}))  # fmt: skip
         w("")
-        w(_table(_metrics(rd[rd["method"] == "paper"], ["kind"]), _FMT))
-        w("")
+        for meth in ("paper", DEFAULT):
+            w(f"`{meth}` by location kind and shape:")
+            w("")
+            w(_table(_metrics(rd[rd["method"] == meth], ["kind"], extra=meth == DEFAULT), _FMT))
+            w("")
         fa = res.false_alarms
         fr = fa[(fa["plant"] != "annealing") & (fa["setting"] == "default")]
         if len(fr):
             piv = fr.pivot(index="plant", columns="method", values="rate")
             w("False alarms per 10^6 samples at the default threshold, per random plant:")
             w("")
-            w(_table(piv[list(DIAG_METHODS)], {m_: ".1f" for m_ in DIAG_METHODS}))
+            w(_table(piv[list(DIAGNOSERS)], {m_: ".1f" for m_ in DIAGNOSERS}))
             w("")
+            dd = fr[fr["method"] == DEFAULT]
+            pp = fr[fr["method"] == "paper"]
+            rate_d = 1e6 * dd["alarms"].sum() / dd["monitored"].sum()
+            w(f"Pooled: the default mode {dd['alarms'].sum()} first reports in "
+              f"{dd['monitored'].sum():,} samples ({rate_d:.2f} "
+              f"per 10^6); the paper mode {pp['alarms'].sum()} alarms in "
+              f"{pp['monitored'].sum():,} monitored samples "
+              f"({1e6 * pp['alarms'].sum() / pp['monitored'].sum():.1f} per 10^6).")  # fmt: skip
+            w("")
+        _write_isolable(res, rd, w)
         w("Isolability per random plant (pairs with rho >= 0.99 and their classes):")
         w("")
         w(_table(res.random_isolability, index=False))
@@ -1076,6 +1701,7 @@ def write_page(res: QualityResults, out_dir: str | Path, *, command: str) -> Pat
     w("")
     w(f"![calibration curve](figures/{figs['cal']})")
     w("")
+    _write_paired(res, w)
     w("## Reproduce")
     w("")
     w(f"`{command}` (about {res.runtime_s / 60:.1f} minutes here).  The quick variant "

@@ -29,6 +29,25 @@ Isolation (window procedure only: detection-only methods have no diagnosis)
 
 Rates are per fault type and overall: detection rate and isolation accuracy are fractions of
 *all* scenarios of the group (a missed fault counts as not isolated).
+
+Default mode (issue 9; :mod:`arxfdi.default_engine`)
+    * its events say nothing before their report, so an alarm's time is the event's
+      ``reported_at`` (:func:`alarms_from_reports`; first reports only, ``revision == 0``: a
+      revision is the same fault, never a new alarm);
+    * **report delay**: ``reported_at - d`` of the matched alarm, for both modes (the paper
+      mode reports at ``t_D + 3m``, after its isolation);
+    * **coverage**: the true (location, shape) is among the matched event's candidates with an
+      ``onset_range`` reaching within the tolerance of ``d``: +-1 sample for outliers and
+      steps, +-3 for drifts (:func:`onset_tolerance`).  A diagnosis without candidates (paper
+      mode) covers the truth when its type is right and its onset within the tolerance;
+      **set size** is the number of candidates (1 for a single diagnosis);
+    * **final magnitude error**: as the magnitude error, with the magnitude of the matched
+      fault's last revision (the default mode keeps re-estimating an accommodated fault).
+
+Paired comparison of two methods on the same scenarios (:func:`paired_comparison`)
+    The exact McNemar test: of the scenarios where exactly one method is right, ``b`` favour
+    method A and ``c`` method B; under "equally good" ``b ~ Binomial(b + c, 1/2)``, and the
+    one-sided p-value of "B is worse than A" is ``P(X >= b)``.
 """
 
 from __future__ import annotations
@@ -47,8 +66,12 @@ __all__ = [
     "Alarm",
     "Outcome",
     "alarms_from_events",
+    "alarms_from_reports",
     "confusion_matrix",
     "false_alarms_per_million",
+    "holm",
+    "onset_tolerance",
+    "paired_comparison",
     "score",
     "summarise",
 ]
@@ -65,6 +88,13 @@ class Alarm:
     shape: str | None = None
     onset: int | None = None
     magnitude: float = float("nan")
+    #: the sample at which the event was reported (``None``: not known)
+    reported: int | None = None
+    #: default mode: the event's candidates (dicts with ``location``, ``shape``,
+    #: ``onset_range``); empty for a single diagnosis
+    candidates: tuple = ()
+    #: magnitude of the fault's last revision (NaN: the same as ``magnitude``)
+    final_magnitude: float = float("nan")
 
     @property
     def label(self) -> str | None:
@@ -82,9 +112,45 @@ def alarms_from_events(events: Iterable, m: int) -> list[Alarm]:
             shape=ev.shape,
             onset=int(ev.occurred_at),
             magnitude=float(ev.magnitude),
+            reported=_reported(ev),
         )
         for ev in events
     ]
+
+
+def _reported(ev) -> int | None:
+    r = getattr(ev, "reported_at", None)
+    return None if r is None else int(r)
+
+
+def alarms_from_reports(events: Iterable) -> list[Alarm]:
+    """Alarms from the default mode's events: first reports only, ``time = reported_at``.
+
+    Each alarm carries the event's candidates and the magnitude of its last revision.
+    """
+    events = list(events)
+    last: dict[int, float] = {}
+    for ev in events:
+        last[int(ev.id)] = float(ev.magnitude)
+    return [
+        Alarm(
+            time=int(ev.reported_at),
+            location=ev.location,
+            shape=ev.shape,
+            onset=int(ev.occurred_at),
+            magnitude=float(ev.magnitude),
+            reported=int(ev.reported_at),
+            candidates=tuple(ev.candidates),
+            final_magnitude=last[int(ev.id)],
+        )
+        for ev in events
+        if int(ev.revision) == 0
+    ]
+
+
+def onset_tolerance(shape: str) -> int:
+    """Onset tolerance of the coverage: 3 samples for drifts, 1 otherwise (issue 9)."""
+    return 3 if shape == "drift" else 1
 
 
 @dataclass(frozen=True)
@@ -103,6 +169,10 @@ class Outcome:
     magnitude_error: float
     false_before: int
     repeats: int
+    report_delay: float = float("nan")
+    covered: bool = False
+    set_size: float = float("nan")
+    final_magnitude_error: float = float("nan")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -133,6 +203,24 @@ def score(alarms: Sequence[Alarm], truth, *, horizon: int) -> Outcome:
         if type_right and np.isfinite(match.magnitude)
         else nan
     )
+    final = match.final_magnitude if np.isfinite(match.final_magnitude) else match.magnitude
+    final_err = (
+        abs(final - truth.omega) / abs(truth.omega) if type_right and np.isfinite(final) else nan
+    )
+    tol = onset_tolerance(truth.shape)
+    if label is None:
+        covered, size = False, nan
+    elif match.candidates:
+        covered = any(
+            c["location"] == truth.location
+            and c["shape"] == truth.shape
+            and c["onset_range"][0] - tol <= d <= c["onset_range"][1] + tol
+            for c in match.candidates
+        )
+        size = float(len(match.candidates))
+    else:
+        covered = bool(type_right and abs(onset_err) <= tol)
+        size = 1.0
     return Outcome(
         type=truth.label,
         kind=truth.kind_label,
@@ -146,6 +234,10 @@ def score(alarms: Sequence[Alarm], truth, *, horizon: int) -> Outcome:
         magnitude_error=float(mag_err),
         false_before=before,
         repeats=repeats,
+        report_delay=float(match.reported - d) if match.reported is not None else nan,
+        covered=bool(covered),
+        set_size=size,
+        final_magnitude_error=float(final_err),
     )
 
 
@@ -213,6 +305,51 @@ def confusion_matrix(
     table = table.reindex(index=labels, columns=cols + extra, fill_value=0)
     totals = table.sum(axis=1).replace(0, np.nan)
     return table.div(totals, axis=0)
+
+
+def paired_comparison(a: Sequence[bool], b: Sequence[bool]) -> dict[str, float]:
+    """Exact McNemar test of method B against method A on the same scenarios.
+
+    ``a[k]``, ``b[k]``: whether A, resp. B, was right on scenario ``k``.  Returns ``n``, the
+    rates ``a`` and ``b``, the discordant counts ``a_only`` and ``b_only``, ``p_worse`` =
+    ``P(X >= a_only)`` for ``X ~ Binomial(a_only + b_only, 1/2)`` (one-sided: B worse than A)
+    and ``p_two_sided`` (exact, ``min(1, 2 min(tails))``); both are 1 without discordant pairs.
+    """
+    from scipy import stats
+
+    x = np.asarray(a, dtype=bool)
+    y = np.asarray(b, dtype=bool)
+    if x.shape != y.shape or x.ndim != 1:
+        raise ConfigError(
+            f"paired outcomes must be two sequences of one length: {x.shape}, {y.shape}"
+        )
+    a_only = int(np.sum(x & ~y))
+    b_only = int(np.sum(~x & y))
+    k = a_only + b_only
+    p_worse = float(stats.binom.sf(a_only - 1, k, 0.5)) if k else 1.0
+    p_better = float(stats.binom.cdf(a_only, k, 0.5)) if k else 1.0
+    return {
+        "n": int(x.size),
+        "a": float(x.mean()) if x.size else float("nan"),
+        "b": float(y.mean()) if y.size else float("nan"),
+        "a_only": a_only,
+        "b_only": b_only,
+        "p_worse": p_worse,
+        "p_two_sided": min(1.0, 2.0 * min(p_worse, p_better)),
+    }
+
+
+def holm(p: Sequence[float]) -> np.ndarray:
+    """Holm's step-down adjustment of p-values (family-wise error; order kept)."""
+    p = np.asarray(p, dtype=float)
+    n = p.size
+    order = np.argsort(p, kind="stable")
+    adj = np.empty(n)
+    run = 0.0
+    for rank, i in enumerate(order):
+        run = max(run, min(1.0, (n - rank) * p[i]))
+        adj[i] = run
+    return adj
 
 
 def _frame(outcomes) -> pd.DataFrame:
