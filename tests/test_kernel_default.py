@@ -353,9 +353,16 @@ def test_huge_values_refused_updates_as_the_reference(stream):
     y[400] = 1e170  # e^2 overflows: the identification update is refused
     y[402] = 1e300
     u[900, 0] = -1e200
-    (dk, ek, tk), (dr, er, tr) = _both(_cfg(), (y, u))
-    sk, sr = dk._engine.state_dict(), dr._engine.state_dict()
+    # the engines themselves (the diagnoser treats |x| > 1e150 as missing before them)
+    runs = []
+    for engine in ("kernel", "reference"):
+        eng = Diagnoser.from_config(_cfg(), engine=engine)._engine
+        out = eng.run(y, u, True)
+        runs.append((eng.state_dict(), out))
+    (sk, ok), (sr, orr) = runs
     np.testing.assert_array_equal(sk["ints"], sr["ints"])  # counts of refused updates etc.
     assert sr["ints"][14] > 0  # some updates were refused
-    assert_same_events(ek, er)
-    assert_same_trace(tk, tr)
+    assert [(d.occurred_at, d.index, t) for d, t in ok.detections] == [
+        (d.occurred_at, d.index, t) for d, t in orr.detections
+    ]
+    _close(ok.z, orr.z, _scale(orr.z), RTOL, "z")

@@ -39,6 +39,17 @@ evidence keeps accumulating).  Under H0 each is Student with the scale's degrees
 (Bonferroni: conservative, since the statistics are correlated and exceedances cluster).  An
 explicit ``[detection] threshold`` replaces ``c`` (for example from ``arxfdi calibrate``).
 
+*Parameter uncertainty.*  The residuals of a window are predictions with the current estimate,
+so under H0 ``Z = e + Phi_c (theta - theta_hat)``: while identification converges (or with
+slowly varying inputs) the second term is correlated over the window and resembles a step.
+With ``C`` the estimate's covariance (``P`` for the robust reading, whose regular samples have
+weight ``1 / s^2``; ``s^2 P`` for plain RLS; none for ``fixed``), the variance of ``g_i`` is
+``kappa_i = 1 + v_i' C v_i / (s^2 ||h_i||^2)`` with ``v_i = sum_k h_i(k) phi_c(d + k)``.
+A statistic that reaches ``c`` is divided by ``sqrt(kappa_i)`` before the decision (the others
+cannot pass: ``kappa >= 1``), so the cost is paid only at would-be alarms; the trace keeps the
+raw ``g_i``.  ``kappa - 1`` is about ``p / n`` after ``n`` updates for white inputs (1 % at
+``n = 1000``) and up to ``L p / n`` for slowly varying ones.
+
 **Isolation with candidate sets.**  Detection at real time ``t_D`` by the hypothesis of onset
 ``d*`` opens a common span ``S = [d* - m, max(d* + 3m, t_D + m)]``; at its end every pair
 ``(i, d)`` with ``d`` in ``[d* - m, t_D]`` (a long-span detection may come well after the onset)
@@ -328,18 +339,25 @@ class DefaultEngine:
             self.last_t_row = short
             if not self.open:
                 best_abs, best_d = -1.0, -1
-                cand = [(short, t - m)]
+                cand = [(short, t - m, m + 1)]
                 if self.persistent.any():
                     long_ = self._glr(H, t - 3 * m, 3 * m + 1)
                     long_[~self.persistent] = 0.0
-                    cand.append((long_, t - 3 * m))
-                for g, d in cand:
-                    if d < self.resume_at or not np.all(np.isfinite(g)):
-                        continue
+                    cand.append((long_, t - 3 * m, 3 * m + 1))
+                cand = [c for c in cand if c[1] >= self.resume_at and np.all(np.isfinite(c[0]))]
+                for g, d, _ in cand:
                     a = float(np.max(np.abs(g)))
                     if a > best_abs:
                         best_abs, best_d = a, d
-                if best_d >= 0 and best_abs >= self.threshold():
+                thr = self.threshold()
+                if best_d >= 0 and best_abs >= thr and spec.method != "fixed":
+                    # parameter uncertainty: only statistics that reach the threshold
+                    best_abs, best_d = -1.0, -1
+                    for g, d, length in cand:
+                        a = self._uncertain_max(H, g, d, length, thr)
+                        if a > best_abs:
+                            best_abs, best_d = a, d
+                if best_d >= 0 and best_abs >= thr:
                     self.open = True
                     self.open_onset = best_d
                     self.open_detect = best_d
@@ -370,6 +388,29 @@ class DefaultEngine:
         s = self.scale
         with np.errstate(divide="ignore", invalid="ignore"):
             return np.where(hh > 0, hz / (s * np.sqrt(np.where(hh > 0, hh, 1.0))), 0.0)
+
+    def _uncertain_max(self, H: np.ndarray, g: np.ndarray, d: int, length: int,
+                       thr: float) -> float:  # fmt: skip
+        """``max |g_i| / sqrt(kappa_i)`` over the ``|g_i| >= thr`` of onset ``d`` (else -1).
+
+        ``kappa_i = 1 + v_i' C v_i / (s^2 h_i'h_i)`` with ``v_i = sum_k h_i(k) phi_c(d + k)``
+        and ``C`` the covariance of the parameter estimate (``P`` for the robust reading,
+        whose regular samples are weighted ``1 / s^2``; ``s^2 P`` for plain RLS).
+        """
+        idx = np.flatnonzero(np.abs(g) >= thr)
+        if idx.size == 0:
+            return -1.0
+        rows = [self._corrected(d + k) for k in range(length)]
+        if any(r is None for r in rows):
+            return float(np.max(np.abs(g[idx])))
+        Phi = np.array([r[0] for r in rows])  # (length, n_params)
+        C = self.ident.P if self.spec.method == "robust" else self.scale2 * self.ident.P
+        h = H[idx, :length]
+        V = h @ Phi
+        q = np.einsum("ij,jk,ik->i", V, C, V)
+        hh = np.einsum("ij,ij->i", h, h)
+        kappa = 1.0 + q / (self.scale2 * hh)
+        return float(np.max(np.abs(g[idx]) / np.sqrt(kappa)))
 
     def _identify(self, sample: int) -> None:
         if sample < self.seg_start or self._is_frozen(sample):

@@ -456,6 +456,54 @@ def _glr(span, zbuf, g, glen, gram, gmax, linv, pl, pl_n, pp, pabs, persist, onl
     return True, rmax
 
 
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _uncertain_max(iv, ci, fv, P, raw_y, raw_u, phi_lag, phi_col, col_loc, fi, ff, fc, pl,
+                   pl_n, g, hz, hh, scale, thr, d, length, phi, v, pv):  # fmt: skip
+    """``DefaultEngine._uncertain_max``: ``max |g_i| / sqrt(kappa_i)`` over ``|g_i| >= thr``."""
+    nsh = g.shape[0]
+    npar = ci[C_NPAR]
+    s2 = fv[W_SCALE2]
+    cs = 1.0 if ci[C_METHOD] == 0 else s2
+    best = -1.0
+    for i in range(hz.shape[0]):
+        if not hh[i] > 0.0:
+            continue
+        gi = abs(hz[i] / (scale * np.sqrt(hh[i])))
+        if not gi >= thr:
+            continue
+        li = i // nsh
+        sh = i % nsh
+        for q in range(npar):
+            v[q] = 0.0
+        hh2 = 0.0
+        ok_all = True
+        for k in range(length):
+            ok, _ = _corrected(iv, ci, raw_y, raw_u, phi_lag, phi_col, col_loc, fi, ff, fc,
+                               d + k, phi)  # fmt: skip
+            if not ok:
+                ok_all = False
+                break
+            h = 0.0
+            for j in range(min(pl_n[li], k + 1)):
+                h += pl[li, j] * g[sh, k - j]
+            hh2 += h * h
+            for q in range(npar):
+                v[q] += h * phi[q]
+        if not ok_all:
+            a = gi
+        else:
+            quad = 0.0
+            for a_ in range(npar):
+                w = 0.0
+                for b_ in range(npar):
+                    w += P[a_, b_] * v[b_]
+                quad += v[a_] * w
+            a = gi / np.sqrt(1.0 + cs * quad / (s2 * hh2))
+        if a > best:
+            best = a
+    return best
+
+
 @njit(cache=True, error_model="numpy", _nrt=False, inline="always")
 def _absmax(hz, hh, scale, rmax):
     """``(max_i |g_i|, all finite)`` with ``g_i = H_i'Z / (s sqrt(H_i'H_i))`` (0 if ``H'H = 0``)."""
@@ -599,9 +647,12 @@ def _part_a(S, K, X, y, u, need_row):
         if not is_open:
             best_abs = -1.0
             best_d = -1
+            use_s = False
+            use_l = False
             d = t - m
             if ok_s and r_s >= 0.0 and d >= iv[V_RESUME]:
                 a, fin = _absmax(trow[0], trow[1], scale, r_s)
+                use_s = fin
                 if fin and a > best_abs:
                     best_abs = a
                     best_d = d
@@ -613,9 +664,36 @@ def _part_a(S, K, X, y, u, need_row):
                                      lrow[0], lrow[1])  # fmt: skip
                     if ok_l and r_l >= 0.0:
                         a, fin = _absmax(lrow[0], lrow[1], scale, r_l)
+                        use_l = fin
                         if fin and a > best_abs:
                             best_abs = a
                             best_d = d
+            if best_d >= 0 and best_abs >= thr_now and ci[C_METHOD] != 2:
+                # parameter uncertainty: only statistics that reach the threshold
+                best_abs = -1.0
+                best_d = -1
+                d = t - m
+                if use_s:
+                    _glr(span, zbuf, g, glen, gram_s, gmax_s, linv_s, pl, pl_n, pp, pabs,
+                         persist, False, d, m + 1, True, t2, zs, C, trow[0],
+                         trow[1])  # fmt: skip
+                    a = _uncertain_max(iv, ci, fv, P, raw_y, raw_u, phi_lag, phi_col, col_loc,
+                                       fi, ff, fc, pl, pl_n, g, trow[0], trow[1], scale,
+                                       thr_now, d, m + 1, phi, pphi, thn)  # fmt: skip
+                    if a > best_abs:
+                        best_abs = a
+                        best_d = d
+                if use_l:
+                    d = t - 3 * m
+                    _glr(span, zbuf, g, glen, gram_l, gmax_l, linv_l, pl, pl_n, pp, pabs,
+                         persist, True, d, 3 * m + 1, True, t2, zs, C, lrow[0],
+                         lrow[1])  # fmt: skip
+                    a = _uncertain_max(iv, ci, fv, P, raw_y, raw_u, phi_lag, phi_col, col_loc,
+                                       fi, ff, fc, pl, pl_n, g, lrow[0], lrow[1], scale,
+                                       thr_now, d, 3 * m + 1, phi, pphi, thn)  # fmt: skip
+                    if a > best_abs:
+                        best_abs = a
+                        best_d = d
             if best_d >= 0 and best_abs >= thr_now:
                 iv[V_OPEN] = 1
                 iv[V_OONSET] = best_d
