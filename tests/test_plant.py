@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 
 from arxfdi.errors import ConfigError, DataError, ShapeError
-from arxfdi.line import LineFault, line_config, simulate_line
+from arxfdi.line import LineFault, line_config, simulate_line, snr_magnitude
 from arxfdi.plant import PlantDiagnoser, load_plant_config, plant_config_to_toml
 
 ENGINE = "auto"  # kernel when available; the same results as the reference (diagnoser tests)
@@ -281,3 +281,59 @@ def test_the_documented_example_config_is_valid(tmp_path):
     assert diag.names == ("T1", "T2")
     assert cfg.subsystem_configs()[1].identification.sigma1 == 0.3
     assert diag.cmap.locations[diag.cmap.index_of("df1")].entries == ((0, "df1"), (1, "df1"))
+
+
+# ---------------------------------------------------------------------- accommodation
+def _bump_run(accommodate: bool, seed: int = 0):
+    """A transient ramp up and down on ``df1`` (40 samples): looks like a drift, then is gone.
+
+    Regression (issue 8, fault-free stream 17 of benchmarks/mimo.py): the old accommodation
+    re-estimated each accommodated component on its own and overwrote it on a later detection,
+    so a drift fitted to a transient kept being corrected and raised alarms without end.
+    """
+    meas, _ = simulate_line(2600, n_zones=3, sigma_e=0.2, rng=seed)
+    rate = snr_magnitude("df1", "drift", 8.0, n_zones=3)
+    j = np.arange(40)
+    meas.loc[1500:1539, "df1"] += rate * np.where(j < 20, j + 1, 39 - j)
+    cfg = line_config(
+        3, warmup=100, fusion={"warmup": 300, "noise_window": 500, "accommodate": accommodate}
+    )
+    return PlantDiagnoser.from_config(cfg, engine=ENGINE).process(meas)
+
+
+@pytest.fixture(scope="module")
+def bump_runs():
+    return _bump_run(True), _bump_run(False)
+
+
+def test_accommodation_of_a_transient_is_withdrawn_and_does_not_run_away(bump_runs):
+    acc, plain = bump_runs
+    firsts = [e for e in acc.events if e.revision == 0]
+    assert firsts and all(e.location == "df1" for e in firsts)
+    assert all(e.detected_at < 1700 for e in firsts)  # nothing once the transient is over
+    # the diagnosis fitted to the rising ramp is withdrawn once the ramp is gone
+    ended = [e for e in acc.events if e.extra.get("status") == "withdrawn"]
+    assert ended and all(e.magnitude == 0.0 and e.revision > 0 for e in ended)
+    assert ended[0].reported_at < 1600
+
+    def energy(res):
+        tr = res.trace
+        return float(np.nansum(tr[[c for c in tr if c.startswith("z:")]].to_numpy()[1700:] ** 2))
+
+    # the accommodation never leaves the residuals worse than not accommodating
+    assert energy(acc) <= 1.01 * energy(plain)
+
+
+def test_withdrawal_round_trips_through_a_checkpoint(tmp_path):
+    meas, _ = simulate_line(1800, n_zones=3, sigma_e=0.2, rng=0)
+    rate = snr_magnitude("df1", "drift", 8.0, n_zones=3)
+    j = np.arange(40)
+    meas.loc[1500:1539, "df1"] += rate * np.where(j < 20, j + 1, 39 - j)
+    cfg = line_config(3, warmup=100, fusion={"warmup": 300, "noise_window": 500})
+    ref = PlantDiagnoser.from_config(cfg, engine="reference").process(meas)
+    diag = PlantDiagnoser.from_config(cfg, engine="reference")
+    a = diag.process(meas.iloc[:1530])
+    diag.save(tmp_path / "c.npz")
+    b = PlantDiagnoser.load(tmp_path / "c.npz", engine="reference").process(meas.iloc[1530:])
+    assert a.events + b.events == ref.events
+    assert any(e.extra.get("status") == "withdrawn" for e in ref.events)

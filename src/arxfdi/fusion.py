@@ -349,12 +349,20 @@ def joint_fit(
     sigmas: Sequence[float],
     n_onsets: int,
     start: int = 0,
+    known: np.ndarray | None = None,
+    known_cov: np.ndarray | None = None,
 ) -> JointFit:
     """Joint weighted fits over a common span (module notes).
 
     ``Z[k]`` is subsystem ``k``'s residual over the span (``NaN`` = missing: left out of every
     sum), ``G[k]`` its local signatures :func:`local_signatures` over the span length, and
     candidate onsets are the first ``n_onsets`` samples of the span.
+
+    ``known`` (shape ``(n_c, K, span)``) are the signatures of faults already in a joint fit
+    (accommodated components, magnitudes estimated with covariance ``known_cov = M^-1``) and
+    ``Z`` the residuals of that fit: ``den`` is then the *partial* one,
+    ``D_c - b_c' M^-1 b_c`` with ``b_cj = sum_k sum_t g_c known_jk / sigma_k^2`` (module notes,
+    "Accommodation"), so that ``chi_c`` stays N(0, 1) without a new fault.
     """
     n_d = cmap.n_shapes
     num = np.zeros((cmap.n_locations, n_d, n_onsets))
@@ -373,6 +381,20 @@ def joint_fit(
         if cmap.local_index[k].size and np.isfinite(s2) and s2 > 0:
             np.add.at(num, cmap.local_index[k], ln / s2)
             np.add.at(den, cmap.local_index[k], ld / s2)
+    if known is not None and known.shape[0]:
+        n_c = known.shape[0]
+        b = np.zeros((n_c, cmap.n_locations, n_d, n_onsets))
+        for k, (z, g) in enumerate(zip(Z, G, strict=True)):
+            s2 = float(sigmas[k]) ** 2
+            if not (cmap.local_index[k].size and np.isfinite(s2) and s2 > 0):
+                continue
+            mask = np.isfinite(np.asarray(z, dtype=float))
+            for j in range(n_c):
+                hk = _hankel(np.where(mask, known[j, k], 0.0), n_onsets)
+                lb = np.einsum("ldj,oj->ldo", g, hk)
+                np.add.at(b[j], cmap.local_index[k], lb / s2)
+        den = den - np.einsum("jldo,jm,mldo->ldo", b, known_cov, b)
+        den = np.maximum(den, 0.0)
     return JointFit(
         start=start,
         num=num.reshape(cmap.size, n_onsets),

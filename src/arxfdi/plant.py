@@ -84,7 +84,7 @@ __all__ = [
     "load_plant_config",
 ]
 
-CHECKPOINT_FORMAT = 1
+CHECKPOINT_FORMAT = 2
 
 
 class _Strict(BaseModel):
@@ -101,6 +101,10 @@ class FusionConfig(_Strict):
     * ``spans``: post-onset lengths of the detection scan (default ``[m+1, 2m+1, 4m+1]``);
     * ``isolation_span``: samples after the latest candidate onset in the common span (default
       ``max(spans) - m``, the least that contains the detection);
+    * ``max_isolation_span``: the isolation goes on, one sample at a time, until the candidate
+      set holds one (signal, shape) or the span reaches this many samples after the latest
+      candidate onset (default ``isolation_span + max(spans)``); equal to ``isolation_span``
+      for a fixed span;
     * ``noise_window`` (2000): memory ``W`` of the noise-scale estimates;
     * ``warmup`` (500): noise-scale updates each subsystem needs before the scan starts;
     * ``accommodate`` (true): remove diagnosed faults from the data after their event.
@@ -111,6 +115,7 @@ class FusionConfig(_Strict):
     level: float = Field(default=0.05, gt=0, lt=1)
     spans: list[int] | None = None
     isolation_span: int | None = Field(default=None, ge=1)
+    max_isolation_span: int | None = Field(default=None, ge=1)
     noise_window: int = Field(default=2000, ge=10)
     warmup: int = Field(default=500, ge=1)
     accommodate: bool = True
@@ -389,34 +394,25 @@ def _shape_value(shape: FaultShape, j: int, cache: dict[str, np.ndarray]) -> flo
 class _Component:
     """An accommodated persistent fault ``f(t) = omega r(t - tau)`` on candidate ``loc``.
 
-    Re-estimation (module notes of :mod:`arxfdi.fusion`): with ``omega_app(t)`` the magnitude
-    removed from the data at sample ``t`` (0 before ``t_r``) the fed residual of subsystem ``k``
-    is ``z_fed(t) = e_k(t) + sum_l p_l (omega - omega_app(t-l)) r(t-l-tau)``, so with
-    ``g_k(t) = sum_l p_l r(t-l-tau)``::
-
-        A += g_k (z_fed + sum_l p_l omega_app(t-l) r(t-l-tau)) / sigma_k^2,  B += g_k^2 / sigma_k^2
-        omega_hat = A / B
-
-    (the joint least-squares estimate over every residual since the onset) and the residual
-    passed on is ``z_fed + sum_l p_l omega_app(t-l) r(t-l-tau) - omega_hat g_k``.
+    Its magnitude is not stored here: every active component is one column of the **joint**
+    least-squares fit of the plant diagnoser (``_M``, ``_N``; module notes of
+    :mod:`arxfdi.fusion`, "Accommodation").  ``polys[k]`` are the coefficients of ``P_L`` in
+    subsystem ``k`` (frozen at the isolation), ``app`` the magnitudes removed from the data at
+    the last ``n_taps`` samples (newest last; 0 before ``t_r`` and after a withdrawal), needed to
+    add the applied correction back to the fed residuals.  ``fault_id`` links the components of
+    one reported fault (a later detection of the same signal and shape adds a component at its
+    own onset).
     """
 
     fault_id: int
-    revision: int
     loc: int
     shape: int
     tau: int
     t_r: int  # first sample fed with corrected data
-    A: float
-    B: float
     omega_reported: float
     polys: dict[int, list[float]] = field(default_factory=dict)  # k -> P_L coefficients
     app: list[float] = field(default_factory=list)  # omega_app(t - n + 1 .. t), newest last
-    event: dict[str, Any] = field(default_factory=dict)
-
-    @property
-    def omega(self) -> float:
-        return self.A / self.B if self.B > 0 else 0.0
+    active: bool = True
 
     def to_json(self) -> dict[str, Any]:
         d = dict(self.__dict__)
@@ -469,7 +465,13 @@ class PlantDiagnoser:
                 f"[fusion] isolation_span = {self.isolation_span} is too short: the common span "
                 f"must reach the longest scan span, isolation_span >= {max(self.spans) - m}"
             )
-        self._span_len = 2 * m + self.isolation_span
+        self.max_isolation_span = fc.max_isolation_span or self.isolation_span + max(self.spans)
+        if self.max_isolation_span < self.isolation_span:
+            raise ConfigError(
+                f"[fusion] max_isolation_span = {self.max_isolation_span} is shorter than "
+                f"isolation_span = {self.isolation_span}"
+            )
+        self._span_len = 2 * m + self.max_isolation_span
         self._buf_len = max(self._span_len, max(self.spans))
         # candidate locations and shapes
         shapes: list[FaultShape] = []
@@ -528,6 +530,8 @@ class PlantDiagnoser:
             else fusion_threshold(fc.false_alarms_per_million, len(self.subsystems), n_tests)
         )
         self.level = fc.level
+        #: a fault is withdrawn when its prequential evidence falls to -h^2
+        self._withdraw_crit = self.threshold**2
         self._scale_start = [d.structure.max_lag + d.warmup for d in self.subsystems]
         self._shape_cache: dict[str, np.ndarray] = {}
         self.reset()
@@ -556,8 +560,18 @@ class PlantDiagnoser:
         self._tau_d = -1
         self._t_d = -1
         self._close_at = -1
+        self._close_max = -1
         self._next_id = 0
-        self._components: list[_Component] = []
+        self._components: list[_Component] = []  # active, in the order of the joint fit
+        self._retired: list[_Component] = []  # withdrawn, until their corrections leave
+        self._faults: dict[int, dict[str, Any]] = {}  # fault id -> first event, revision
+        self._M = np.zeros((0, 0))  # joint normal equations of the active components
+        self._N = np.zeros(0)
+        self._omega = np.zeros(0)
+        self._omega_var = np.zeros(0)
+        self._zu = np.full((K, self._buf_len), np.nan)  # residuals, corrections added back
+        self._C = np.zeros((0, K, self._buf_len))  # g_ck(t) of the active components
+        self._Minv = np.zeros((0, 0))
         self.last_row: dict[str, Any] | None = None
         self.last_subsystem_events: list[FaultEvent] = []
 
@@ -608,50 +622,177 @@ class PlantDiagnoser:
         corr = np.zeros(len(self.signals))
         pos = {s: i for i, s in enumerate(self.signals)}
         n_keep = self._S.shape[1]
-        for c in self._components:
+        for j, c in enumerate(self._components):
             cand = self.cmap.locations[c.loc]
-            w = c.omega if (cand.kind != "equation" and t >= c.t_r) else 0.0
+            w = float(self._omega[j]) if (cand.kind != "equation" and t >= c.t_r) else 0.0
             c.app = [*c.app, w][-n_keep:]
             if w:
                 r = _shape_value(self.cmap.shapes[c.shape], t - c.tau, self._shape_cache)
                 corr[pos[cand.label]] += w * r
+        for c in self._retired:
+            c.app = [*c.app, 0.0][-n_keep:]
+        self._retired = [c for c in self._retired if any(c.app)]
         return corr
 
-    def _reestimate(self, z: np.ndarray, t: int) -> list[FusedEvent]:
-        """Update every component's magnitude with ``z_fed(t)``; ``z`` becomes ``z_acc``."""
-        out = []
-        sig2 = self.sigmas**2
-        add = np.zeros_like(z)
-        for c in self._components:
-            shape = self.cmap.shapes[c.shape]
-            w_prev = c.omega
-            dA = dB = 0.0
-            for k, p in c.polys.items():
-                if not np.isfinite(z[k]):
+    def _component_terms(self, c: _Component, t: int) -> tuple[dict[int, float], dict[int, float]]:
+        """``g_k(t) = sum_l p_l r(t - l - tau)`` and the applied correction's share in ``z_k(t)``,
+        ``back_k(t) = sum_l p_l omega_app(t - l) r(t - l - tau)``, for every subsystem ``k``."""
+        shape = self.cmap.shapes[c.shape]
+        n_app = len(c.app)
+        g: dict[int, float] = {}
+        back: dict[int, float] = {}
+        for k, p in c.polys.items():
+            gk = bk = 0.0
+            for lag, coef in enumerate(p):
+                if coef == 0.0:
                     continue
-                g = back = 0.0
-                n_app = len(c.app)
-                for lag, coef in enumerate(p):
-                    if coef == 0.0:
-                        continue
-                    r = _shape_value(shape, t - lag - c.tau, self._shape_cache)
-                    g += coef * r
-                    if lag < n_app:
-                        back += coef * c.app[n_app - 1 - lag] * r
-                zf = z[k] + back
-                dA += g * zf / sig2[k]
-                dB += g * g / sig2[k]
-                add[k] += back - w_prev * g
-            c.A += dA
-            c.B += dB
-            if not self._open and abs(c.omega - c.omega_reported) * np.sqrt(c.B) >= self.threshold:
-                c.revision += 1
-                c.omega_reported = c.omega
-                ev = dict(c.event)
-                ev.update(revision=c.revision, magnitude=c.omega, reported_at=t)
-                out.append(FusedEvent.from_dict(ev))
-        z += add
+                r = _shape_value(shape, t - lag - c.tau, self._shape_cache)
+                gk += coef * r
+                if lag < n_app:
+                    bk += coef * c.app[n_app - 1 - lag] * r
+            g[k] = gk
+            back[k] = bk
+        return g, back
+
+    def _component_span(self, c: _Component, t0: int, t1: int) -> np.ndarray:
+        """``g_k(t)`` of component ``c`` for ``t = t0 .. t1``, shape ``(K, t1 - t0 + 1)``."""
+        out = np.zeros((len(self.subsystems), t1 - t0 + 1))
+        for i, tp in enumerate(range(t0, t1 + 1)):
+            if tp < c.tau:
+                continue
+            g, _ = self._component_terms(c, tp)
+            for k, v in g.items():
+                out[k, i] = v
         return out
+
+    def _solve(self) -> None:
+        """``omega = M^-1 N`` and ``var(omega_c) = (M^-1)_cc`` of the joint fit."""
+        n = self._N.size
+        if n == 0:
+            self._omega = np.zeros(0)
+            self._omega_var = np.zeros(0)
+            self._Minv = np.zeros((0, 0))
+            return
+        try:
+            Minv = np.linalg.inv(self._M)
+        except np.linalg.LinAlgError:
+            Minv = np.linalg.pinv(self._M)
+        self._Minv = Minv
+        self._omega = Minv @ self._N
+        self._omega_var = np.diag(Minv).copy()
+
+    def _fault_magnitude(self, fault_id: int) -> float:
+        """The summed magnitude of the fault's components of its first shape."""
+        shape = self._faults[fault_id]["event"]["shape"]
+        return float(
+            sum(
+                self._omega[j]
+                for j, c in enumerate(self._components)
+                if c.fault_id == fault_id and self.cmap.shapes[c.shape].name == shape
+            )
+        )
+
+    def _fault_components(self, fault_id: int) -> list[dict[str, Any]]:
+        return [
+            {
+                "shape": self.cmap.shapes[c.shape].name,
+                "onset": c.tau,
+                "magnitude": float(self._omega[j]),
+                "std": float(np.sqrt(self._omega_var[j])),
+            }
+            for j, c in enumerate(self._components)
+            if c.fault_id == fault_id
+        ]
+
+    def _fault_event(self, fault_id: int, t: int, **changes: Any) -> FusedEvent:
+        """The next revision of fault ``fault_id`` (same id, ``revision + 1``)."""
+        f = self._faults[fault_id]
+        f["revision"] += 1
+        ev = dict(f["event"])
+        ev.update(revision=f["revision"], magnitude=self._fault_magnitude(fault_id), reported_at=t)
+        ev["components"] = self._fault_components(fault_id)
+        ev["evidence"] = float(f["evidence"])
+        ev.update(changes)
+        return FusedEvent.from_dict(ev)
+
+    def _withdraw(self, j: int) -> None:
+        c = self._components.pop(j)
+        c.active = False
+        keep = np.arange(self._N.size) != j
+        self._M = self._M[np.ix_(keep, keep)]
+        self._N = self._N[keep]
+        self._C = self._C[keep]
+        self._retired.append(c)
+        self._solve()
+
+    def _reestimate(self, z: np.ndarray, t: int) -> tuple[list[FusedEvent], np.ndarray]:
+        """Joint recursive re-estimation with ``z_fed(t)``; ``z`` becomes ``z_acc``.
+
+        Returns the revision / withdrawal events and ``z_u(t)``, the residual with every applied
+        correction added back (module notes of :mod:`arxfdi.fusion`, "Accommodation").
+        """
+        K = z.size
+        n = len(self._components)
+        G = np.zeros((n, K))
+        back = np.zeros(K)
+        for c in [*self._components, *self._retired]:
+            g, b = self._component_terms(c, t)
+            for k, v in b.items():
+                back[k] += v
+            if c.active:
+                j = self._components.index(c)
+                for k, v in g.items():
+                    G[j, k] = v
+        rows = {id(c): G[j] for j, c in enumerate(self._components)}
+        zu = z + back
+        sig2 = self.sigmas**2
+        ok = np.isfinite(zu) & np.isfinite(sig2) & (sig2 > 0)
+        w = np.where(ok, 1.0 / np.where(ok, sig2, 1.0), 0.0)
+        if n:
+            # prequential evidence of every fault: its correction predicted with the
+            # magnitudes of t - 1, against no correction, on the samples after its isolation
+            u = {}
+            for j, c in enumerate(self._components):
+                if t >= c.t_r:
+                    u[c.fault_id] = u.get(c.fault_id, 0.0) + self._omega[j] * G[j]
+            if u:
+                pred = sum(u.values())
+                zz = np.where(ok, zu, 0.0)
+                for fid, uf in u.items():
+                    zo = zz - (pred - uf)
+                    self._faults[fid]["evidence"] += float(np.sum(w * (2.0 * zo * uf - uf * uf)))
+            Gw = G * w
+            self._M = self._M + Gw @ G.T
+            self._N = self._N + Gw @ np.where(ok, zu, 0.0)
+            self._solve()
+        out: list[FusedEvent] = []
+        if n:
+            # withdrawal: a fault whose accommodation has made the residuals worse than no
+            # accommodation, out of sample, by as much evidence as a detection needs (h^2)
+            for fid in dict.fromkeys(c.fault_id for c in self._components):
+                if self._faults[fid]["evidence"] <= -self._withdraw_crit:
+                    comps = self._fault_components(fid)
+                    for j in reversed(range(len(self._components))):
+                        if self._components[j].fault_id == fid:
+                            self._withdraw(j)
+                    out.append(
+                        self._fault_event(
+                            fid, t, status="withdrawn", magnitude=0.0, components=comps
+                        )
+                    )
+            for j, c in enumerate(self._components):
+                if self._open:  # revisions wait for the open isolation
+                    break
+                sd = np.sqrt(self._omega_var[j])
+                if abs(self._omega[j] - c.omega_reported) >= self.threshold * sd:
+                    c.omega_reported = float(self._omega[j])
+                    out.append(self._fault_event(c.fault_id, t))
+        acc = np.zeros(K)
+        for j, c in enumerate(self._components):
+            acc += self._omega[j] * rows[id(c)]
+        z[:] = zu - acc
+        self._g_now = np.array([rows[id(c)] for c in self._components]).reshape(-1, K)
+        return out, zu
 
     def update(
         self, sample: Mapping[str, float] | Sequence[float] | np.ndarray
@@ -659,7 +800,7 @@ class PlantDiagnoser:
         """Take one sample of every signal; return the fused events completed by it."""
         x = self._vector(sample)
         t = self._t
-        if self._components:
+        if self._components or self._retired:
             x = x - self._signal_correction(t)
             x[~np.isfinite(x)] = np.nan
         K = len(self.subsystems)
@@ -676,7 +817,10 @@ class PlantDiagnoser:
             if rec.t_row is not None and rec.t_row.size:
                 paper_t[k] = float(np.max(np.abs(rec.t_row)))
         self.last_subsystem_events = sub_events
-        events: list[FusedEvent] = self._reestimate(z, t) if self._components else []
+        events: list[FusedEvent] = []
+        zu = z.copy()
+        if self._components or self._retired:
+            events, zu = self._reestimate(z, t)
         # noise scales: the residual leaving the buffer (sample t - buf_len), unless excluded
         old_t = t - self._buf_len
         if not self._excl[0]:
@@ -685,6 +829,11 @@ class PlantDiagnoser:
                     self._scales[k].update(self._z[k, 0])
         self._z[:, :-1] = self._z[:, 1:]
         self._z[:, -1] = z
+        self._zu[:, :-1] = self._zu[:, 1:]
+        self._zu[:, -1] = zu
+        if self._C.shape[0]:
+            self._C[:, :, :-1] = self._C[:, :, 1:]
+            self._C[:, :, -1] = self._g_now
         self._excl[:-1] = self._excl[1:]
         self._excl[-1] = self._open
         stat, best_label = np.nan, None
@@ -703,11 +852,14 @@ class PlantDiagnoser:
                         self._tau_d = tau_best
                         self._t_d = t
                         self._close_at = tau_best + self.m + self.isolation_span - 1
+                        self._close_max = tau_best + self.m + self.max_isolation_span - 1
                         first = self._tau_d - self.m  # exclude the span from noise scales
                         self._excl[max(0, self._buf_len - 1 - (t - first)) :] = True
             if self._open and t >= self._close_at:
-                events.append(self._isolate(t))
-                self._open = False
+                ev = self._isolate(t, final=t >= self._close_max)
+                if ev is not None:
+                    events.append(ev)
+                    self._open = False
         self._t = t + 1
         self.last_row = {
             "sample": t,
@@ -728,17 +880,26 @@ class PlantDiagnoser:
         best, best_c, best_tau = np.nan, -1, -1
         sig2 = self.sigmas**2
         G2 = [np.cumsum(g * g, axis=2) for g in G]
+        zc = self._current_residuals()
+        C = self._C
+        n_c = C.shape[0]
         for si, ell in enumerate(self.spans):
-            win = self._z[:, -ell:]
+            win = zc[:, -ell:]
             if not np.all(np.isfinite(win)):
                 continue
             num = np.zeros((n_loc, n_d))
             den = np.zeros((n_loc, n_d))
+            b = np.zeros((n_c, n_loc, n_d))
             for k, g in enumerate(G):
                 if g.shape[0] == 0:
                     continue
                 num += self._agg[k] @ ((g[:, :, :ell] @ win[k]) / sig2[k])
                 den += self._agg[k] @ (G2[k][:, :, ell - 1] / sig2[k])
+                if n_c:
+                    lb = np.tensordot(C[:, k, -ell:], g[:, :, :ell], axes=([1], [2]))
+                    b += np.einsum("ln,jnd->jld", self._agg[k], lb) / sig2[k]
+            if n_c:  # partial statistic given the accommodated components (joint fit)
+                den = np.maximum(den - np.einsum("jld,jm,mld->ld", b, self._Minv, b), 0.0)
             with np.errstate(divide="ignore", invalid="ignore"):
                 chi = np.where(den > 0, np.abs(num) / np.sqrt(np.where(den > 0, den, 1.0)), 0.0)
             chi = np.where(self._span_mask[si][None, :], chi, 0.0)
@@ -748,14 +909,16 @@ class PlantDiagnoser:
                 best, best_c, best_tau = v, c, t - ell + 1
         return best, best_c, best_tau
 
-    def _isolate(self, t: int) -> FusedEvent:
+    def _isolate(self, t: int, final: bool = True) -> FusedEvent | None:
+        """Fit every candidate on the span ``tau_D - m .. t``; the event, or ``None`` while the
+        candidate set holds more than one (signal, shape) and the span may still grow."""
         m, L = self.m, self._span_len
         a = self._tau_d - m
-        # the span a .. t (t = a + L - 1 when closing on time)
         L = min(L, t - a + 1, self._buf_len)
         a = t - L + 1
         n_on = min(2 * m + 1, L)
-        Zs = [self._z[k, -L:] for k in range(len(self.subsystems))]
+        zc = self._current_residuals()
+        Zs = [zc[k, -L:] for k in range(len(self.subsystems))]
         thetas = [d.last_step.theta for d in self.subsystems]
         S = (
             self._S
@@ -767,8 +930,12 @@ class PlantDiagnoser:
             for k, (d, th) in enumerate(zip(self.subsystems, thetas, strict=True))
         ]
         sig = self.sigmas
-        fit = joint_fit(self.cmap, Zs, Gs, sig, n_on, start=a)
+        fit = joint_fit(
+            self.cmap, Zs, Gs, sig, n_on, start=a, known=self._C[:, :, -L:], known_cov=self._Minv
+        )
         keep, crit = candidate_set(fit, self.level)
+        if not final and len(keep) > 1:
+            return None
         chi2 = fit.chi2
         c_best, o_best = keep[0]
         n_d = self.cmap.n_shapes
@@ -815,28 +982,20 @@ class PlantDiagnoser:
         for cd in cands[1:]:
             if cd["location"] != cand.label and cd["location"] not in others:
                 others.append(cd["location"])
+        accommodate = self.config.fusion.accommodate
         same = (
-            [c for c in self._components if c.loc == loc_i and c.shape == d_i]
-            if shape.name != "outlier"
+            [c.fault_id for c in self._components if c.loc == loc_i]
+            if shape.name != "outlier" and accommodate
             else []
         )
         if same:
-            comp = same[0]
-            comp.revision += 1
-            comp.A = (comp.omega + omega) * comp.B
-            comp.omega_reported = comp.omega
-            ev = dict(comp.event)
-            ev.update(
-                revision=comp.revision,
-                magnitude=comp.omega,
-                reported_at=t,
-                detected_at=self._t_d,
-                candidates=cands,
-                other_signals=others,
+            # a persistent fault on a signal that already has one: one more component (its own
+            # shape and onset) of that fault in the joint fit, reported as a revision of it
+            fault_id = same[0]
+            self._add_component(fault_id, loc_i, d_i, tau, t)
+            return self._fault_event(
+                fault_id, t, detected_at=self._t_d, candidates=cands, other_signals=others
             )
-            self._shift_residuals(cand, d_i, tau, omega, t, Gs)
-            self._uncross(cand, d_i, tau, omega, t, Gs, skip=comp)
-            return FusedEvent.from_dict(ev)
         fault_id = self._next_id
         self._next_id += 1
         event = FusedEvent(
@@ -856,70 +1015,84 @@ class PlantDiagnoser:
             other_signals=tuple(others),
             test=f"2 log LR < chi2_1({1 - self.level:g}) = {crit:.3f}",
         )
-        if self.config.fusion.accommodate:
-            self._shift_residuals(cand, d_i, tau, omega, t, Gs)
-            self._uncross(cand, d_i, tau, omega, t, Gs)
-            if shape.name != "outlier":
-                comp = _Component(
-                    fault_id=fault_id,
-                    revision=0,
-                    loc=loc_i,
-                    shape=d_i,
-                    tau=tau,
-                    t_r=t + 1,
-                    A=float(fit.num[c_best, o_best]),
-                    B=float(fit.den[c_best, o_best]),
-                    omega_reported=omega,
-                    event=event.to_dict(),
-                )
-                for k, local in cand.entries:
-                    poly = location_polynomial(
-                        self.subsystems[k].structure, self.subsystems[k].last_step.theta, local
-                    )
-                    comp.polys[k] = [float(v) for v in poly]
-                self._components.append(comp)
+        if accommodate:
+            if shape.name == "outlier":
+                self._remove_known(cand, d_i, tau, omega, t, Gs)
+            else:
+                self._faults[fault_id] = {"event": event.to_dict(), "revision": 0, "evidence": 0.0}
+                self._add_component(fault_id, loc_i, d_i, tau, t)
         return event
 
-    def _shift_residuals(self, cand, d_i: int, tau: int, omega: float, t: int, Gs) -> None:
-        """Remove ``omega g_k(. - tau)`` from the stored residuals ``tau .. t``."""
-        L = self._z.shape[1]
+    def _add_component(self, fault_id: int, loc_i: int, d_i: int, tau: int, t: int) -> None:
+        """Add a persistent fault to the joint fit, with its sums over the residuals ``tau..t``.
+
+        ``N_new = sum_k sum_t g_new z_u / sigma_k^2`` and the new row of ``M`` (``g_new g_c``
+        over the overlap with every active component) over the stored residuals with the applied
+        corrections added back; the older components' sums already hold these samples.
+        """
+        cand = self.cmap.locations[loc_i]
+        comp = _Component(fault_id=fault_id, loc=loc_i, shape=d_i, tau=tau, t_r=t + 1,
+                          omega_reported=0.0)  # fmt: skip
+        for k, local in cand.entries:
+            poly = location_polynomial(
+                self.subsystems[k].structure, self.subsystems[k].last_step.theta, local
+            )
+            comp.polys[k] = [float(v) for v in poly]
+        L = self._buf_len
+        t0 = max(tau, t - L + 1)
+        n = t - t0 + 1
+        zu = self._zu[:, L - n :]
+        sig2 = self.sigmas**2
+        ok = np.isfinite(zu)
+        w = np.where(ok, 1.0 / sig2[:, None], 0.0)
+        g_new = self._component_span(comp, t0, t)
+        row = np.array([float(np.sum(g_new * self._component_span(c, t0, t) * w))
+                        for c in self._components])  # fmt: skip
+        m = self._N.size
+        M = np.zeros((m + 1, m + 1))
+        M[:m, :m] = self._M
+        M[m, :m] = M[:m, m] = row
+        M[m, m] = float(np.sum(g_new * g_new * w))
+        self._M = M
+        self._N = np.append(self._N, float(np.sum(g_new * np.where(ok, zu, 0.0) * w)))
+        self._components.append(comp)
+        self._C = np.concatenate((self._C, self._component_span(comp, t - L + 1, t)[None]))
+        self._solve()
+        comp.omega_reported = float(self._omega[-1])
+        self._refresh_residuals(t)
+
+    def _refresh_residuals(self, t: int) -> None:
+        """Stored residuals ``z_acc = z_u - sum_c omega_c g_c`` with the current joint fit."""
+        self._z = self._current_residuals()
+
+    def _current_residuals(self) -> np.ndarray:
+        """The buffer's residuals of the current joint fit, ``z_u - sum_c omega_c g_c``."""
+        if not self._C.shape[0]:
+            return self._zu
+        return self._zu - np.einsum("j,jkn->kn", self._omega, self._C)
+
+    def _remove_known(self, cand, d_i: int, tau: int, omega: float, t: int, Gs) -> None:
+        """Remove a diagnosed outlier ``omega g(. - tau)`` from the stored residuals ``tau..t``
+        and its share from the joint fit's sums (``N_c -= sum g_c omega g / sigma_k^2``)."""
+        L = self._buf_len
         loc_i = self.cmap.locations.index(cand)
         n = min(t - tau + 1, L)
         if n <= 0:
             return
+        sig2 = self.sigmas**2
+        f = np.zeros((len(self.subsystems), n))
         for k, _ in cand.entries:
             j = int(np.flatnonzero(self.cmap.local_index[k] == loc_i)[0])
             g = Gs[k][j, d_i]
-            self._z[k, L - n :] -= omega * g[t - tau + 1 - n : t - tau + 1]
-
-    def _uncross(self, cand, d_i, tau, omega, t, Gs, skip=None) -> None:
-        """Remove a new fault's share from the older components' re-estimation sums.
-
-        Between its onset and its isolation a new fault ``omega g_new`` sat in the residuals
-        that the older components accumulated (``A += g_c z / sigma^2``); subtract
-        ``sum g_c(t') omega g_new(t' - tau) / sigma_k^2`` over those samples.
-        """
-        loc_i = self.cmap.locations.index(cand)
-        sig2 = self.sigmas**2
-        for c in self._components:
-            if c is skip:
-                continue
-            shape = self.cmap.shapes[c.shape]
-            for k, _ in cand.entries:
-                p = c.polys.get(k)
-                if p is None:
-                    continue
-                j = int(np.flatnonzero(self.cmap.local_index[k] == loc_i)[0])
-                g_new = Gs[k][j, d_i]
-                corr = 0.0
-                for tp in range(max(tau, c.t_r), t + 1):
-                    g_c = sum(
-                        coef * _shape_value(shape, tp - lag - c.tau, self._shape_cache)
-                        for lag, coef in enumerate(p)
-                        if coef != 0.0
-                    )
-                    corr += g_c * omega * g_new[tp - tau]
-                c.A -= corr / sig2[k]
+            f[k] = omega * g[t - tau + 1 - n : t - tau + 1]
+        self._z[:, L - n :] -= f
+        self._zu[:, L - n :] -= f
+        if self._components:
+            t0 = t - n + 1
+            w = 1.0 / sig2[:, None]
+            for j, c in enumerate(self._components):
+                self._N[j] -= float(np.sum(self._component_span(c, t0, t) * f * w))
+            self._solve()
 
     # ------------------------------------------------------------------ batch
     def _as_matrix(self, data: Any) -> np.ndarray:
@@ -997,10 +1170,24 @@ class PlantDiagnoser:
             "scale_var": np.array([s.var for s in self._scales]),
             "scale_count": np.array([s.count for s in self._scales], dtype=np.int64),
             "dec": np.array(
-                [int(self._open), self._tau_d, self._t_d, self._close_at, self._next_id],
+                [
+                    int(self._open),
+                    self._tau_d,
+                    self._t_d,
+                    self._close_at,
+                    self._next_id,
+                    self._close_max,
+                ],
                 dtype=np.int64,
             ),
-            "components": np.array(json.dumps([c.to_json() for c in self._components])),
+            "components": np.array(
+                json.dumps([c.to_json() for c in [*self._components, *self._retired]])
+            ),
+            "faults": np.array(json.dumps({str(k): v for k, v in self._faults.items()})),
+            "joint_M": self._M,
+            "joint_N": self._N,
+            "zu": self._zu,
+            "known": self._C,
         }
         with tempfile.TemporaryDirectory() as tmp:
             for k, d in enumerate(self.subsystems):
@@ -1031,6 +1218,16 @@ class PlantDiagnoser:
             s.var, s.count = float(v), int(c)
         dec = st["dec"]
         diag._open = bool(dec[0])
-        diag._tau_d, diag._t_d, diag._close_at, diag._next_id = (int(x) for x in dec[1:])
-        diag._components = [_Component.from_json(c) for c in json.loads(str(st["components"]))]
+        diag._tau_d, diag._t_d, diag._close_at, diag._next_id, diag._close_max = (
+            int(x) for x in dec[1:]
+        )
+        comps = [_Component.from_json(c) for c in json.loads(str(st["components"]))]
+        diag._components = [c for c in comps if c.active]
+        diag._retired = [c for c in comps if not c.active]
+        diag._faults = {int(k): v for k, v in json.loads(str(st["faults"])).items()}
+        diag._M = st["joint_M"].copy().reshape(len(diag._components), len(diag._components))
+        diag._N = st["joint_N"].copy().reshape(len(diag._components))
+        diag._zu = st["zu"].copy()
+        diag._C = st["known"].copy().reshape(len(diag._components), *diag._zu.shape)
+        diag._solve()
         return diag
