@@ -23,12 +23,14 @@ from arxfdi.realdata import (
     FA_BUDGET,
     NO_ALARM,
     SKAB_RENAME,
+    THRESHOLD_GRID,
     _bench_score,
     _calibrate,
     _head,
     _segments,
     daisy_study,
     default_study,
+    normalised_diagnoser,
     residual_inflation,
     skab_study,
 )
@@ -86,6 +88,33 @@ def test_residual_inflation_is_one_on_white_residuals_and_grows_with_correlation
     steps = [i for i, lab in enumerate(k["labels"]) if lab.endswith("/step")]
     assert np.nanmax(k["k_long"][steps]) > 1.8  # (1 + 0.5) / (1 - 0.5) = 3 in the limit
     assert k["factor"] > 1.3
+
+
+def test_normalised_prototype_divides_each_statistic_by_its_own_sqrt_k():
+    from arxfdi.faults import inject_fault
+
+    cfg = annealing_config(sigma1=0.2)
+    cfg["detection"].update(mode="default", threshold=None)
+    y, u = simulate_annealing(1500, sigma_e=0.2, rng=4)
+    ref = Diagnoser.from_config(cfg, engine="reference")
+    yf, uf = inject_fault(ref.structure, y, u, location="T3", shape="step", onset=900, omega=1.5)
+    base = ref.process(yf, uf, trace=True)
+    n_sig = ref.bank.size
+    one = {"k_short": np.ones(n_sig), "k_long": np.full(n_sig, np.nan)}
+    same = normalised_diagnoser(cfg, one).process(yf, uf, trace=True)
+    assert [e.to_dict() for e in same.events] == [e.to_dict() for e in base.events]
+    k = np.linspace(1.0, 4.0, n_sig)
+    four = normalised_diagnoser(cfg, {"k_short": k, "k_long": k}).process(yf, uf, trace=True)
+    cols = [f"t:{lab}" for lab in ref.bank.labels]
+    a, b = base.trace[cols].to_numpy()[:850], four.trace[cols].to_numpy()[:850]
+    ok = np.isfinite(a)
+    assert ok.any() and np.allclose(b[ok], (a / np.sqrt(k))[ok])
+    # k below 1 is floored at 1: the statistics are never enlarged
+    small = normalised_diagnoser(
+        cfg, {"k_short": np.full(n_sig, 0.25), "k_long": np.full(n_sig, 0.25)}
+    )
+    c = small.process(yf, uf, trace=True).trace[cols].to_numpy()[:850]
+    assert np.allclose(c[ok], a[ok])
 
 
 class _Ev:
@@ -254,7 +283,7 @@ def test_glass_furnace_default_mode_beside_paper_mode():
     rec = daisy_study(spec, DATA, EXAMPLES, onsets=2, snrs=(20.0,))
     dr = default_study(rec, DATA, EXAMPLES, snrs=(20.0,))
     fa = dr["fa"]
-    assert set(fa["threshold_kind"]) == {"derived", "derived x factor", "calibrated"}
+    assert set(fa["threshold_kind"]) == {"derived", "derived x factor", "calibrated", "normalised"}
     cal = fa[fa["threshold_kind"] == "calibrated"].iloc[0]
     # calibrated on the estimation part within the budget of 1 per 1000 samples
     assert 0 <= cal.fa_est <= FA_BUDGET * dr["n_est"] / 1000
@@ -269,3 +298,6 @@ def test_glass_furnace_default_mode_beside_paper_mode():
     p = t[t["config"] == "paper, calibrated"]
     assert (p["coverage"] == p["exact"]).all() and (p.loc[p["detected"], "size"] == 1).all()
     assert 0.8 < dr["inflation"]["factor"] < 2.0
+    # false alarms against the threshold: many at 3, none far above the derived threshold
+    assert len(dr["curve"]) == len(THRESHOLD_GRID)
+    assert dr["curve"][0] > dr["curve"][-1] == 0

@@ -103,6 +103,7 @@ import pandas as pd
 
 from arxfdi.calibration import count_alarms, segments_from_trace
 from arxfdi.config import config_to_toml, load_config
+from arxfdi.default_engine import DefaultEngine
 from arxfdi.diagnoser import Diagnoser
 from arxfdi.faults import inject_fault
 from arxfdi.metrics import alarms_from_events, score, summarise
@@ -291,6 +292,10 @@ def daisy_study(
 #: configuration default, and the paper-mode calibration budget FA_BUDGET per 1000 samples
 DEFAULT_TARGETS = (1.0, 1000.0 * FA_BUDGET)
 NO_ALARM = 1e6  # an explicit threshold no statistic reaches: the engine runs without detections
+SHORT_ESTIMATE = 500  # samples: the inflation estimated from a warm-up-like stretch as well
+#: explicit thresholds of the false-alarm curves (figure real-default-false-alarms.png)
+THRESHOLD_GRID = tuple(float(x) for x in np.round(np.geomspace(3.0, 24.0, 15), 2))
+FIGURE = "real-default-false-alarms.png"
 
 
 def _default_config(
@@ -400,6 +405,70 @@ def residual_inflation(diag: Diagnoser, trace: pd.DataFrame, lo: int, hi: int) -
     }
 
 
+class _NormalisedEngine(DefaultEngine):
+    """PROTOTYPE, not part of the engine: the default mode with ``g_i`` divided by ``sqrt(k_i)``.
+
+    ``k_short`` / ``k_long`` are the per-signature variances of :func:`residual_inflation`
+    (estimated on fault-free data before the run); every statistic of length ``m + 1``
+    (``3m + 1``) is divided by the square root of its own ``k``, so each has unit variance
+    under the measured residual autocovariance and the derived threshold applies to each.
+    Built from the readable reference engine (:func:`normalised_diagnoser`); the isolation
+    (candidate sets) is unchanged.
+    """
+
+    k_short: np.ndarray
+    k_long: np.ndarray
+
+    def _glr(self, H: np.ndarray, onset: int, length: int) -> np.ndarray:
+        g = super()._glr(H, onset, length)
+        return g / np.sqrt(self.k_short if length == self.m + 1 else self.k_long)
+
+
+def normalised_diagnoser(cfg: dict, inflation: dict, *, floor: float = 1.0) -> Diagnoser:
+    """A default-mode diagnoser running :class:`_NormalisedEngine` (prototype).
+
+    ``k`` below ``floor`` is raised to it (default 1: a statistic is never made larger than
+    the engine's own; the gain of negatively correlated residuals is not taken).
+    """
+    diag = Diagnoser.from_config(cfg, engine="reference")
+    eng = diag._engine
+    if not isinstance(eng, DefaultEngine):
+        raise TypeError("normalised_diagnoser needs a default-mode configuration")
+    k_s = np.maximum(np.asarray(inflation["k_short"], dtype=float), floor)
+    k_l = np.asarray(inflation["k_long"], dtype=float)
+    eng.__class__ = _NormalisedEngine
+    eng.k_short = k_s
+    eng.k_long = np.maximum(np.where(np.isfinite(k_l), k_l, k_s), floor)
+    return diag
+
+
+def _make_diag(c) -> Diagnoser:
+    return c() if callable(c) else Diagnoser.from_config(c)
+
+
+def _normalised_factory(cfg: dict, inflation: dict):
+    return lambda: normalised_diagnoser(cfg, inflation)
+
+
+def _n_statistics(diag: Diagnoser) -> int:
+    """``N_h``: the default mode's statistics per sample (every signature, plus the long span
+    of those that persist), as in the Bonferroni threshold of :mod:`arxfdi.default_engine`."""
+    from types import SimpleNamespace
+
+    from arxfdi.default_engine import persistent_signatures
+
+    pers = persistent_signatures(SimpleNamespace(m=diag.m, bank=diag.bank))
+    return int(diag.bank.size + pers.sum())
+
+
+def _fa_curve(make_cfg, run: RunData, lo: int, hi: int) -> list[int]:
+    """First reports with ``detected_at`` in ``[lo, hi)`` for each of :data:`THRESHOLD_GRID`."""
+    return [
+        _first_reports(Diagnoser.from_config(make_cfg(h)).process_run(run).events, lo, hi)
+        for h in THRESHOLD_GRID
+    ]
+
+
 def _bench_score(events, loc: str, shape: str, d: int, omega: float, m: int) -> dict:
     """One trial scored as :mod:`arxfdi.bench_default` does, in both modes.
 
@@ -447,12 +516,14 @@ def _mode_trials(
 ) -> pd.DataFrame:
     """Every fault of the paper-mode study at onsets ``ds``, for each configuration.
 
+    ``cfgs`` maps a label to a configuration dict or to a factory returning a fresh diagnoser.
+
     The magnitude comes from the first configuration's on-line ``theta`` at the onset (the
     paper-mode study's rule), so all configurations see the same faulted signals.  Each trial
     continues each diagnoser from its own state just before the onset for ``6m + 2`` samples
     (the default mode reports at ``max(d* + 3m, t_D + m) <= d + 6m``).
     """
-    diags = {k: Diagnoser.from_config(c) for k, c in cfgs.items()}
+    diags = {k: _make_diag(c) for k, c in cfgs.items()}
     s = next(iter(diags.values())).structure
     H = 6 * m + 2
     locations = [s.output, *s.input_names]
@@ -510,6 +581,10 @@ def default_study(rec: dict, root: Path, examples: Path, *, snrs=SNR_GRID) -> di
     infl = residual_inflation(quiet, q_res.trace, 0, n_est)
     quiet_test = quiet.process(y[n_est:], u[n_est:], trace=True)
     infl_test = residual_inflation(quiet, quiet_test.trace, n_est, n)
+    # the same estimate from a short stretch, as an engine would have after its warm-up
+    w = min(SHORT_ESTIMATE, n_est)
+    quiet_w = Diagnoser.from_config(_default_config(sel, base, threshold=NO_ALARM))
+    infl_w = residual_inflation(quiet_w, quiet_w.process(y[:w], u[:w], trace=True).trace, 0, w)
     rows = []
     cfgs = {}
     for target in DEFAULT_TARGETS:
@@ -529,7 +604,17 @@ def default_study(rec: dict, root: Path, examples: Path, *, snrs=SNR_GRID) -> di
                 variants.append(("calibrated", cal.threshold, cal.threshold))
             except DataError:
                 variants.append(("calibrated", None, math.nan))
+        variants.append(("normalised", "normalised", derived))
         for name, explicit, shown in variants:
+            if name == "normalised":
+                cfg = _default_config(sel, base, target=target)
+                factory = _normalised_factory(cfg, infl)
+                ev = factory().process(y, u, trace=False).events
+                rows.append({"target": target, "threshold_kind": name, "threshold": float(shown),
+                             "fa_est": _first_reports(ev, 0, n_est),
+                             "fa_test": _first_reports(ev, n_est, n)})  # fmt: skip
+                cfgs[(target, name)] = (factory, ev)
+                continue
             if name == "calibrated" and explicit is None:
                 rows.append({"target": target, "threshold_kind": name, "threshold": math.nan,
                              "fa_est": -1, "fa_test": -1})  # fmt: skip
@@ -552,6 +637,7 @@ def default_study(rec: dict, root: Path, examples: Path, *, snrs=SNR_GRID) -> di
     for key, label in (
         ((1.0, "derived"), "default, derived (1 per 1e6)"),
         ((1.0, "derived x factor"), "default, derived x factor (1 per 1e6)"),
+        ((1.0, "normalised"), "default, normalised g (1 per 1e6)"),
         ((1000.0 * FA_BUDGET, "calibrated"), "default, calibrated (1000 per 1e6)"),
     ):
         if key in cfgs:
@@ -561,11 +647,15 @@ def default_study(rec: dict, root: Path, examples: Path, *, snrs=SNR_GRID) -> di
     chance = {k: _chance(v.events if hasattr(v, "events") else v, ds, m) for k, v in clean.items()}
     trials = _mode_trials(trial_cfgs, y, u, sel, ds, snrs, m)
     cal_key = (1000.0 * FA_BUDGET, "calibrated")
+    curve = _fa_curve(lambda h: _default_config(sel, base, threshold=h), run, n_est, n)
     return {
+        "curve": curve,
+        "n_statistics": _n_statistics(quiet),
         "calibrated_config": cfgs[cal_key][0] if cal_key in cfgs else None,
         "fa": fa,
         "inflation": infl,
         "inflation_test": infl_test,
+        "inflation_short": infl_w,
         "trials": trials,
         "chance": chance,
         "n_est": n_est,
@@ -684,6 +774,7 @@ def _skab_default(sel, base, run: RunData, g_est: int, n_rows: int, n_est_rows: 
     probe.process_run(head)
     derived = probe.detection_threshold
     out = {}
+    curve = _fa_curve(lambda h: _default_config(sel, base, threshold=h), run, n_est_rows, n_rows)
     for label, thr in (
         ("default, derived (1 per 1e6)", None),
         ("default, derived x factor (1 per 1e6)", derived * infl["factor"]),
@@ -707,6 +798,9 @@ def _skab_default(sel, base, run: RunData, g_est: int, n_rows: int, n_est_rows: 
             "fa_est": _first_reports(ev, 0, n_est_rows),
             "fa_test": _first_reports(ev, n_est_rows, n_rows),
             "inflation": infl,
+            "curve": curve,
+            "n_statistics": _n_statistics(quiet),
+            "n_test": n_rows - n_est_rows,
         }
     return out
 
@@ -911,6 +1005,7 @@ KIND_TEXT = {
     "derived": "derived (out of the box)",
     "derived x factor": "derived x inflation factor (prototype)",
     "calibrated": "calibrated on the estimation part (`calibrate_default_run`)",
+    "normalised": "each g_i divided by sqrt(max(k_i, 1)) (prototype)",
 }
 
 
@@ -1131,6 +1226,17 @@ def write_page(daisy: list[dict], skab: dict | None, out: Path, elapsed: float) 
         lines += _daisy_section(rec)
         if "default" in rec:
             lines += _default_section(rec, rec["default"])
+    if daisy:
+        lines += [
+            "### DaISy power plant: not studied",
+            "",
+            "`daisy-powerplant/powerplant.csv` has 200 samples: its first half (100 samples) is "
+            "shorter than the warm-up (100 identification updates) plus the default mode's "
+            "identification lag (`5m + 1` = 51) plus one window, so nothing could be calibrated "
+            "or tested on it (its SOURCE.md also finds ARX worse than persistence for two of "
+            "the three outputs).",
+            "",
+        ]
     if skab is not None:
         lines += _skab_section(skab)
         if skab.get("default"):
@@ -1140,6 +1246,7 @@ def write_page(daisy: list[dict], skab: dict | None, out: Path, elapsed: float) 
     lines += _verdict(daisy, skab)
     if any("default" in r for r in daisy):
         lines += _default_verdict(daisy, skab)
+        _draw_curves(daisy, skab, out.parent / "figures" / FIGURE)
     lines += CAVEATS
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text("\n".join(lines) + "\n", encoding="utf-8")
@@ -1218,6 +1325,65 @@ def _verdict(daisy: list[dict], skab: dict | None) -> list[str]:
     return out
 
 
+def _draw_curves(daisy: list[dict], skab: dict | None, path: Path) -> None:
+    """False alarms per 1e6 samples of the held-out parts against the threshold (default mode)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from scipy import stats
+
+    panels = []
+    for rec in daisy:
+        dr = rec["default"]
+        cal = _fa_row(dr, 1000.0 * FA_BUDGET, "calibrated")
+        panels.append(
+            (rec["spec"].title, dr["curve"], dr["n_test"], dr["n_statistics"],
+             _fa_row(dr, 1.0, "derived").threshold, None if cal is None else cal.threshold)
+        )  # fmt: skip
+    if skab is not None and skab.get("default"):
+        sd = skab["default"]
+        d0 = sd["default, derived (1 per 1e6)"]
+        cal = sd.get("default, calibrated (1000 per 1e6)")
+        panels.append(
+            ("SKAB anomaly-free", d0["curve"], d0["n_test"], d0["n_statistics"], d0["threshold"],
+             None if cal is None else cal["threshold"])
+        )  # fmt: skip
+    if not panels:
+        return
+    ncol = 3
+    nrow = -(-(len(panels) + 1) // ncol)  # one cell for the legend
+    fig = Figure(figsize=(3.6 * ncol, 3.0 * nrow), layout="constrained")
+    FigureCanvasAgg(fig)
+    grid = fig.subplots(nrow, ncol, sharey=True, squeeze=False).ravel()
+    axes, spare = grid[: len(panels)], grid[len(panels) :]
+    h = np.asarray(THRESHOLD_GRID)
+    fine = np.linspace(h.min(), h.max(), 200)
+    for ax, (title, curve, n, n_h, derived, cal) in zip(axes, panels, strict=True):
+        rate = 1e6 * np.asarray(curve, dtype=float) / n
+        floor = 1e6 / n / 3.0
+        pos = rate > 0
+        ax.semilogy(h[pos], rate[pos], "o-", color="C0", label="measured (test part)")
+        ax.semilogy(h[~pos], np.full((~pos).sum(), floor), "o", mfc="none", color="C0",
+                    label="none in the test part")  # fmt: skip
+        ax.semilogy(fine, 1e6 * 2 * n_h * stats.norm.sf(fine), "--", color="0.4",
+                    label="white Gaussian (Bonferroni bound)")  # fmt: skip
+        ax.axhline(1e6 / n, color="0.6", lw=0.8, ls=":", label="one alarm in the test part")
+        ax.axvline(derived, color="C1", lw=1.2, label="derived (target 1 per 1e6)")
+        if cal is not None and np.isfinite(cal):
+            ax.axvline(cal, color="C2", lw=1.2, ls="-.", label="calibrated (1000 per 1e6)")
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel("threshold")
+        ax.set_ylim(floor / 2.0, 1e6 / 5.0)
+        ax.grid(True, alpha=0.3)
+    for ax in grid[::ncol]:
+        ax.set_ylabel("false alarms per 1e6 samples")
+    handles, labels = axes[0].get_legend_handles_labels()
+    for ax in spare:
+        ax.axis("off")
+    (spare[0] if len(spare) else axes[-1]).legend(handles, labels, fontsize=9, loc="center")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+
+
 def _fa_row(dr: dict, target: float, kind: str) -> pd.Series | None:
     fa = dr["fa"]
     x = fa[(fa["target"] == target) & (fa["threshold_kind"] == kind)]
@@ -1240,8 +1406,9 @@ def _default_verdict(daisy: list[dict], skab: dict | None) -> list[str]:
         f"{1e6 / n_hi:,.0f} to {1e6 / n_lo:,.0f} per 1e6):",
         "",
         "| data set | derived, target 1 | derived, target 1000 | calibrated at 1000 | "
-        "inflation factor (estimation part) | derived x factor, target 1 / 1000 |",
-        "|---|---|---|---|---|---|",
+        f"inflation factor (estimation part; first {SHORT_ESTIMATE} samples) | "
+        "derived x factor, target 1 / 1000 | normalised g, target 1 / 1000 |",
+        "|---|---|---|---|---|---|---|",
     ]
 
     def cell(r, n):
@@ -1255,12 +1422,21 @@ def _default_verdict(daisy: list[dict], skab: dict | None) -> list[str]:
         a, b = _fa_row(dr, 1.0, "derived"), _fa_row(dr, big, "derived")
         c = _fa_row(dr, big, "calibrated")
         f1, f2 = _fa_row(dr, 1.0, "derived x factor"), _fa_row(dr, big, "derived x factor")
+        g1, g2 = _fa_row(dr, 1.0, "normalised"), _fa_row(dr, big, "normalised")
         out.append(
             f"| {rec['spec'].title} | {cell(a, n)} | {cell(b, n)} | {cell(c, n)} | "
-            f"{dr['inflation']['factor']:.2f} | {1e6 * f1.fa_test / n:,.0f} / "
-            f"{1e6 * f2.fa_test / n:,.0f} |"
+            f"{dr['inflation']['factor']:.2f}; {dr['inflation_short']['factor']:.2f} | "
+            f"{1e6 * f1.fa_test / n:,.0f} / {1e6 * f2.fa_test / n:,.0f} | "
+            f"{1e6 * g1.fa_test / n:,.0f} / {1e6 * g2.fa_test / n:,.0f} |"
         )
     out += [
+        "",
+        f"![false alarms against the threshold](figures/{FIGURE})",
+        "",
+        "*False alarms per 1e6 samples of the held-out half against an explicit threshold "
+        "(default mode; hollow circles: none in the held-out half, drawn below the one-alarm "
+        "line), with the white-Gaussian Bonferroni bound `2 N_h Q(c)` the derivation assumes, "
+        "the derived and the calibrated thresholds.*",
         "",
         "**Why.** The statistic `g_i = h_i' Z / (s ||h_i||)` has variance "
         "`k_i = h_i' R h_i / (s^2 ||h_i||^2)` when the residuals have autocovariance `R` (the "
@@ -1315,13 +1491,17 @@ def _default_verdict(daisy: list[dict], skab: dict | None) -> list[str]:
         "second normal record that calibration did not see, as above, since a threshold "
         "calibrated on a few thousand samples is uncertain.",
         "",
-        "**Prototype of an engine fix (not in the engine).** Estimate `k_i` on the warm-up or "
-        "calibration data from the clipped residual autocovariance and multiply the derived "
-        "threshold by `sqrt(max_i k_i)` (column *inflation factor*; rows *derived x inflation "
-        "factor* above and in the trial tables). It addresses correlation only, not a scale that "
-        "changes after the estimation or genuine events in the data; one factor for all "
-        "signatures raises the threshold of the outlier signatures too (their `k` stays near 1), "
-        "so dividing each `g_i` by its own `sqrt(k_i)` would keep their power.",
+        "**Prototypes of an engine fix (not in the engine).** Estimate `k_i` on fault-free "
+        "data before monitoring (here the estimation part; the column also gives the estimate "
+        f"from its first {SHORT_ESTIMATE} samples, about what an engine would have after a "
+        "longer warm-up) from the clipped residual autocovariance, then either (a) multiply the "
+        "derived threshold by `sqrt(max_i k_i)` (*derived x factor*), or (b) divide each `g_i` by "
+        "its own `sqrt(max(k_i, 1))` and keep the derived threshold (*normalised g*, "
+        "`normalised_diagnoser`: a subclass of the reference engine in `realdata.py`). Both "
+        "address correlation only, not a scale that changes after the estimation or genuine "
+        "events in the data; (a) raises the threshold of every signature, outliers included, "
+        "which also suppresses heavy-tailed events, (b) keeps the outlier signatures' power. "
+        "Their effect on the faults is in the trial tables.",
         "",
     ]
     if skab is not None and skab.get("default"):
