@@ -138,6 +138,8 @@ def run_fault_free(args: tuple[int, int]) -> dict:
         "paper": len(paper),
         "seconds": dt,
         "fused_events": [f"{e.location}/{e.shape}@{e.detected_at}" for e in fused],
+        "withdrawn": sum(e.extra.get("status") == "withdrawn" for e in res.events),
+        "revisions": sum(e.revision > 0 for e in res.events),
     }
 
 
@@ -401,7 +403,9 @@ def write_doc(
         f"| fused (this page) | {fused_ff} | {1e6 * fused_ff / per_sub:.2f} |",
         f"| paper, per subsystem (threshold 6) | {paper_ff} | {1e6 * paper_ff / per_sub:.1f} |",
         "",
-        f"Fused alarms per stream: {per_stream}. "
+        f"Fused alarms per stream: {per_stream}. Diagnoses withdrawn by the prequential test: "
+        f"{sum(r.get('withdrawn', 0) for r in ff)}; revisions (not alarms): "
+        f"{sum(r.get('revisions', 0) for r in ff)}. "
         + (
             f"Stream {worst['seed']} ran away ({worst['fused']} fused and {worst['paper']} "
             "paper-procedure events): after a false drift alarm its accommodation (the "
@@ -434,7 +438,9 @@ def write_doc(
         "",
         winding_md,
         "",
-        _SHORT.replace("{H}", f"{meta['threshold']:.2f}"),
+        _SHORT.replace("{H}", f"{meta['threshold']:.2f}").replace(
+            "{TENSION5}", _tension5(summary, meta)
+        ),
     ]
     DOC.parent.mkdir(parents=True, exist_ok=True)
     DOC.write_text("\n".join(lines) + "\n", encoding="utf-8")
@@ -532,17 +538,83 @@ raise fused events.
 **Isolation.** After a detection at scanned onset tau_D the span a = tau_D - m .. b = tau_D + m +
 isolation_span (default isolation_span = 4m + 1 - m) is awaited, then every signal, shape and
 onset tau_D - m .. tau_D + m is fitted jointly (signatures from the latest parameter estimates).
+While the candidate set holds more than one (signal, shape), the span grows by one sample at a
+time, up to `max_isolation_span` (default isolation_span + 4m + 1): the decision is taken as soon
+as the likelihood-ratio set is a single candidate (a sequential use of the same level-0.05
+test), so clear cases are reported after the shortest span and ambiguous ones (a step on an end
+zone's tension or on its outer set point, a step or a drift) get up to 4m + 1 more samples.
 The event names the signal (or `noise:<subsystem>`), shape, onset, magnitude and unit, the joint
 chi, every subsystem the signal enters with its own chi_k = g'z_k / (sigma_k ||g||) and whether
 |chi_k| reached the threshold, the candidate set and the other signals in it.
 
-**Accommodation and revisions.** A diagnosed step or drift is removed from the recorded signal
-from the next sample on (so identification is not corrupted), from the stored residuals, and
-from the residuals whose regressors still hold uncorrected samples; its magnitude keeps being
-re-estimated by least squares on every residual since the onset, and when the change is
-significant (|omega_new - omega_reported| sqrt(D) >= h) a revision is emitted (same `id`,
-`revision + 1`). A later detection of the same signal and shape is a revision too.
+**Accommodation: one joint fit of every accommodated fault.** A diagnosed step or drift
+(a *component* c = (s, shape, tau)) is removed from the recorded signal from the next sample on
+(so identification is not corrupted). All active components are estimated *jointly* by
+recursive weighted least squares on the residuals with every applied correction added back,
+z_u,k(t) = z_fed,k(t) + sum_c sum_l p_ckl omega_app,c(t - l) r_c(t - l - tau_c):
+
+    M += sum_k g_k(t) g_k(t)' / sigma_k^2,   N += sum_k g_k(t) z_u,k(t) / sigma_k^2,
+    omega = M^-1 N,   cov(omega) = M^-1,   z_acc,k(t) = z_u,k(t) - g_k(t)' omega,
+
+with g_k(t) the components' signatures at t (from the onset on, so the sums cover every
+residual since each onset, the cross terms M_cj those since the later one). The detection scan
+and the isolation after an accommodation use the *partial* statistic given the components:
+chi_c = g_c' z_acc / sqrt(D_c - b_c' M^-1 b_c), b_cj = sum_k sum_t g_c g_j / sigma_k^2, which is
+N(0, 1) without a new fault (the likelihood-ratio test of adding candidate c to the joint fit).
+When a magnitude changes significantly (|omega_c - omega_reported| >= h sd(omega_c)) a revision
+is emitted (same `id`, `revision + 1`). A later detection of a persistent fault on a signal that
+already has one adds a component (its own shape and onset) to that fault and is a revision of
+it (a fault is a fault of a signal); the revision lists the fault's `components`.
+
+**Withdrawal.** Every sample after its isolation the correction of each fault is predicted with
+the magnitudes of the previous sample and scored out of sample against no correction:
+
+    E_f += sum_k [z_o,k(t)^2 - (z_o,k(t) - u_f,k(t))^2] / sigma_k^2,
+    u_f,k(t) = sum_{c in f} omega_c(t-1) g_ck(t),   z_o = z_u minus the other faults' corrections,
+
+i.e. 2 log of the prequential likelihood ratio of "the fault as estimated" against "no fault".
+A fault whose accommodation has made the residuals worse than not accommodating by as much
+evidence as a detection needs (E_f <= -h^2) is **withdrawn**: its correction stops and a last
+revision with `status = "withdrawn"` and magnitude 0 is emitted. For a true fault estimated
+within a factor 2 the increments are positive on average and E_f grows.
 """
+
+
+def _tension5(summary: dict[str, pd.DataFrame], meta: dict) -> str:
+    """The SNR-5 tension bullet, from this run's numbers."""
+    bk = summary["by_kind"].set_index(["snr", "kind", "shape"])
+    out5 = float(bk.loc[(5.0, "tension", "outlier"), "detected"])
+    step5 = float(bk.loc[(5.0, "tension", "step"), "exact"])
+    tot = summary["overall"].set_index(["snr", "kind"])["exact"]
+    t5 = float(tot.loc[(5.0, "tension")])
+    held = meta.get("heldout")
+    held_txt = ""
+    if held is not None and len(held):
+        h = held.set_index("kind")["exact"]
+        held_txt = (
+            f" On the held-out seeds {meta['heldout_seeds']} (not used while developing): "
+            f"tension {float(h.get('tension', float('nan'))):.3f}, speed "
+            f"{float(h.get('speed', float('nan'))):.3f}."
+        )
+    bound = outlier_bound(meta["threshold"], 5.0)
+    tb = bound[bound["signal"].str.startswith("T")]["P_detect_bound"].mean()
+    ceiling = (tb + 1.0 + 1.0) / 3.0
+    verdict = "meets" if t5 >= 0.8 else "is short of"
+    return (
+        f"* Exact isolation of tension-sensor faults at SNR 5 is {t5:.3f} ({verdict} 0.8). "
+        f"Outliers are detection-bound: their detection rate {out5:.2f} sits on the bound of "
+        f"the outlier table (mean {tb:.2f} over T1..T4), because the fused test already uses "
+        "the joint statistic over every zone an outlier enters (its joint SNR is only 5.0-5.4: "
+        "the neighbours see a tension through 0.5 B_1, 0.5 B_2) and the threshold is fixed by "
+        "the false-alarm target. With every step and drift isolated exactly the tension "
+        f"figure could reach only about {ceiling:.2f}. Steps ({step5:.2f} exact) lose to "
+        "step/drift confusions and to the end-zone pairs (T1/df0, T4/df4: the outer set point "
+        "enters that zone only, so the two look alike after the first samples); the sequential "
+        "isolation span recovers part of that. The SNR definition is the issue's: "
+        "|omega| max_k ||h_k(0..m)|| / sigma_e with the true signatures (the most sensitive "
+        f"subsystem), `arxfdi.line.snr_magnitude`.{held_txt}"
+    )
+
 
 _SHORT = """## What falls short, and what is left
 
@@ -550,25 +622,26 @@ _SHORT = """## What falls short, and what is left
   |chi| >= {H} and an isolated outlier gives no more evidence than its own few samples, so a
   fault with SNR 5 in its most sensitive subsystem is found only when the other subsystems add
   enough (the neighbours of a tension sensor see it through 0.5 B_1, 0.5 B_2). See the table.
-* **Accommodation can run away.** In one of the 20 fault-free streams a false drift alarm on a
-  speed set point was accommodated; its on-line re-estimation and the following detections on
-  the same signal (step, drift revisions) fed each other through the corrected data until the
-  stream diverged (thousands of alarms, false-alarm table). Variants tried (freezing older
-  magnitudes, no recursive re-estimation, correcting only the fused residuals instead of the
-  data, fitting each component with the others removed) all still diverged on that stream, so
-  the defect lies in how accommodated components and later detections on the same signal
-  interact; the cause is not found yet. Until it is, `[fusion] accommodate = false` avoids it
-  at the price of repeated events for a persistent fault.
+* **The accommodation runaway (fault-free stream 17 of the previous page) is fixed.** Its
+  cause: each accommodated component was re-estimated on its own, on residuals from which the
+  other components' corrections *of their time* had been removed (a lagged one-at-a-time
+  iteration, not the joint least squares, which diverges for strongly correlated signatures
+  such as a step and a drift on one input), a later detection of the same signal and shape
+  *overwrote* the whole-history estimate with the increment of one short span, and no
+  diagnosis was ever withdrawn. A false drift fitted to a noise transient on df1 was thus
+  followed by a step on df1 that compensated its growing ramp, the two estimates fed each
+  other until they reached hundreds of units, and every signal of the neighbouring zones then
+  alarmed (6286 alarms). Now: one joint fit, partial scan statistics, detections on an
+  accommodated signal as revisions, and withdrawal by the prequential test (section "The
+  fusion step"); `tests/test_plant.py` holds a seeded regression (a transient ramp on df1).
+  The same stream now gives the false alarms listed in the false-alarm section.
 * False alarms: the measured fused rate (table above) rests on a few alarms in a few 10^6
   subsystem-samples, so it is known only to within a factor of about 2-3; it is not shown to
   be below 1 per 10^6. The Bonferroni bound is conservative for the scan itself, but the
   on-line noise-scale and parameter errors are not in it (the alarms seen are outliers, where
   a noise scale a little low matters most). A calibrated threshold, or a per-statistic
   running scale, would be the next step.
-* Exact isolation at SNR 5 is short of 0.8 for tension sensors: outliers are detection-bound
-  (above), and steps on an end zone's tension and on its outer speed set point (T1/df0,
-  T4/df4) look alike after their first samples, since the outer set point enters that zone
-  only.
+{TENSION5}
 * The paper's "|B_1/A| + |B_2/A| about 1.7 at Nyquist" does not hold in the regression reading
   of the parameters: it is 0.94 at Nyquist and 2.29 at the resonance of A (0.92 rad/sample);
   the conclusion (unstable at coupling 1, stable at 0.5) holds for up to 6 zones.
@@ -577,8 +650,12 @@ _SHORT = """## What falls short, and what is left
 * Single fault at a time: while one isolation is open a second fault waits for it.
 * The fusion step is plain NumPy/Python: most of the cost per sample once the subsystems run
   compiled (cost table above); it has no compiled path yet.
-* There is no command-line entry for plant configurations yet (`arxfdi diagnose` takes a
-  single-subsystem config); `arxfdi demo line` and the Python API use them.
+* `arxfdi diagnose` takes a plant configuration (no `--report` for plants yet); plant
+  configurations have no `[data] time` column yet, and `arxfdi.output.read_events` does not
+  read fused events back.
+* A withdrawn diagnosis whose fault was real is detected again as a new fault; a false
+  diagnosis whose magnitude has shrunk near zero (harmless) may stay active for long, since
+  its out-of-sample evidence then moves slowly.
 * On the real winding data the residuals are far from white Gaussian noise: the Gaussian
   threshold does not hold there and a threshold calibrated on fault-free data (high) is
   needed, which limits detection to large faults.
@@ -616,8 +693,13 @@ def main(argv: list[str] | None = None) -> int:
     with ProcessPoolExecutor(max_workers=args.jobs) as ex:
         parts = list(ex.map(run_seed, [(s, (5.0, 10.0)) for s in range(n_seeds)]))
         ff = list(ex.map(run_fault_free, [(s, ff_n[1]) for s in range(ff_n[0])]))
+        held_seeds = range(n_seeds, n_seeds + (2 if args.quick else 20))
+        held = list(ex.map(run_seed, [(s, (5.0,)) for s in held_seeds]))
     df = pd.DataFrame([r for p in parts for r in p])
     summary = summarise(df)
+    dfh = pd.DataFrame([r for p in held for r in p])
+    heldout = dfh.groupby("kind").agg(runs=("exact", "size"), exact=("exact", "mean")).reset_index()
+    print("held-out seeds, SNR 5:", heldout.to_string(index=False))
     print(summary["overall"].to_string(index=False))
     print(summary["df_pairs"].to_string(index=False))
     for r in ff:
@@ -667,6 +749,8 @@ def main(argv: list[str] | None = None) -> int:
         "slope": slope,
         "intercept": intercept,
         "lin_err": lin_err,
+        "heldout": heldout,
+        "heldout_seeds": f"{held_seeds[0]}..{held_seeds[-1]}",
     }
     import pickle
 
