@@ -8,9 +8,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from arxfdi.errors import ConfigError, DataError, ShapeError
+from arxfdi.errors import ArxfdiError, ConfigError, DataError, ShapeError
 from arxfdi.line import LineFault, line_config, simulate_line, snr_magnitude
-from arxfdi.plant import PlantDiagnoser, load_plant_config, plant_config_to_toml
+from arxfdi.plant import (
+    PlantDiagnoser,
+    load_plant_config,
+    load_plant_data,
+    plant_config_to_toml,
+)
 
 ENGINE = "auto"  # kernel when available; the same results as the reference (diagnoser tests)
 
@@ -94,7 +99,7 @@ def test_config_round_trips_through_toml(tmp_path):
         (("[detection]", '[detection]\nmode = "paper"\nthreshold = -1'), "detection.threshold"),
         (('locations = ["y1", "y2", "u"]', 'locations = ["y1", "q"]'), "not plant"),
         (("[fusion]", "[fusion]\nlevel = 2"), r"key 'fusion\.level'"),
-        (("[fusion]", '[data]\ntime = "t"\n[fusion]'), r"\[data\] time is not supported"),
+        (("[fusion]", "[data]\ninterpolate = 5\nmax_missing = 2\n[fusion]"), "exceeds max_missing"),
         (('na = 1\ninputs = [{ name = "u", nb = 2', 'inputs = [{ name = "u", nb = 2'), "na"),
     ],
 )
@@ -337,3 +342,42 @@ def test_withdrawal_round_trips_through_a_checkpoint(tmp_path):
     b = PlantDiagnoser.load(tmp_path / "c.npz", engine="reference").process(meas.iloc[1530:])
     assert a.events + b.events == ref.events
     assert any(e.extra.get("status") == "withdrawn" for e in ref.events)
+
+
+# ---------------------------------------------------------------------- time column, files
+def test_time_column_gaps_and_fused_events_files(tmp_path):
+    """[data] time in a plant config (docs/data.md policy); events written and read back."""
+    from typer.testing import CliRunner
+
+    from arxfdi.cli import app
+    from arxfdi.fusion import FusedEvent
+    from arxfdi.output import read_events, write_events
+
+    data = _line_data(n=1500, faults=[LineFault("T2", "step", 1000, 1.2)])
+    data.insert(0, "t", 100.0 + 0.5 * np.arange(len(data)))
+    data = data.drop(index=[700, 701, 702]).reset_index(drop=True)  # 3 missing samples
+    cfg = line_config(3, warmup=100, fusion={"warmup": 300, "noise_window": 500})
+    cfg["data"] = {"time": "t", "max_missing": 5}
+    (tmp_path / "plant.toml").write_text(plant_config_to_toml(load_plant_config(cfg)))
+    data.to_csv(tmp_path / "d.csv", index=False)
+    diag = PlantDiagnoser.from_config(tmp_path / "plant.toml", engine=ENGINE)
+    res = diag.process_run(load_plant_data(tmp_path / "d.csv", diag))
+    first = [e for e in res.events if e.revision == 0]
+    assert [(e.location, e.shape) for e in first] == [("T2", "step")]
+    ev = first[0]
+    assert abs(ev.occurred_at - 997) <= 1  # a data row: sample 1000 minus the 3 missing ones
+    assert ev.extra["occurred_time"] == pytest.approx(100.0 + 0.5 * 1000, abs=0.6)
+    assert len(res.trace) == len(data)
+    assert float(res.trace["time"].iloc[-1]) == data["t"].iloc[-1]
+    write_events(tmp_path / "ev.jsonl", res.events)
+    back = read_events(tmp_path / "ev.jsonl")
+    assert back == res.events and all(isinstance(e, FusedEvent) for e in back)
+    with pytest.raises(ArxfdiError, match="already exists"):
+        write_events(tmp_path / "ev.jsonl", res.events)
+    out = CliRunner().invoke(
+        app,
+        ["diagnose", str(tmp_path / "d.csv"), "--config", str(tmp_path / "plant.toml"),
+         "--events", str(tmp_path / "cli.jsonl")],
+    )  # fmt: skip
+    assert out.exit_code == 0, out.output
+    assert read_events(tmp_path / "cli.jsonl")[0].occurred_at == ev.occurred_at

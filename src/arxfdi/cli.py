@@ -112,14 +112,16 @@ def _is_plant_config(config: Path) -> bool:
 
 
 def _diagnose_plant(data, config, events, trace, report, force) -> None:
-    from arxfdi.data import read_table
     from arxfdi.output import events_table, write_events, write_trace
-    from arxfdi.plant import PlantDiagnoser
+    from arxfdi.plant import PlantDiagnoser, load_plant_data
 
     if report is not None:
         raise ArxfdiError(f"{config}: --report is not available for plant configurations yet")
     plant = PlantDiagnoser.from_config(config)
-    result = plant.process(read_table(data), trace=trace is not None)
+    run = load_plant_data(data, plant)
+    for msg in run.messages:
+        err_console.print(escape(msg), highlight=False)
+    result = plant.process_run(run, trace=trace is not None)
     err_console.print(
         escape(f"plant of {len(plant.config.subsystems)} subsystems; fusion threshold "
                f"{result.threshold:.3f}"),

@@ -47,13 +47,21 @@ def write_events(
 
 
 def read_events(path: str | Path) -> list[FaultEvent]:
-    """Read an events file written by :func:`write_events`."""
+    """Read an events file written by :func:`write_events`.
+
+    Lines of a plant's fused events (keys ``subsystems`` and ``kind``, no ``output``) are read
+    back as :class:`arxfdi.fusion.FusedEvent`, the others as :class:`FaultEvent`.
+    """
+    from arxfdi.fusion import FusedEvent
+
     path = Path(path)
     out = []
     with path.open(encoding="utf-8") as fh:
         for line in fh:
             if line.strip():
-                out.append(FaultEvent.from_dict(json.loads(line)))
+                d = json.loads(line)
+                fused = "subsystems" in d and "kind" in d and "output" not in d
+                out.append(FusedEvent.from_dict(d) if fused else FaultEvent.from_dict(d))
     return out
 
 

@@ -29,20 +29,24 @@ and validated as a single-subsystem :class:`arxfdi.config.Config`.
 :class:`PlantDiagnoser` runs one :class:`arxfdi.Diagnoser` per subsystem on the shared samples
 and the fusion step of :mod:`arxfdi.fusion` on their residuals.  Its streaming contract is that
 of the single diagnoser: ``update(sample) -> list[FusedEvent]``, ``process(data) -> PlantResult``
-equal to a loop of ``update``, ``save``/``load`` checkpoints that continue exactly.  Rows are
-samples: a plant has no ``[data] time`` handling of its own (gaps and time columns are those of
-the single diagnoser's :mod:`arxfdi.pipeline`, not applied here); non-finite values are skipped
-as the single diagnoser skips them.
+equal to a loop of ``update``, ``save``/``load`` checkpoints that continue exactly.  Without
+``[data] time`` rows are samples; with it :func:`load_plant_data` places the rows on the regular
+sample grid by the policy of docs/data.md (:func:`arxfdi.pipeline.build_timebase`: period,
+missing samples, interpolation, gaps that start a new segment) and
+:meth:`PlantDiagnoser.process_run` runs it, mapping events and trace back to data rows with
+``*_time`` keys.  Non-finite values are skipped as the single diagnoser skips them.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import tempfile
 import types
 import typing
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
@@ -59,7 +63,7 @@ from arxfdi.config import (
     InputConfig,
     read_toml,
 )
-from arxfdi.data import signals_from_frame
+from arxfdi.data import read_table, signals_from_frame
 from arxfdi.diagnoser import Diagnoser, FaultEvent, read_checkpoint
 from arxfdi.errors import ConfigError, ShapeError
 from arxfdi.faults import BUILTIN_SHAPES, NOISE, FaultShape, location_polynomial, resolve_shapes
@@ -74,6 +78,7 @@ from arxfdi.fusion import (
     local_signatures,
     shape_matrix,
 )
+from arxfdi.pipeline import RunData, TimeBase, _time_seconds, _to_grid, build_timebase
 
 __all__ = [
     "FusionConfig",
@@ -82,6 +87,7 @@ __all__ = [
     "PlantResult",
     "SubsystemConfig",
     "load_plant_config",
+    "load_plant_data",
 ]
 
 CHECKPOINT_FORMAT = 2
@@ -188,11 +194,6 @@ class PlantConfig(_Strict):
         bad_units = sorted(set(self.units) - set(used))
         if bad_units:
             raise ValueError(f"units given for unknown signal(s) {bad_units}; signals: {used}")
-        if self.data.time is not None:
-            raise ValueError(
-                "[data] time is not supported for plants yet: rows are samples (remove it, or "
-                "diagnose each subsystem with its own config)"
-            )
         if self.identification.theta is not None:
             raise ValueError(
                 "[identification] theta belongs to a subsystem: give it in "
@@ -424,6 +425,52 @@ class _Component:
         d = dict(d)
         d["polys"] = {int(k): [float(x) for x in v] for k, v in d["polys"].items()}
         return cls(**d)
+
+
+# ---------------------------------------------------------------------- time and gaps
+def _map_event(ev: FusedEvent, tb: TimeBase, base: int) -> FusedEvent:
+    """Sample indices of an event mapped to data rows (and times) of ``tb``."""
+    extra = dict(ev.extra)
+    fields = {}
+    for key in ("detected_at", "occurred_at", "reported_at"):
+        k = getattr(ev, key) - base
+        fields[key] = tb.row_of_grid(k)
+        when = tb.time_of_grid(k)
+        if when is not None:
+            extra[key.replace("_at", "_time")] = when
+    return dataclasses.replace(ev, extra=extra, **fields)
+
+
+def load_plant_data(path: str | Path, diag: PlantDiagnoser) -> RunData:
+    """Read ``path`` (CSV or Parquet with the plant's signal columns) onto the sample grid.
+
+    The time policy is that of single-subsystem configs (docs/data.md, ``[data]`` of the
+    plant config); ``RunData.y`` holds the signals in :attr:`PlantDiagnoser.signals` order
+    (``u`` is empty).
+    """
+    frame = read_table(path)
+    source = str(path)
+    names = list(diag.signals)
+    y, u = signals_from_frame(frame, names[0], names[1:], source=source)
+    X = np.column_stack((y, u))
+    dc = diag.config.data
+    times, kind = (None, "rows")
+    if dc.time is not None:
+        times, kind = _time_seconds(frame, dc.time, source)
+    tb = build_timebase(
+        times,
+        len(frame),
+        period=dc.period,
+        jitter=dc.jitter,
+        interpolate=dc.interpolate,
+        max_missing=dc.max_missing,
+        source=source,
+        time_kind=kind,
+    )
+    if times is not None:
+        tb.time_values = frame[dc.time].to_numpy()
+    Xg = _to_grid(X, tb, dc.interpolate)
+    return RunData(frame, Xg, np.empty((tb.n_grid, 0)), tb)
 
 
 # ---------------------------------------------------------------------- diagnoser
@@ -1131,6 +1178,62 @@ class PlantDiagnoser:
             config=self.config,
             threshold=self.threshold,
             n_samples=X.shape[0],
+        )
+
+    def new_segment(self) -> list[FusedEvent]:
+        """Break the stream at a gap (docs/data.md): an open isolation is closed with the span
+        it has, every subsystem starts a new segment, the stored residuals are forgotten."""
+        events: list[FusedEvent] = []
+        sub_events: list[FaultEvent] = []
+        if self._open and self._t > 0:
+            ev = self._isolate(self._t - 1, final=True)
+            self._open = False
+            if ev is not None:
+                events.append(ev)
+        for d in self.subsystems:
+            sub_events.extend(d.new_segment())
+        self.last_subsystem_events = sub_events
+        self._z[:] = np.nan
+        self._zu[:] = np.nan
+        return events
+
+    def process_run(self, run: RunData, *, trace: bool = True) -> PlantResult:
+        """Process a :class:`~arxfdi.pipeline.RunData` from :func:`load_plant_data`.
+
+        Each data segment after the first starts with :meth:`new_segment`; events and trace are
+        mapped back to data rows, and with a time column the events carry ``detected_time``,
+        ``occurred_time``, ``reported_time`` and the trace a ``time`` column.
+        """
+        tb = run.timebase
+        bounds = [*tb.segment_starts, tb.n_grid]
+        events: list[FusedEvent] = []
+        sub_events: list[FaultEvent] = []
+        traces = []
+        base = self._t
+        for a, b in pairwise(bounds):
+            if a > 0:
+                events.extend(self.new_segment())
+                sub_events.extend(self.last_subsystem_events)
+            res = self.process(run.y[a:b], trace=trace)
+            events.extend(res.events)
+            sub_events.extend(res.subsystem_events)
+            traces.append(res.trace)
+        frame = pd.concat(traces, ignore_index=True) if trace else pd.DataFrame()
+        if tb.time_kind != "rows" or base or len(tb.grid_of_row) != tb.n_grid:
+            if trace:
+                rows = tb.grid_of_row + base
+                frame = frame[frame["sample"].isin(rows)].copy()
+                frame["sample"] = np.searchsorted(rows, frame["sample"].to_numpy())
+                if tb.time_values is not None:
+                    frame.insert(1, "time", tb.time_values[frame["sample"].to_numpy()])
+            events = [_map_event(ev, tb, base) for ev in events]
+        return PlantResult(
+            events=events,
+            trace=frame.reset_index(drop=True),
+            subsystem_events=sub_events,
+            config=self.config,
+            threshold=self.threshold,
+            n_samples=tb.n_grid,
         )
 
     def _trace_frame(self, rows: list[dict[str, Any]]) -> pd.DataFrame:
