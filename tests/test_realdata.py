@@ -283,7 +283,13 @@ def test_glass_furnace_default_mode_beside_paper_mode():
     rec = daisy_study(spec, DATA, EXAMPLES, onsets=2, snrs=(20.0,))
     dr = default_study(rec, DATA, EXAMPLES, snrs=(20.0,))
     fa = dr["fa"]
-    assert set(fa["threshold_kind"]) == {"derived", "derived x factor", "calibrated", "normalised"}
+    assert set(fa["threshold_kind"]) == {
+        "derived",
+        "derived x factor",
+        "calibrated",
+        "normalised",
+        "reference",
+    }
     cal = fa[fa["threshold_kind"] == "calibrated"].iloc[0]
     # calibrated on the estimation part within the budget of 1 per 1000 samples
     assert 0 <= cal.fa_est <= FA_BUDGET * dr["n_est"] / 1000
