@@ -83,6 +83,41 @@ def test_parameter_uncertainty_keeps_the_start_up_quiet():
     assert res.events == []
 
 
+def test_reisolation_resolves_an_ambiguous_drift_without_new_alarms():
+    """A held-out plant, low noise: the first diagnosis of a u2 drift names a near-twin.
+
+    Before re-isolation its accommodation left a step-like residual (wrong onset, wrong
+    location) that raised 23 further fault ids in 1150 samples.  Now the candidates' pairs are
+    refitted as the drift grows: one id, the onset resolved to the truth, the true location
+    still among the candidates (with known theta it is only 1.7 in chi^2 from y/drift after
+    200 samples), parameters uncorrupted; kernel and reference agree.
+    """
+    from arxfdi.simulate import random_stable_structure, simulate
+
+    S_, th = random_stable_structure(np.random.default_rng([4242, 0]), max_radius=0.97)
+    rng = np.random.default_rng([4242, 0, 224, 5, 5])
+    u = rng.standard_normal((2000, S_.p))
+    y, _ = simulate(S_, th, u, sigma_e=0.05, rng=rng)
+    Y, U = inject_fault(S_, y, u, location="u2", shape="drift", onset=854, omega=-0.05357)
+    cfg = {"model": S_.to_dict(), "detection": {"half_window": 5}}
+    runs = {}
+    for engine in ("kernel", "reference"):
+        diag = Diagnoser.from_config(cfg, engine=engine)
+        runs[engine] = (diag.process(Y, U, trace=False).events, diag.theta)
+    events, theta = runs["kernel"]
+    assert {e.id for e in events} == {0}
+    first, last = events[0], events[-1]
+    assert (first.location, first.occurred_at) != ("u2", 854)  # a near-twin at first
+    assert abs(last.occurred_at - 854) <= 1
+    assert ("u2", "drift") in [(c["location"], c["shape"]) for c in last.candidates]
+    assert np.linalg.norm(theta - th) < 0.01
+    ref_events, ref_theta = runs["reference"]
+    assert [(e.revision, e.location, e.occurred_at) for e in ref_events] == [
+        (e.revision, e.location, e.occurred_at) for e in events
+    ]
+    np.testing.assert_allclose(theta, ref_theta, rtol=1e-9, atol=1e-12)
+
+
 def test_no_alarm_on_fault_free_data_and_scale_is_right(stream):
     y, u = stream
     diag = _diag(_cfg(sigma1=0.05))  # a wrong initial sigma_1 on purpose

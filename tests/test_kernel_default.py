@@ -306,6 +306,11 @@ def test_state_dict_has_the_reference_keys_and_values(stream):
                 for c1, c2 in zip(fk, fr, strict=True):
                     assert c1.keys() == c2.keys()
                     _close([c1["magnitude"], c1["statistic"]], [c2["magnitude"], c2["statistic"]])
+        elif key == "fault_alts":  # re-isolation pairs: [index, onset, N, D]
+            ak, ar = json.loads(str(a)), json.loads(str(b))
+            assert [[p[:2] for p in f] for f in ak] == [[p[:2] for p in f] for f in ar]
+            for fk, fr in zip(ak, ar, strict=True):
+                _close([p[2:] for p in fk], [p[2:] for p in fr], 0, RTOL, key)
         elif b.dtype.kind in "iU":
             np.testing.assert_array_equal(a, b, err_msg=key)
         else:

@@ -77,7 +77,7 @@ import numpy as np
 from scipy import stats
 
 from arxfdi.decision import Detection
-from arxfdi.faults import NOISE
+from arxfdi.faults import NOISE, location_polynomial
 from arxfdi.identification import IdentificationState, update
 from arxfdi.reference import EngineSpec, RunOutput, run_by_steps
 
@@ -86,6 +86,12 @@ __all__ = ["DefaultEngine", "default_threshold", "persistent_signatures", "scale
 #: Ramp of the scale's gain: ``gain_n = max(min(1, SCALE_RAMP / n), 1 / K)`` (see the module
 #: docstring, *Noise scale*).
 SCALE_RAMP = 3.0
+
+#: After an ambiguous persistent diagnosis, detection waits up to this many common spans while
+#: re-isolation resolves the candidates (see DefaultEngine._revisions); re-isolation uses the
+#: residuals of that horizon only (later, a growing drift's evidence is dominated by the
+#: parameter estimate's error, not by what tells the candidates apart).
+SETTLE_SPANS = 4
 
 
 def scale_gain(n: int, memory: int) -> float:
@@ -156,6 +162,43 @@ class _ShapeClock:
         return float(self.values[lag - self.age - 1])
 
 
+#: shapes whose signature is a polynomial in the lag after the transient of P_L (re-isolation):
+#: (num, den) -> degree of the tail (None: the signature vanishes)
+_TAIL_SHAPES = {((1.0,), (1.0,)): None, ((1.0,), (1.0, -1.0)): 0, ((1.0,), (1.0, -2.0, 1.0)): 1}
+
+
+def tail_coefficients(p_l: np.ndarray, num: tuple, den: tuple, delta: int) -> tuple[float, float]:
+    """``(a, b)`` with ``h(tau + delta) = a + b tau`` past the transient (re-isolation).
+
+    ``h(lag) = sum_j p_l(j) r(lag - j)`` with ``r`` the shape's response: 0 (outlier),
+    1 (step), ``lag + 1`` (drift), so ``h = P_L(1)`` for a step and
+    ``P_L(1) (lag + 1) - sum_j j p_l(j)`` for a drift, ``lag = tau + delta``.
+    """
+    deg = _TAIL_SHAPES[(tuple(num), tuple(den))]
+    if deg is None:
+        return 0.0, 0.0
+    c = float(np.sum(p_l))
+    if deg == 0:
+        return c, 0.0
+    j1 = float(np.arange(p_l.size) @ p_l)
+    return c * (delta + 1) - j1, c
+
+
+def _clock_at_age(shape, window: int, age: int) -> _ShapeClock:
+    """A clock of ``shape`` advanced to ``age`` (closed form for the tail shapes)."""
+    clock = _ShapeClock(shape.num, shape.den, window)
+    key = (tuple(shape.num), tuple(shape.den))
+    if key in _TAIL_SHAPES:
+        k = np.arange(age - window + 1, age + 1, dtype=float)
+        deg = _TAIL_SHAPES[key]
+        vals = (k == 0) * 1.0 if deg is None else (k >= 0) * (1.0 if deg == 0 else k + 1.0)
+        clock.values = np.asarray(vals, float)
+        clock.age = age
+    else:
+        clock.advance_to(age)
+    return clock
+
+
 @dataclass
 class _ActiveFault:
     event_id: int
@@ -168,6 +211,13 @@ class _ActiveFault:
     checkpoint: int
     clock: _ShapeClock
     candidates: tuple = field(default=())
+    # re-isolation (see _reisolate): every candidate's (index, onset, N, D) on the common span,
+    # and the moments [sum z_f, sum tau z_f, n, sum tau, sum tau^2] of the raw residual
+    # z_f = z + omega g since ``track_from``, tau = t - origin
+    alts: tuple = field(default=())
+    origin: int = 0
+    track_from: int = 0
+    moments: np.ndarray = field(default_factory=lambda: np.zeros(5))
 
 
 class DefaultEngine:
@@ -337,7 +387,7 @@ class DefaultEngine:
             H = self._signatures(3 * m + 1)
             short = self._glr(H, t - m, m + 1)
             self.last_t_row = short
-            if not self.open:
+            if not self.open and not self._settling(t):
                 best_abs, best_d = -1.0, -1
                 cand = [(short, t - m, m + 1)]
                 if self.persistent.any():
@@ -388,6 +438,12 @@ class DefaultEngine:
         s = self.scale
         with np.errstate(divide="ignore", invalid="ignore"):
             return np.where(hh > 0, hz / (s * np.sqrt(np.where(hh > 0, hh, 1.0))), 0.0)
+
+    def _settling(self, t: int) -> bool:
+        """True while a persistent fault diagnosed less than ``4 span`` samples ago still has
+        several candidates: its re-isolation, not a new detection, explains what follows."""
+        return any(len(f.alts) > 1 and t < f.track_from + SETTLE_SPANS * self.span
+                   for f in self.active)  # fmt: skip
 
     def _uncertain_max(self, H: np.ndarray, g: np.ndarray, d: int, length: int,
                        thr: float) -> float:  # fmt: skip
@@ -479,6 +535,7 @@ class DefaultEngine:
         k_star = int(best_k[i_star])
         best_chi = float(chi_i[i_star])
         cands = []
+        alts = []
         for i in order:
             if best_chi - chi_i[i] > self.chi2_margin or not np.isfinite(chi_i[i]):
                 break
@@ -486,6 +543,10 @@ class DefaultEngine:
             k = int(best_k[i])
             stat = float(np.sign(om[i, k]) * np.sqrt(max(chi_i[i], 0.0)))
             within = np.flatnonzero(best_chi - chi[i] <= self.chi2_margin)  # onsets in the set
+            alts.extend(
+                (int(i), int(onsets[q]), float(om[i, q] * hhs[i, q]), float(hhs[i, q]))
+                for q in within
+            )
             cands.append(
                 {
                     "location": loc,
@@ -526,6 +587,12 @@ class DefaultEngine:
             clock=clock,
             candidates=tuple(cands),
         )
+        n_sh = len(spec.bank.shapes)
+        tails = [_TAIL_SHAPES.get((sh.num, sh.den), -1) for sh in spec.bank.shapes]
+        if tails[i_star % n_sh] in (0, 1) and all(tails[a[0] % n_sh] != -1 for a in alts):
+            fault.alts = tuple(alts)  # a persistent fault whose candidates all have tails
+            fault.origin = onset
+            fault.track_from = t + spec.structure.max_lag + 1
         self.active.append(fault)
         self.next_id += 1
         h_full = self._signatures(t - onset + 1)[i_star]  # up to the decision time t >= b
@@ -553,39 +620,160 @@ class DefaultEngine:
 
     def _track(self, t: int, z: float) -> None:
         """Recursive least squares on each accommodated magnitude (innovation: ``z``)."""
-        from arxfdi.faults import location_polynomial
-
         spec = self.spec
         theta = spec.ident0.theta if spec.fixed_h is not None else self.ident.theta
         for f in self.active:
             loc, _ = spec.bank.pair(f.index)
             p_l = location_polynomial(spec.structure, theta, loc)
             g = self._signature_at(f, t - f.onset, p_l)
+            if f.alts and f.track_from <= t < f.track_from + SETTLE_SPANS * self.span:
+                zf = z + f.omega * g  # the residual without this fault's correction
+                tau = float(t - f.origin)
+                f.moments += np.array([zf, tau * zf, 1.0, tau, tau * tau])
             if g == 0.0 or not np.isfinite(f.p_omega):
                 continue
             k = f.p_omega * g / (1.0 + g * g * f.p_omega)
             f.omega += k * z
             f.p_omega -= k * g * f.p_omega
 
+    def _alt_fits(self, f: _ActiveFault) -> list[tuple[int, int, float, float, float]]:
+        """``(i_k, d_k, N_k, D_k, chi2_k)`` of every remaining candidate of ``f`` (re-isolation).
+
+        Candidate ``k`` (signature ``i_k``, onset ``d_k``) explains the raw residual
+        ``z_f = z + omega_f h_f`` (this fault's correction removed) on the common span (its
+        ``N_k = H_k'Z``, ``D_k = H_k'H_k`` at the decision) and, from ``track_from`` on, with its
+        tail ``h_k(t - d_k) = a_k + b_k tau`` (:func:`tail_coefficients`, current theta), so
+        ``N_k += a_k S0 + b_k S1`` and ``D_k += a_k^2 n + 2 a_k b_k T1 + b_k^2 T2`` from the
+        moments; ``chi2_k = N_k^2 / (s^2 D_k)``.
+        """
+        spec = self.spec
+        theta = spec.ident0.theta if spec.fixed_h is not None else self.ident.theta
+        n_sh = len(spec.bank.shapes)
+        S0, S1, n0, T1, T2 = f.moments
+        rows = []
+        for i, d, N, D in f.alts:
+            sh = spec.bank.shapes[i % n_sh]
+            p_l = location_polynomial(spec.structure, theta, spec.bank.pair(i)[0])
+            a, b = tail_coefficients(p_l, sh.num, sh.den, f.origin - d)
+            Nk = N + a * S0 + b * S1
+            Dk = D + a * a * n0 + 2.0 * a * b * T1 + b * b * T2
+            rows.append((i, d, Nk, Dk, Nk * Nk / (self.scale2 * Dk) if Dk > 0 else 0.0))
+        return rows
+
+    def _switch(self, f: _ActiveFault, t: int, i: int, d: int, Nk: float, Dk: float) -> None:
+        """Accommodate candidate ``(i, d)`` instead of ``f``'s explanation, from now on: its
+        correction replaces the old one in the measurements and in the stored residuals."""
+        spec = self.spec
+        theta = spec.ident0.theta if spec.fixed_h is not None else self.ident.theta
+        first = t - self.span + 1
+        p_old = location_polynomial(spec.structure, theta, spec.bank.pair(f.index)[0])
+        clock = _clock_at_age(spec.bank.shapes[i % len(spec.bank.shapes)], self.W, t - d)
+        p_new = location_polynomial(spec.structure, theta, spec.bank.pair(i)[0])
+        new_omega = Nk / Dk
+        for q in range(max(first, min(f.onset, d)), t + 1):
+            z = self.zbuf[q - first]
+            if np.isfinite(z):
+                old = f.omega * self._signature_at(f, q - f.onset, p_old)
+                new = new_omega * float(
+                    sum(p_new[j] * clock.at(q - d - j) for j in range(p_new.size))
+                )
+                self.zbuf[q - first] = z + old - new
+        f.index, f.onset, f.clock = i, d, clock
+        f.omega, f.p_omega = new_omega, 1.0 / Dk
+
+    def _narrow(self, f: _ActiveFault, rows) -> bool:
+        """Candidates of ``f`` from ``rows`` (those within the margin of the best, best first);
+        the others leave ``alts`` for good, except the accommodated pair.  Returns True when
+        the set changed."""
+        spec = self.spec
+        best = max(r[4] for r in rows)
+        keep = sorted((r for r in rows if best - r[4] <= self.chi2_margin), key=lambda r: -r[4])
+        cands = []
+        seen: dict[int, list[int]] = {}
+        for i, d, _, _, _ in keep:
+            seen.setdefault(i, []).append(d)
+        for i, d, Nk, Dk, chi in keep:
+            if seen.get(i) is None:
+                continue  # this signature's best onset is listed already
+            loc, shape = spec.bank.pair(i)
+            cands.append(
+                {
+                    "location": loc,
+                    "shape": shape,
+                    "occurred_at": int(d),
+                    "onset_range": [int(min(seen[i])), int(max(seen[i]))],
+                    "magnitude": float(Nk / Dk),
+                    "statistic": float(np.sign(Nk) * np.sqrt(chi)),
+                    "delta_chi2": float(best - chi),
+                }
+            )
+            seen[i] = None
+        changed = [(c["location"], c["shape"]) for c in cands] != [
+            (c["location"], c["shape"]) for c in f.candidates
+        ]
+        f.candidates = tuple(cands)
+        kept = {(r[0], r[1]) for r in keep} | {(f.index, f.onset)}  # the accommodated stays
+        f.alts = tuple(a for a in f.alts if (a[0], a[1]) in kept)
+        return changed
+
     def _revisions(self, t: int) -> list[tuple[Detection, int]]:
+        """Re-isolation (every sample) and revisions (at checkpoints) of accommodated faults.
+
+        While a persistent fault keeps more than one candidate, its candidates -- every
+        (signature, onset) pair of the decision's set, so a drift's onset is resolved by what
+        follows too -- are refitted on all residuals since the decision (:meth:`_alt_fits`)
+        after every sample.  The accommodated explanation is replaced (:meth:`_switch`) when
+        another is better by more than the detection threshold squared: the same evidence a
+        new fault would need (a smaller margin, tested after every sample, flips between
+        near-twins and corrupts identification with inconsistent corrections).  When the
+        number of samples since the onset doubles, the candidate set is narrowed to the pairs
+        within ``chi2_1^-1(1 - candidate_level)`` of the best, and a revision is emitted if the
+        set or its order changed or the magnitude moved by more than 3 standard errors; it
+        reports the best pair (which may differ from the accommodated one by less than the
+        switching margin).
+        """
         out = []
+        thr = self.threshold()
+        switch_at = max(self.chi2_margin, thr * thr)
         for f in self.active:
+            changed = False
+            rows = None
+            if len(f.alts) > 1 and f.track_from <= t < f.track_from + SETTLE_SPANS * self.span:
+                rows = self._alt_fits(f)
+                cur = next(r for r in rows if r[0] == f.index and r[1] == f.onset)
+                best = max(rows, key=lambda r: r[4])
+                if best[4] - cur[4] > switch_at:
+                    self._switch(f, t, *best[:4])
+                    rows = self._alt_fits(f)
+                    self._narrow(f, rows)
+                    changed = True
             age = t - f.onset + 1
-            if age < f.checkpoint:
-                continue
-            f.checkpoint *= 2
+            at_checkpoint = age >= f.checkpoint
+            if at_checkpoint:
+                while f.checkpoint <= age:
+                    f.checkpoint *= 2
+                if len(f.alts) > 1 and not changed:
+                    rows = self._alt_fits(f)
+                    changed = self._narrow(f, rows)
             se = np.sqrt(f.p_omega * self.scale2)
-            if abs(f.omega - f.reported) > 3.0 * se:
+            if changed or (at_checkpoint and abs(f.omega - f.reported) > 3.0 * se):
                 f.revision += 1
                 f.reported = f.omega
+                index, onset, omega = f.index, f.onset, float(f.omega)
+                stat = f.omega / se if se > 0 else np.inf
+                if rows is not None:
+                    i, d, Nk, Dk, chi = max(rows, key=lambda r: r[4])
+                    if (i, d) != (f.index, f.onset):  # report the best, accommodate the other
+                        index, onset, omega = i, d, float(Nk / Dk)
+                        stat = float(np.sign(Nk) * np.sqrt(chi))
                 out.append(
                     (
                         Detection(
-                            detected_at=f.onset,
-                            occurred_at=f.onset,
-                            index=f.index,
-                            magnitude=float(f.omega),
-                            t_statistic=f.omega / se if se > 0 else np.inf,
+                            detected_at=onset,
+                            occurred_at=onset,
+                            index=index,
+                            magnitude=omega,
+                            t_statistic=stat,
                             candidates=f.candidates,
                             event_id=f.event_id,
                             revision=f.revision,
@@ -614,6 +802,9 @@ class DefaultEngine:
         import json
 
         cands = np.array(json.dumps([list(f.candidates) for f in self.active]))
+        alts = np.array(json.dumps([[list(a) for a in f.alts] for f in self.active]))
+        track = np.array([[f.origin, f.track_from] for f in self.active], dtype=np.int64)
+        moments = np.array([f.moments for f in self.active], float).reshape(-1, 5)
         return {
             "mode": np.array("default"),
             "t": np.array(self.t),
@@ -648,6 +839,9 @@ class DefaultEngine:
             "fault_float": ff,
             "fault_clock": fc,
             "fault_candidates": cands,
+            "fault_alts": alts,
+            "fault_track": track.reshape(-1, 2),
+            "fault_moments": moments,
             "n_skipped": np.array(self.n_skipped),
             "first_ever": np.array(self.first_ever),
         }
@@ -691,3 +885,9 @@ class DefaultEngine:
                     candidates=tuple(cands[k]),
                 )
             )
+        if "fault_alts" in st:  # absent in checkpoints written before re-isolation
+            alts = json.loads(str(st["fault_alts"]))
+            for k, f in enumerate(self.active):
+                f.alts = tuple((int(i), int(d), float(N), float(D)) for i, d, N, D in alts[k])
+                f.origin, f.track_from = (int(x) for x in st["fault_track"][k])
+                f.moments = np.array(st["fault_moments"][k], float)

@@ -53,8 +53,10 @@ from scipy import stats
 
 from arxfdi.decision import Detection
 from arxfdi.default_engine import (
+    _TAIL_SHAPES,
     KAPPA,
     SCALE_RAMP,
+    SETTLE_SPANS,
     DefaultEngine,
     persistent_signatures,
     scale_dof,
@@ -114,7 +116,11 @@ N_FV = 6
 
 # ---- fault columns: fi (int), ff (float) ------------------------------------------------
 FI_ID, FI_REV, FI_IDX, FI_ONSET, FI_CHECK, FI_AGE = range(6)
+FI_ORIGIN, FI_TRACK, FI_NALT = 6, 7, 8  # re-isolation: tau origin, first tracked sample, pairs
+N_FI = 9
 FF_OMEGA, FF_P, FF_REP = range(3)
+FF_M0 = 3  # moments [sum z_f, sum tau z_f, n, sum tau, sum tau^2] in FF_M0 .. FF_M0 + 4
+N_FF = 8
 
 # ---- integer constants (ci) -------------------------------------------------------------
 C_NPAR = 0
@@ -135,7 +141,8 @@ C_YLOC = 14  # bank location of the output (-1: none)
 C_ELOC = 15  # bank location of the equation noise (-1: none)
 C_ANYPERS = 16
 C_FIXEDTHR = 17  # 1 if an explicit threshold is configured
-N_CI = 18
+C_SETTLE = 18  # SETTLE_SPANS * span
+N_CI = 19
 
 # ---- float constants (cf) ---------------------------------------------------------------
 K_LAM = 0
@@ -144,7 +151,8 @@ K_THR = 2
 K_KAPPA = 3
 K_CANCEL = 4
 K_RAMP = 5  # SCALE_RAMP of the noise scale's gain
-N_CF = 6
+K_MARGIN = 6  # chi2_1^-1(1 - candidate_level)
+N_CF = 7
 
 _RUN_DONE, _RUN_DECIDE, _RUN_REVISION = 0, 1, 2
 
@@ -559,10 +567,10 @@ def _pabs(pl, pl_n, pabs, pp):
 @njit(cache=True, error_model="numpy", fastmath=_FM, _nrt=False)
 def _part_a(S, K, X, y, u, need_row):
     """Steps 1-4 of ``DefaultEngine.step``; True if the open isolation is due now."""
-    iv, fv, theta, P, raw_y, raw_u, zbuf, trow, fi, ff, fc, frozen, _ri, _rf = S
+    iv, fv, theta, P, raw_y, raw_u, zbuf, trow, fi, ff, fc, frozen, _ri, _rf, _fa = S
     (ci, cf, thr, th0, phi_lag, phi_col, col_loc, pl_idx, pl_const, pl_n, g, gram_s, gram_l,
      gmax_s, gmax_l, persist, num, nnum, den, nden, sig_fixed, glen, linv_s,
-     linv_l) = K  # fmt: skip
+     linv_l, _tail) = K  # fmt: skip
     phi, pphi, thn, Pn, pl, pabs, zs, C, lrow, pp = X
     m = ci[C_M]
     W = ci[C_W]
@@ -604,6 +612,14 @@ def _part_a(S, K, X, y, u, need_row):
             gv = 0.0
             for j in range(pl_n[li]):
                 gv += pl[li, j] * _clock_at(fi, fc, f, lag - j, W)
+            if fi[f, FI_NALT] > 0 and fi[f, FI_TRACK] <= t < fi[f, FI_TRACK] + ci[C_SETTLE]:
+                zf = z + ff[f, FF_OMEGA] * gv  # the residual without this fault's correction
+                tau = float(t - fi[f, FI_ORIGIN])
+                ff[f, FF_M0] += zf
+                ff[f, FF_M0 + 1] += tau * zf
+                ff[f, FF_M0 + 2] += 1.0
+                ff[f, FF_M0 + 3] += tau
+                ff[f, FF_M0 + 4] += tau * tau
             po = ff[f, FF_P]
             if gv == 0.0 or not np.isfinite(po):
                 continue
@@ -644,7 +660,11 @@ def _part_a(S, K, X, y, u, need_row):
                          persist, False, t - m, m + 1, need_row, t2, zs, C, trow[0],
                          trow[1])  # fmt: skip
         iv[V_HASROW] = (1 if ok_s else 2) if need_row else 3
-        if not is_open:
+        settling = False
+        for f in range(iv[V_NF]):
+            if fi[f, FI_NALT] > 1 and t < fi[f, FI_TRACK] + ci[C_SETTLE]:
+                settling = True
+        if not is_open and not settling:
             best_abs = -1.0
             best_d = -1
             use_s = False
@@ -704,31 +724,80 @@ def _part_a(S, K, X, y, u, need_row):
 
 
 @njit(cache=True, error_model="numpy", _nrt=False, inline="always")
-def _part_b(S, K):
-    """Steps 6 of ``DefaultEngine.step``: revisions at the checkpoints, then pruning."""
-    iv, fv, fi, ff, fc, revi, revf = S[0], S[1], S[8], S[9], S[10], S[12], S[13]
+def _needs_python(S, K, X, t):
+    """True if step 6 has work for :meth:`DefaultEngine._revisions`: a fault at its
+    checkpoint, or one whose re-isolation (``DefaultEngine._alt_fits``) switches now."""
+    iv, fv, fi, ff, fa = S[0], S[1], S[8], S[9], S[14]
+    ci, cf, th0, pl_idx, pl_const, pl_n, sig_fixed, tail = (
+        K[0],
+        K[1],
+        K[3],
+        K[7],
+        K[8],
+        K[9],
+        K[20],
+        K[24],
+    )
+    theta = S[2]
+    pl = X[4]
+    nsh = ci[C_NSH]
+    s2 = fv[W_SCALE2]
+    taps = False
+    for f in range(iv[V_NF]):
+        if t - fi[f, FI_ONSET] + 1 >= fi[f, FI_CHECK]:
+            return True
+        na = fi[f, FI_NALT]
+        if na <= 1 or t < fi[f, FI_TRACK] or t >= fi[f, FI_TRACK] + ci[C_SETTLE]:
+            continue
+        if not taps:
+            _taps(th0 if sig_fixed else theta, pl_idx, pl_const, pl.shape[0], pl.shape[1], pl)
+            taps = True
+        S0, S1 = ff[f, FF_M0], ff[f, FF_M0 + 1]
+        n0, T1, T2 = ff[f, FF_M0 + 2], ff[f, FF_M0 + 3], ff[f, FF_M0 + 4]
+        best = -1.0
+        cur = -1.0
+        for k in range(na):
+            i = int(fa[f, k, 0])
+            d = int(fa[f, k, 1])
+            li = i // nsh
+            code = tail[i % nsh]
+            c = 0.0
+            jj = 0.0
+            for j in range(pl_n[li]):
+                c += pl[li, j]
+                jj += j * pl[li, j]
+            if code == 1:
+                a, b = c, 0.0
+            elif code == 2:
+                a, b = c * (fi[f, FI_ORIGIN] - d + 1) - jj, c
+            else:
+                a, b = 0.0, 0.0
+            Nk = fa[f, k, 2] + a * S0 + b * S1
+            Dk = fa[f, k, 3] + a * a * n0 + 2.0 * a * b * T1 + b * b * T2
+            chi = Nk * Nk / (s2 * Dk) if Dk > 0 else 0.0
+            if chi > best:
+                best = chi
+            if i == fi[f, FI_IDX] and d == fi[f, FI_ONSET]:
+                cur = chi
+        thr_now = _threshold(iv, ci, cf, K[2])
+        if best - cur > max(cf[K_MARGIN], thr_now * thr_now):
+            return True
+    return False
+
+
+@njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+def _part_b(S, K, X):
+    """Step 6 of ``DefaultEngine.step``: pruning, unless :func:`_needs_python` (then
+    ``V_NREV = -1`` and the Python side runs the reference's revisions and pruning)."""
+    iv, fi, ff, fc = S[0], S[8], S[9], S[10]
     ci = K[0]
     W = ci[C_W]
     t = iv[V_T] - 1
     nf = iv[V_NF]
-    nrev = 0
-    for f in range(nf):
-        age = t - fi[f, FI_ONSET] + 1
-        if age < fi[f, FI_CHECK]:
-            continue
-        fi[f, FI_CHECK] *= 2
-        se = np.sqrt(ff[f, FF_P] * fv[W_SCALE2])
-        if abs(ff[f, FF_OMEGA] - ff[f, FF_REP]) > 3.0 * se:
-            fi[f, FI_REV] += 1
-            ff[f, FF_REP] = ff[f, FF_OMEGA]
-            revi[nrev, 0] = fi[f, FI_ID]
-            revi[nrev, 1] = fi[f, FI_REV]
-            revi[nrev, 2] = fi[f, FI_IDX]
-            revi[nrev, 3] = fi[f, FI_ONSET]
-            revf[nrev, 0] = ff[f, FF_OMEGA]
-            revf[nrev, 1] = ff[f, FF_OMEGA] / se if se > 0 else np.inf
-            nrev += 1
-    iv[V_NREV] = nrev
+    iv[V_NREV] = 0
+    if nf > 0 and _needs_python(S, K, X, t):
+        iv[V_NREV] = -1
+        return
     if nf > 0:
         keep = 0
         for f in range(nf):
@@ -746,13 +815,17 @@ def _part_b(S, K):
                         ff[keep, c] = ff[f, c]
                     for c in range(W):
                         fc[keep, c] = fc[f, c]
+                    fa = S[14]
+                    for a in range(fa.shape[1]):
+                        for c in range(4):
+                            fa[keep, a, c] = fa[f, a, c]
                 keep += 1
         iv[V_NF] = keep
 
 
 @njit(cache=True, error_model="numpy", fastmath=_FM, _nrt=False)
-def _finish(S, K):
-    _part_b(S, K)
+def _finish(S, K, X):
+    _part_b(S, K, X)
     return S[0][V_NREV]
 
 
@@ -778,8 +851,8 @@ def _run(S, K, X, y, u, k0, n, record, rz, rth, rt):
                     rt[k, q] = np.nan
         if due:
             return k, _RUN_DECIDE
-        _part_b(S, K)
-        if iv[V_NREV] > 0:
+        _part_b(S, K, X)
+        if iv[V_NREV] != 0:
             return k, _RUN_REVISION
     return n, _RUN_DONE
 
@@ -923,17 +996,29 @@ class DefaultKernelEngine:
         ci[C_YLOC], ci[C_ELOC] = yloc, eloc
         ci[C_ANYPERS] = int(self.persistent.any())
         ci[C_FIXEDTHR] = int(threshold is not None)
+        ci[C_SETTLE] = SETTLE_SPANS * self.span
         cf = np.zeros(N_CF)
         cf[K_LAM], cf[K_SIGMA1] = spec.forgetting, sigma1
         cf[K_THR] = threshold if threshold is not None else np.nan
         cf[K_KAPPA], cf[K_CANCEL], cf[K_RAMP] = KAPPA, GRAM_CANCELLATION, SCALE_RAMP
+        cf[K_MARGIN] = self.chi2_margin
+        # tail of each shape for re-isolation: -1 none, 0 vanishes, 1 constant, 2 linear
+        tail = np.array(
+            [
+                {None: 0, 0: 1, 1: 2}[_TAIL_SHAPES[(sh.num, sh.den)]]
+                if (sh.num, sh.den) in _TAIL_SHAPES
+                else -1
+                for sh in bank.shapes
+            ],
+            dtype=np.int64,
+        )
         self._th0 = np.array(spec.ident0.theta, dtype=float)
         self._K = (
             ci, cf, self._thr_table, self._th0, np.array(lags, dtype=np.int64),
             np.array(cols, dtype=np.int64), col_loc, pl_idx, pl_const, pl_n, g, gram_s, gram_l,
             gmax_s, gmax_l,
             self.persistent.astype(np.int64), num, nnum, den, nden, spec.fixed_h is not None,
-            glen, _bound_factor(gram_s_full), _bound_factor(gram_l_full),
+            glen, _bound_factor(gram_s_full), _bound_factor(gram_l_full), tail,
         )  # fmt: skip
         self._X = (
             np.zeros(npar), np.zeros(npar), np.zeros(npar), np.zeros((npar, npar)),
@@ -957,26 +1042,30 @@ class DefaultKernelEngine:
         self.reset()
 
     # ------------------------------------------------------------------ state
-    def _alloc_faults(self, cap: int) -> None:
-        self._fi = np.zeros((cap, 6), dtype=np.int64)
-        self._ff = np.zeros((cap, 3))
+    def _alloc_faults(self, cap: int, acap: int = 8) -> None:
+        self._fi = np.zeros((cap, N_FI), dtype=np.int64)
+        self._ff = np.zeros((cap, N_FF))
         self._fc = np.zeros((cap, self.W))
+        self._fa = np.zeros((cap, acap, 4))  # re-isolation pairs: [index, onset, N, D]
         self._revi = np.zeros((cap, 4), dtype=np.int64)
         self._revf = np.zeros((cap, 2))
 
-    def _grow_faults(self, need: int) -> None:
-        cap = self._fi.shape[0]
-        if need <= cap:
+    def _grow_faults(self, need: int, need_alts: int = 0) -> None:
+        cap, acap = self._fi.shape[0], self._fa.shape[1]
+        if need <= cap and need_alts <= acap:
             return
-        old = (self._fi, self._ff, self._fc)
-        self._alloc_faults(max(need, 2 * cap))
-        self._fi[:cap], self._ff[:cap], self._fc[:cap] = old
+        old = (self._fi, self._ff, self._fc, self._fa)
+        self._alloc_faults(max(need, cap, 2 * cap if need > cap else cap),
+                           max(need_alts, 2 * acap if need_alts > acap else acap))  # fmt: skip
+        self._fi[:cap], self._ff[:cap], self._fc[:cap] = old[:3]
+        self._fa[:cap, :acap] = old[3]
         self._pack()
 
     def _pack(self) -> None:
         self._S = (
             self._iv, self._fv, self._theta, self._P, self._raw_y, self._raw_u, self._zbuf,
             self._trow, self._fi, self._ff, self._fc, self._frozen, self._revi, self._revf,
+            self._fa,
         )  # fmt: skip
 
     def reset(self) -> None:
@@ -998,6 +1087,7 @@ class DefaultKernelEngine:
         self._trow[:] = np.nan
         self._fc[:] = 0.0
         self._cands: dict[int, tuple] = {}
+        self._ref = getattr(self, "_ref", None)  # reference engine for step 6 (see _step6)
 
     @property
     def t(self) -> int:
@@ -1097,8 +1187,12 @@ class DefaultKernelEngine:
         """Append a reference ``_ActiveFault`` to the kernel's fault arrays."""
         nf = int(self._iv[V_NF])
         self._grow_faults(nf + 1)
-        self._fi[nf] = [f.event_id, f.revision, f.index, f.onset, f.checkpoint, f.clock.age]
-        self._ff[nf] = [f.omega, f.p_omega, f.reported]
+        self._grow_faults(nf + 1, len(f.alts))
+        self._fi[nf] = [f.event_id, f.revision, f.index, f.onset, f.checkpoint, f.clock.age,
+                        f.origin, f.track_from, len(f.alts)]  # fmt: skip
+        self._ff[nf] = [f.omega, f.p_omega, f.reported, *f.moments]
+        if f.alts:
+            self._fa[nf, : len(f.alts)] = np.array(f.alts, float)
         W = self.W
         self._fc[nf] = 0.0
         self._fc[nf, (np.arange(W) + f.clock.age - W + 1) % W] = f.clock.values
@@ -1112,21 +1206,24 @@ class DefaultKernelEngine:
             self._frozen[: len(spans)] = np.array(spans, dtype=np.int64)
         self._iv[V_NFROZ] = len(spans)
 
-    def _revisions(self, n: int, t: int) -> list[tuple[Detection, int]]:
-        out = []
-        for r in range(n):
-            eid = int(self._revi[r, 0])
-            det = Detection(
-                detected_at=int(self._revi[r, 3]),
-                occurred_at=int(self._revi[r, 3]),
-                index=int(self._revi[r, 2]),
-                magnitude=float(self._revf[r, 0]),
-                t_statistic=float(self._revf[r, 1]),
-                candidates=self._cands.get(eid, ()),
-                event_id=eid,
-                revision=int(self._revi[r, 1]),
-            )
-            out.append((det, t))
+    def _step6(self, nrev: int, t: int) -> list[tuple[Detection, int]]:
+        """Step 6 when the compiled loop flagged work (``nrev = -1``): the reference's
+        revisions, re-isolation and pruning, run on the reference engine loaded with this
+        engine's state (rare: checkpoints double in age, switches are few), then copied back."""
+        if nrev == 0:
+            return []
+        if self._ref is None:
+            self._ref = DefaultEngine(
+                self.spec, rate_per_million=self.rate, candidate_level=self.level,
+                scale_memory=self.K, threshold=self.fixed_threshold, sigma1=self.sigma1,
+                post=self.post,
+            )  # fmt: skip
+        ref = self._ref
+        ref.load_state_dict(self.state_dict())
+        out = ref._revisions(t)
+        if ref.active:
+            ref._prune(t)
+        self.load_state_dict(ref.state_dict())
         return out
 
     # --------------------------------------------------------------- segments
@@ -1157,10 +1254,10 @@ class DefaultKernelEngine:
         out = []
         if status == _RUN_DECIDE:
             out = self._decide(t)
-            nrev = int(_finish(self._S, self._K))
+            nrev = int(_finish(self._S, self._K, self._X))
         else:
             nrev = int(self._iv[V_NREV])
-        return out + self._revisions(nrev, t)
+        return out + self._step6(nrev, t)
 
     def run(self, y: np.ndarray, u: np.ndarray, record: bool) -> RunOutput:
         """The compiled loop over every row of ``y`` (``(n,)``) and ``u`` (``(n, p)``)."""
@@ -1183,10 +1280,10 @@ class DefaultKernelEngine:
             t = self.t - 1
             if status == _RUN_DECIDE:
                 out.detections.extend(self._decide(t))
-                nrev = int(_finish(self._S, self._K))
+                nrev = int(_finish(self._S, self._K, self._X))
             else:
                 nrev = int(self._iv[V_NREV])
-            out.detections.extend(self._revisions(nrev, t))
+            out.detections.extend(self._step6(nrev, t))
             k = int(row) + 1
         return out
 
@@ -1201,6 +1298,13 @@ class DefaultKernelEngine:
             age = int(fi[f, FI_AGE])
             fc[f] = self._fc[f, (np.arange(W) + age - W + 1) % W]
         cands = [list(self._cands.get(int(e), ())) for e in fi[:, FI_ID]]
+        alts = [
+            [
+                [int(a[0]), int(a[1]), float(a[2]), float(a[3])]
+                for a in self._fa[f, : fi[f, FI_NALT]]
+            ]
+            for f in range(nf)
+        ]
         return {
             "mode": np.array("default"),
             "t": np.array(t),
@@ -1212,10 +1316,13 @@ class DefaultKernelEngine:
             "theta": self._theta.copy(),
             "P": self._P.copy(),
             "frozen": self._frozen[: int(iv[V_NFROZ])].copy().reshape(-1, 2),
-            "fault_int": fi.reshape(-1, 6),
-            "fault_float": self._ff[:nf].copy().reshape(-1, 3),
+            "fault_int": fi[:, :6].copy().reshape(-1, 6),
+            "fault_float": self._ff[:nf, :3].copy().reshape(-1, 3),
             "fault_clock": fc.reshape(-1, W),
             "fault_candidates": np.array(json.dumps(cands)),
+            "fault_alts": np.array(json.dumps(alts)),
+            "fault_track": fi[:, [FI_ORIGIN, FI_TRACK]].copy().reshape(-1, 2),
+            "fault_moments": self._ff[:nf, FF_M0 : FF_M0 + 5].copy().reshape(-1, 5),
             "n_skipped": np.array(self.n_skipped),
             "first_ever": np.array(self.first_ever),
         }
@@ -1240,8 +1347,17 @@ class DefaultKernelEngine:
         ff = np.asarray(st["fault_float"], float).reshape(-1, 3)
         fc = np.asarray(st["fault_clock"], float).reshape(-1, W)
         nf = fi.shape[0]
-        self._grow_faults(nf)
-        self._fi[:nf], self._ff[:nf] = fi, ff
+        alts = json.loads(str(st["fault_alts"])) if "fault_alts" in st else [[]] * nf
+        self._grow_faults(nf, max((len(a) for a in alts), default=0))
+        self._fi[:nf, :6], self._ff[:nf, :3] = fi, ff
+        self._fi[:nf, 6:], self._ff[:nf, 3:] = 0, 0.0
+        for f in range(nf):
+            self._fi[f, FI_NALT] = len(alts[f])
+            if alts[f]:
+                self._fa[f, : len(alts[f])] = np.array(alts[f], float)
+        if "fault_track" in st and nf:
+            self._fi[:nf, [FI_ORIGIN, FI_TRACK]] = np.asarray(st["fault_track"]).reshape(-1, 2)
+            self._ff[:nf, FF_M0 : FF_M0 + 5] = np.asarray(st["fault_moments"]).reshape(-1, 5)
         self._fc[:] = 0.0
         for f in range(nf):
             self._fc[f, (np.arange(W) + int(fi[f, FI_AGE]) - W + 1) % W] = fc[f]
