@@ -500,6 +500,13 @@ result = diag.process(frame)                # DataFrame with the signal columns
 diag.save("ckpt.npz"); diag = PlantDiagnoser.load("ckpt.npz")   # continues exactly
 ```
 
+A plant configuration takes `[data]` as a single-subsystem one does (docs/data.md: a `time`
+column, period, missing samples, interpolation, gaps that start a new segment):
+`run = arxfdi.plant.load_plant_data(path, diag)` puts the rows on the sample grid and
+`diag.process_run(run)` maps events (with `detected_time`, `occurred_time`, `reported_time`) and
+trace back to data rows; `arxfdi diagnose DATA --config plant.toml` does both.
+`arxfdi.output.write_events` / `read_events` write and read fused events (JSON Lines).
+
 ## The fusion step (equations)
 
 A fault belongs to a signal s (sensor or actuator) or to one subsystem's equation noise. A fault
@@ -650,9 +657,7 @@ _SHORT = """## What falls short, and what is left
 * Single fault at a time: while one isolation is open a second fault waits for it.
 * The fusion step is plain NumPy/Python: most of the cost per sample once the subsystems run
   compiled (cost table above); it has no compiled path yet.
-* `arxfdi diagnose` takes a plant configuration (no `--report` for plants yet); plant
-  configurations have no `[data] time` column yet, and `arxfdi.output.read_events` does not
-  read fused events back.
+* `arxfdi diagnose` takes a plant configuration (no `--report` for plants yet).
 * A withdrawn diagnosis whose fault was real is detected again as a new fault; a false
   diagnosis whose magnitude has shrunk near zero (harmless) may stay active for long, since
   its out-of-sample evidence then moves slowly.

@@ -61,14 +61,35 @@ Isolation
     ``a = tau_D - m .. b = tau_D + m + isolation_span`` is complete, then fits every candidate
     signal and shape at every onset ``tau = tau_D - m .. tau_D + m`` over that span (signatures
     rebuilt from the latest parameter estimates) and reports the best with its candidate set.
+    The isolation is sequential: while the candidate set holds more than one (signal, shape)
+    and the span is shorter than ``[fusion] max_isolation_span`` after the latest onset, the
+    span grows by one sample and the fit is repeated.
 
-Accommodation
+Accommodation (one joint fit of every accommodated fault)
     After an event the identified fault is removed from the measurements from the next sample
     on (signal faults: the recorded signal minus ``omega P_D xi``; noise faults: the residual of
-    their subsystem), from the stored residuals of the span, and from the few residuals whose
-    regressors still hold uncorrected values.  A later detection whose best candidate is the same
-    signal and shape as an accommodated fault is reported as a *revision* of it (same ``id``,
-    ``revision + 1``) and its increment is accommodated too.
+    their subsystem).  Every accommodated step or drift is a *component* ``c`` of one joint
+    recursive weighted least-squares fit on the residuals ``z_u`` with the applied corrections
+    added back::
+
+        M += sum_k g_k(t) g_k(t)' / sigma_k^2,   N += sum_k g_k(t) z_u,k(t) / sigma_k^2
+        omega = M^-1 N,   cov(omega) = M^-1,   z_acc = z_u - g(t)' omega
+
+    (``g_k(t)``: the components' signatures at ``t``; an outlier is removed from the stored
+    residuals and from ``N``).  Detection and isolation after an accommodation use the partial
+    statistic ``chi_c = g_c' z_acc / sqrt(D_c - b_c' M^-1 b_c)`` (:func:`joint_fit` with
+    ``known``), N(0, 1) without a new fault.  A later detection of a persistent fault on a
+    signal that already has one adds a component to that fault and is reported as a
+    *revision* of it (same ``id``, ``revision + 1``).
+
+Withdrawal (prequential test)
+    From its isolation on, each fault ``f`` accumulates
+    ``E_f += sum_k [z_o^2 - (z_o - u_f)^2] / sigma_k^2`` with ``u_f`` its correction predicted
+    with the magnitudes of the previous sample and ``z_o`` the residual without the other
+    faults' corrections: 2 log of the out-of-sample likelihood ratio of the fault as estimated
+    against no fault.  When ``E_f <= -h^2`` (the accommodation has made the residuals worse
+    than not accommodating, by the evidence a detection needs) the fault is withdrawn: its
+    correction stops and a revision with ``status = "withdrawn"`` and magnitude 0 is emitted.
 """
 
 from __future__ import annotations
