@@ -1113,6 +1113,18 @@ def _write_targets(res: QualityResults, w) -> None:
                      + ("; the target is judged at SNR >= 10, where both modes detect" if
                         key == "thr" else "") + ")",
                      "; ".join(parts), yes(ok)))  # fmt: skip
+    cc = class_comparison(res)
+    cc = cc[cc["size"] > 1]
+    if len(cc):
+        bad = cc[cc["p_holm"] < 0.05]
+        parts = [f"{c} at SNR {v:g}" for c, v in zip(bad["class"], bad["snr"], strict=True)]
+        rows.append((f"... pooled over each isolability class (rho >= 0.99; paper at threshold "
+                     f"{s.threshold:g}; section 7: inside a class the paper mode favours one "
+                     "member)",
+                     f"{len(cc['class'].unique())} classes x {len(s.snrs)} SNR: default "
+                     f"significantly worse: {'; '.join(parts) if parts else 'none'}; default "
+                     f"higher in {int((cc['b'] > cc['a']).sum())} of {len(cc)}",
+                     yes(not parts)))  # fmt: skip
     iso = d[d["method"] == DEFAULT]
     iso = iso[
         [t in res.isolable.get(pl, []) for pl, t in zip(iso["plant"], iso["type"], strict=True)]
@@ -1172,6 +1184,120 @@ def _write_isolable(res: QualityResults, rd: pd.DataFrame, w) -> None:
     w("")
 
 
+def class_comparison(res: QualityResults, level: float = 0.99) -> pd.DataFrame:
+    """Exact isolation pooled over each isolability class (rho >= ``level``; types in no
+    class are their own), paper mode at the default threshold (A) against the default mode
+    (B), per SNR, with the exact McNemar test; and how often each mode *names* each member
+    over the class's scenarios (``named A`` / ``named B``, ``type: share`` pairs)."""
+    s = res.settings
+    o = res.outcomes
+    a = o[(o["plant"] == "annealing") & (o["setting"] == "default")]
+    types = [f"{loc}/{sh}" for loc, sh in annealing_plant(s.sigma_e).fault_types]
+    classes = isolability_classes(res.isolability, level)
+    grouped = {t for c in classes for t in c}
+    classes += [[t] for t in types if t not in grouped]
+    A = a[a["method"] == "paper"].set_index("scenario")
+    B = a[a["method"] == DEFAULT].set_index("scenario")
+    rows = []
+    for c in classes:
+        for snr in s.snrs:
+            ga = A[A["type"].isin(c) & (A["snr"] == snr)]
+            gb = B.loc[ga.index]
+            r = paired_comparison(ga["isolated"].to_numpy(bool), gb["isolated"].to_numpy(bool))
+            rows.append({
+                "class": "{" + ", ".join(c) + "}", "members": tuple(c), "size": len(c),
+                "snr": snr, **r,
+                "named A": {t: float((ga["diagnosed"] == t).mean()) for t in c},
+                "named B": {t: float((gb["diagnosed"] == t).mean()) for t in c},
+            })  # fmt: skip
+    out = pd.DataFrame(rows)
+    out["p_holm"] = _holm_by(out, "snr")
+    return out
+
+
+def _write_class_bias(res: QualityResults, p: pd.DataFrame, w) -> None:
+    """Why a type can be 'worse': inside an isolability class the paper mode favours one
+    member; pooled over the class, and the share of the class's scenarios each mode names
+    the type."""
+    s = res.settings
+    cc = class_comparison(res)
+    flagged = p[p["p_worse"] < 0.05]
+    w(f"### Inside the isolability classes (rho >= 0.99; paper mode at threshold {s.threshold:g})")
+    w("")
+    w(
+        "Members of one class cannot be told apart by this subsystem, so which member a mode "
+        "*names* is close to a preference, and a mode that favours one member isolates that "
+        "member more often and the others less.  Per class and SNR: exact isolation pooled "
+        "over the class's scenarios (A = paper, B = default, exact McNemar, Holm over the "
+        "classes of one SNR), and for every member the share of the class's scenarios that "
+        "each mode diagnoses as that member (a uniform choice gives 1 / size)."
+    )
+    w("")
+    big = cc[cc["size"] > 1]
+    if len(big):
+        tab = pd.DataFrame({
+            "class": big["class"], "snr": big["snr"], "n": big["n"],
+            "iso A": big["a"], "iso B": big["b"], "p (B worse)": big["p_worse"],
+            "p Holm": big["p_holm"],
+            "named A": [", ".join(f"{k.split('/')[0]} {v:.2f}" for k, v in d.items())
+                        for d in big["named A"]],
+            "named B": [", ".join(f"{k.split('/')[0]} {v:.2f}" for k, v in d.items())
+                        for d in big["named B"]],
+        })  # fmt: skip
+        w(_table(tab, {"snr": "g", "n": "d", "iso A": ".3f", "iso B": ".3f",
+                       "p (B worse)": ".3g", "p Holm": ".3g"}, index=False))  # fmt: skip
+        w("")
+    worse_cls = cc[cc["p_holm"] < 0.05]
+    w(
+        "Classes (and unclassed types) where the default mode is significantly worse pooled "
+        "(Holm < 0.05): "
+        + (
+            "; ".join(
+                f"{c} at SNR {v:g}"
+                for c, v in zip(worse_cls["class"], worse_cls["snr"], strict=True)
+            )
+            if len(worse_cls)
+            else "none"
+        )
+        + "."
+    )
+    w("")
+    if len(flagged):
+        lines = []
+        for _, f in flagged.iterrows():
+            inside = [f["type"] in mem for mem in cc["members"]]
+            row = cc[(cc["snr"] == f["snr"]) & np.array(inside, dtype=bool)]
+            if row.empty:
+                continue
+            r = row.iloc[0]
+            if r["size"] > 1:
+                lines.append(
+                    f"* {f['type']} at SNR {f['snr']:g} (raw p {f['p_worse']:.2g}): in the "
+                    f"class {r['class']} the paper mode names {f['type']} in "
+                    f"{r['named A'][f['type']]:.2f} of the class's scenarios, the default mode "
+                    f"in {r['named B'][f['type']]:.2f} (uniform: {1 / r['size']:.2f}); pooled "
+                    f"over the class, exact isolation {r['a']:.3f} (paper) vs {r['b']:.3f} "
+                    f"(default), p (default worse) {r['p_worse']:.2g}."
+                )
+            else:
+                det = res.outcomes
+                det = det[(det["plant"] == "annealing") & (det["setting"] == "default")
+                          & (det["type"] == f["type"]) & (det["snr"] == f["snr"])]  # fmt: skip
+                dp = det[det["method"] == "paper"]["detected"].mean()
+                dd = det[det["method"] == DEFAULT]["detected"].mean()
+                lines.append(
+                    f"* {f['type']} at SNR {f['snr']:g} (raw p {f['p_worse']:.2g}): in no "
+                    f"class; detected by the paper mode in {dp:.2f}, by the default mode in "
+                    f"{dd:.2f} of its scenarios."
+                )
+        if lines:
+            w("The types with a raw p < 0.05 in the first comparison:")
+            w("")
+            for line in lines:
+                w(line)
+            w("")
+
+
 def _write_paired(res: QualityResults, w) -> None:
     s = res.settings
     o = res.outcomes
@@ -1187,6 +1313,15 @@ def _write_paired(res: QualityResults, w) -> None:
         "is right; **p (B worse)**: exact McNemar, P(X >= A only) for X ~ Binomial(A only + "
         "B only, 1/2); **p Holm**: Holm-adjusted over the fault types of one SNR.  A type is "
         "flagged **worse** when p Holm < 0.05 (*lower?* when only the raw p < 0.05)."
+    )
+    w("")
+    w(
+        f"At threshold {s.threshold:g} the paper mode raises about "
+        f"{_fa(res, 'annealing', 'paper', 'default', s.threshold) / s.default_rate:.0f} times "
+        "the default mode's nominal false-alarm rate, so at low SNR it detects faults that "
+        "only a low threshold reaches (outliers above all: one sample of evidence), and its "
+        "exact isolation there is partly bought with false alarms; the second comparison "
+        "puts both modes at the same false-alarm rate."
     )
     w("")
     fa6 = _fa(res, "annealing", "paper", "default", s.threshold)
@@ -1266,6 +1401,7 @@ def _write_paired(res: QualityResults, w) -> None:
                                          "B higher": "d", "raw p < 0.05": "d",
                                          "Holm p < 0.05": "d"}, index=False))  # fmt: skip
         w("")
+    _write_class_bias(res, pairs["thr"], w)
     # where the paper mode is right and the default mode wrong: scenarios to debug
     p = pairs["thr"]
     bad = p[(p["a_only"] > 0) & (p["b"] < p["a"])]
@@ -1532,6 +1668,12 @@ def write_page(res: QualityResults, out_dir: str | Path, *, command: str) -> Pat
     w(f"## 3. Per fault type (annealing plant, threshold {s.threshold:g})")
     w("")
     types = [f"{loc}/{sh}" for loc, sh in annealing_plant(s.sigma_e).fault_types]
+    w(
+        f"`default`: the default mode at `false_alarms_per_million = {s.default_rate:g}` "
+        "(cov = coverage); the others at threshold "
+        f"{s.threshold:g}.  Side by side with paired tests: section 7."
+    )
+    w("")
     for meth in (DEFAULT, *DIAG_METHODS):
         g = d[d["method"] == meth]
         tab = pd.DataFrame(index=types)
@@ -1691,6 +1833,15 @@ def write_page(res: QualityResults, out_dir: str | Path, *, command: str) -> Pat
         "threshold come in clusters: alarms per 10^6 ~= (exceeding centres per 10^6) / "
         "(cluster factor), and never more than 10^6 / (2m + 1) = "
         f"{1e6 / (2 * s.half_window + 1):,.0f}."
+    )
+    w("")
+    w(
+        "The `default` rows are not calibrated: the default mode ran with "
+        "`false_alarms_per_million` = the target (its threshold follows from that, "
+        "`threshold`: the one in force at the end of the first stream), and train / test are "
+        "its measured rates on the even / odd streams.  (`arxfdi calibrate` on a default-mode "
+        "configuration bisects over full runs instead: its decision cannot be replayed from "
+        "a trace.)"
     )
     w("")
     w(_table(cal.set_index("method"), {
