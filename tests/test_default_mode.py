@@ -118,6 +118,22 @@ def test_reisolation_resolves_an_ambiguous_drift_without_new_alarms():
     np.testing.assert_allclose(theta, ref_theta, rtol=1e-9, atol=1e-12)
 
 
+def test_a_large_fault_is_seen_while_an_ambiguous_drift_settles(stream):
+    """While re-isolation settles a drift (several candidates), a new detection needs twice the
+    threshold -- a 20-sigma outlier 80 samples later is still reported, as its own fault."""
+    y, u = stream
+    Y, U = inject_fault(S, y, u, location="T2", shape="drift", onset=1000, omega=0.02)
+    Y, U = inject_fault(S, Y, U, location="T2", shape="outlier", onset=1080, omega=4.0)
+    events = _diag(_cfg()).process(Y, U, trace=False).events
+    first = events[0]
+    assert first.shape in ("step", "drift") and len(first.candidates) > 1  # ambiguous at first
+    assert [e for e in events if e.id == first.id][-1].shape == "drift"  # re-isolated
+    outliers = [e for e in events if e.shape == "outlier"]
+    assert [(e.location, e.occurred_at) for e in outliers] == [("T2", 1080)]
+    assert outliers[0].id != first.id
+    assert {e.id for e in events} == {first.id, outliers[0].id}
+
+
 def test_no_alarm_on_fault_free_data_and_scale_is_right(stream):
     y, u = stream
     diag = _diag(_cfg(sigma1=0.05))  # a wrong initial sigma_1 on purpose

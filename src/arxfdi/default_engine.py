@@ -87,11 +87,14 @@ __all__ = ["DefaultEngine", "default_threshold", "persistent_signatures", "scale
 #: docstring, *Noise scale*).
 SCALE_RAMP = 3.0
 
-#: After an ambiguous persistent diagnosis, detection waits up to this many common spans while
-#: re-isolation resolves the candidates (see DefaultEngine._revisions); re-isolation uses the
-#: residuals of that horizon only (later, a growing drift's evidence is dominated by the
+#: After an ambiguous persistent diagnosis, for this many common spans re-isolation resolves
+#: the candidates (see DefaultEngine._revisions) and a new detection needs SETTLE_FACTOR times
+#: the threshold: what follows is first evidence for the re-isolation (a misdiagnosed drift's
+#: residual looks like a new step), while a large new fault is still seen.  Re-isolation uses
+#: the residuals of that horizon only (later, a growing drift's evidence is dominated by the
 #: parameter estimate's error, not by what tells the candidates apart).
 SETTLE_SPANS = 4
+SETTLE_FACTOR = 2.0
 
 
 def scale_gain(n: int, memory: int) -> float:
@@ -387,7 +390,7 @@ class DefaultEngine:
             H = self._signatures(3 * m + 1)
             short = self._glr(H, t - m, m + 1)
             self.last_t_row = short
-            if not self.open and not self._settling(t):
+            if not self.open:
                 best_abs, best_d = -1.0, -1
                 cand = [(short, t - m, m + 1)]
                 if self.persistent.any():
@@ -399,7 +402,7 @@ class DefaultEngine:
                     a = float(np.max(np.abs(g)))
                     if a > best_abs:
                         best_abs, best_d = a, d
-                thr = self.threshold()
+                thr = self.threshold() * (SETTLE_FACTOR if self._settling(t) else 1.0)
                 if best_d >= 0 and best_abs >= thr and spec.method != "fixed":
                     # parameter uncertainty: only statistics that reach the threshold
                     best_abs, best_d = -1.0, -1
@@ -441,8 +444,10 @@ class DefaultEngine:
 
     def _settling(self, t: int) -> bool:
         """True while a persistent fault diagnosed less than ``4 span`` samples ago still has
-        several candidates: its re-isolation, not a new detection, explains what follows."""
-        return any(len(f.alts) > 1 and t < f.track_from + SETTLE_SPANS * self.span
+        several candidates: its re-isolation explains what follows unless a new detection
+        reaches ``SETTLE_FACTOR`` times the threshold."""
+        return any(f.alts and len(f.candidates) > 1
+                   and t < f.track_from + SETTLE_SPANS * self.span
                    for f in self.active)  # fmt: skip
 
     def _uncertain_max(self, H: np.ndarray, g: np.ndarray, d: int, length: int,
@@ -662,29 +667,29 @@ class DefaultEngine:
 
     def _switch(self, f: _ActiveFault, t: int, i: int, d: int, Nk: float, Dk: float) -> None:
         """Accommodate candidate ``(i, d)`` instead of ``f``'s explanation, from now on: its
-        correction replaces the old one in the measurements and in the stored residuals."""
+        correction replaces the old one in the measurements, and the stored residuals from
+        the earlier onset on are recomputed from the corrected measurements (current theta;
+        the tracked magnitude had changed since they were stored)."""
         spec = self.spec
-        theta = spec.ident0.theta if spec.fixed_h is not None else self.ident.theta
         first = t - self.span + 1
-        p_old = location_polynomial(spec.structure, theta, spec.bank.pair(f.index)[0])
-        clock = _clock_at_age(spec.bank.shapes[i % len(spec.bank.shapes)], self.W, t - d)
-        p_new = location_polynomial(spec.structure, theta, spec.bank.pair(i)[0])
-        new_omega = Nk / Dk
-        for q in range(max(first, min(f.onset, d)), t + 1):
-            z = self.zbuf[q - first]
-            if np.isfinite(z):
-                old = f.omega * self._signature_at(f, q - f.onset, p_old)
-                new = new_omega * float(
-                    sum(p_new[j] * clock.at(q - d - j) for j in range(p_new.size))
-                )
-                self.zbuf[q - first] = z + old - new
-        f.index, f.onset, f.clock = i, d, clock
-        f.omega, f.p_omega = new_omega, 1.0 / Dk
+        old_onset = f.onset
+        f.index, f.onset = i, d
+        f.clock = _clock_at_age(spec.bank.shapes[i % len(spec.bank.shapes)], self.W, t - d)
+        f.omega, f.p_omega = Nk / Dk, 1.0 / Dk
+        for q in range(max(first, min(old_onset, d)), t + 1):
+            if np.isfinite(self.zbuf[q - first]):
+                cur = self._corrected(q)
+                if cur is not None:
+                    self.zbuf[q - first] = cur[2] - cur[0] @ self.ident.theta
+        new_shape = spec.bank.shapes[i % len(spec.bank.shapes)]
+        key = (tuple(new_shape.num), tuple(new_shape.den))
+        if key in _TAIL_SHAPES and _TAIL_SHAPES[key] is None:
+            f.alts = ()  # now an outlier-like fault: nothing to re-isolate, no settling
 
     def _narrow(self, f: _ActiveFault, rows) -> bool:
-        """Candidates of ``f`` from ``rows`` (those within the margin of the best, best first);
-        the others leave ``alts`` for good, except the accommodated pair.  Returns True when
-        the set changed."""
+        """Candidates of ``f`` from ``rows`` (those within the margin of the best, best first).
+        Every pair stays in ``alts``: a drift's evidence against a step grows slowly, so a pair
+        out of the set may come back.  Returns True when the set changed."""
         spec = self.spec
         best = max(r[4] for r in rows)
         keep = sorted((r for r in rows if best - r[4] <= self.chi2_margin), key=lambda r: -r[4])
@@ -712,8 +717,6 @@ class DefaultEngine:
             (c["location"], c["shape"]) for c in f.candidates
         ]
         f.candidates = tuple(cands)
-        kept = {(r[0], r[1]) for r in keep} | {(f.index, f.onset)}  # the accommodated stays
-        f.alts = tuple(a for a in f.alts if (a[0], a[1]) in kept)
         return changed
 
     def _revisions(self, t: int) -> list[tuple[Detection, int]]:
@@ -744,8 +747,9 @@ class DefaultEngine:
                 best = max(rows, key=lambda r: r[4])
                 if best[4] - cur[4] > switch_at:
                     self._switch(f, t, *best[:4])
-                    rows = self._alt_fits(f)
-                    self._narrow(f, rows)
+                    rows = self._alt_fits(f) if f.alts else None
+                    if rows:
+                        self._narrow(f, rows)
                     changed = True
             age = t - f.onset + 1
             at_checkpoint = age >= f.checkpoint

@@ -56,6 +56,7 @@ from arxfdi.default_engine import (
     _TAIL_SHAPES,
     KAPPA,
     SCALE_RAMP,
+    SETTLE_FACTOR,
     SETTLE_SPANS,
     DefaultEngine,
     persistent_signatures,
@@ -117,7 +118,8 @@ N_FV = 6
 # ---- fault columns: fi (int), ff (float) ------------------------------------------------
 FI_ID, FI_REV, FI_IDX, FI_ONSET, FI_CHECK, FI_AGE = range(6)
 FI_ORIGIN, FI_TRACK, FI_NALT = 6, 7, 8  # re-isolation: tau origin, first tracked sample, pairs
-N_FI = 9
+FI_NCAND = 9  # size of the (narrowed) candidate set
+N_FI = 10
 FF_OMEGA, FF_P, FF_REP = range(3)
 FF_M0 = 3  # moments [sum z_f, sum tau z_f, n, sum tau, sum tau^2] in FF_M0 .. FF_M0 + 4
 N_FF = 8
@@ -152,7 +154,8 @@ K_KAPPA = 3
 K_CANCEL = 4
 K_RAMP = 5  # SCALE_RAMP of the noise scale's gain
 K_MARGIN = 6  # chi2_1^-1(1 - candidate_level)
-N_CF = 7
+K_SETTLEF = 7  # SETTLE_FACTOR
+N_CF = 8
 
 _RUN_DONE, _RUN_DECIDE, _RUN_REVISION = 0, 1, 2
 
@@ -655,16 +658,15 @@ def _part_a(S, K, X, y, u, need_row):
         scale = np.sqrt(s2)
         fv[W_ROWSCALE] = scale
         thr_now = _threshold(iv, ci, cf, thr)
+        for f in range(iv[V_NF]):
+            if fi[f, FI_NALT] > 0 and fi[f, FI_NCAND] > 1 and t < fi[f, FI_TRACK] + ci[C_SETTLE]:
+                thr_now = cf[K_SETTLEF] * _threshold(iv, ci, cf, thr)  # settling
         t2 = thr_now * thr_now * s2 if thr_now > 0.0 else -1.0
         ok_s, r_s = _glr(span, zbuf, g, glen, gram_s, gmax_s, linv_s, pl, pl_n, pp, pabs,
                          persist, False, t - m, m + 1, need_row, t2, zs, C, trow[0],
                          trow[1])  # fmt: skip
         iv[V_HASROW] = (1 if ok_s else 2) if need_row else 3
-        settling = False
-        for f in range(iv[V_NF]):
-            if fi[f, FI_NALT] > 1 and t < fi[f, FI_TRACK] + ci[C_SETTLE]:
-                settling = True
-        if not is_open and not settling:
+        if not is_open:
             best_abs = -1.0
             best_d = -1
             use_s = False
@@ -1001,7 +1003,7 @@ class DefaultKernelEngine:
         cf[K_LAM], cf[K_SIGMA1] = spec.forgetting, sigma1
         cf[K_THR] = threshold if threshold is not None else np.nan
         cf[K_KAPPA], cf[K_CANCEL], cf[K_RAMP] = KAPPA, GRAM_CANCELLATION, SCALE_RAMP
-        cf[K_MARGIN] = self.chi2_margin
+        cf[K_MARGIN], cf[K_SETTLEF] = self.chi2_margin, SETTLE_FACTOR
         # tail of each shape for re-isolation: -1 none, 0 vanishes, 1 constant, 2 linear
         tail = np.array(
             [
@@ -1189,7 +1191,7 @@ class DefaultKernelEngine:
         self._grow_faults(nf + 1)
         self._grow_faults(nf + 1, len(f.alts))
         self._fi[nf] = [f.event_id, f.revision, f.index, f.onset, f.checkpoint, f.clock.age,
-                        f.origin, f.track_from, len(f.alts)]  # fmt: skip
+                        f.origin, f.track_from, len(f.alts), len(f.candidates)]  # fmt: skip
         self._ff[nf] = [f.omega, f.p_omega, f.reported, *f.moments]
         if f.alts:
             self._fa[nf, : len(f.alts)] = np.array(f.alts, float)
@@ -1364,3 +1366,5 @@ class DefaultKernelEngine:
         iv[V_NF] = nf
         cands = json.loads(str(st["fault_candidates"]))
         self._cands = {int(fi[f, FI_ID]): tuple(cands[f]) for f in range(nf)}
+        for f in range(nf):
+            self._fi[f, FI_NCAND] = len(cands[f])
