@@ -143,8 +143,10 @@ def _fault_job(args) -> list[dict]:
                 size = len(e.candidates)
             else:
                 cov, size = exact, 1
-            last = [x for x in events if x.id == e.id][-1]
-            mag = abs(last.magnitude - tr.omega) / abs(tr.omega) if right else np.nan
+            # the latest report of this fault that names the right location and shape (a
+            # revision may name a near-twin, in its own units, after re-isolation)
+            same = [x for x in events if x.id == e.id and x.location == loc and x.shape == shape]
+            mag = abs(same[-1].magnitude - tr.omega) / abs(tr.omega) if right else np.nan
             row.update(exact=exact, coverage=cov, size=size, delay=e.reported_at - tr.onset,
                        mag_err=mag)  # fmt: skip
         rows.append(row)

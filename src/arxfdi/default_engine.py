@@ -687,32 +687,43 @@ class DefaultEngine:
             f.alts = ()  # now an outlier-like fault: nothing to re-isolate, no settling
 
     def _narrow(self, f: _ActiveFault, rows) -> bool:
-        """Candidates of ``f`` from ``rows`` (those within the margin of the best, best first).
+        """Candidates of ``f`` from ``rows``: the pairs within the margin of the best, one entry
+        per signature (its best onset, the range of its onsets in the set), the accommodated
+        explanation first (with its own onset; it is the explanation in force until another
+        is better by the switching margin, so its ``delta_chi2`` may be positive, even beyond
+        the candidate margin), the others by decreasing ``chi2``.
         Every pair stays in ``alts``: a drift's evidence against a step grows slowly, so a pair
         out of the set may come back.  Returns True when the set changed."""
         spec = self.spec
         best = max(r[4] for r in rows)
-        keep = sorted((r for r in rows if best - r[4] <= self.chi2_margin), key=lambda r: -r[4])
+        cur = next(r for r in rows if r[0] == f.index and r[1] == f.onset)
+        keep = [r for r in rows if best - r[4] <= self.chi2_margin]
+        onsets: dict[int, list[int]] = {}
+        for r in keep:
+            onsets.setdefault(r[0], []).append(r[1])
+        onsets.setdefault(f.index, []).append(f.onset)
+        per_sig = {}
+        for r in sorted(keep, key=lambda r: -r[4]):
+            per_sig.setdefault(r[0], r)
+        per_sig[f.index] = cur
+        order = [f.index] + [
+            i for i in sorted(per_sig, key=lambda i: -per_sig[i][4]) if i != f.index
+        ]
         cands = []
-        seen: dict[int, list[int]] = {}
-        for i, d, _, _, _ in keep:
-            seen.setdefault(i, []).append(d)
-        for i, d, Nk, Dk, chi in keep:
-            if seen.get(i) is None:
-                continue  # this signature's best onset is listed already
+        for i in order:
+            _, d, Nk, Dk, chi = per_sig[i]
             loc, shape = spec.bank.pair(i)
             cands.append(
                 {
                     "location": loc,
                     "shape": shape,
                     "occurred_at": int(d),
-                    "onset_range": [int(min(seen[i])), int(max(seen[i]))],
+                    "onset_range": [int(min(onsets[i])), int(max(onsets[i]))],
                     "magnitude": float(Nk / Dk),
                     "statistic": float(np.sign(Nk) * np.sqrt(chi)),
                     "delta_chi2": float(best - chi),
                 }
             )
-            seen[i] = None
         changed = [(c["location"], c["shape"]) for c in cands] != [
             (c["location"], c["shape"]) for c in f.candidates
         ]
@@ -729,11 +740,12 @@ class DefaultEngine:
         another is better by more than the detection threshold squared: the same evidence a
         new fault would need (a smaller margin, tested after every sample, flips between
         near-twins and corrupts identification with inconsistent corrections).  When the
-        number of samples since the onset doubles, the candidate set is narrowed to the pairs
-        within ``chi2_1^-1(1 - candidate_level)`` of the best, and a revision is emitted if the
-        set or its order changed or the magnitude moved by more than 3 standard errors; it
-        reports the best pair (which may differ from the accommodated one by less than the
-        switching margin).
+        number of samples since the onset doubles, the set is narrowed to the pairs within
+        ``chi2_1^-1(1 - candidate_level)`` of the best (:meth:`_narrow`), and a revision is
+        emitted if the set or its order changed or the magnitude moved by more than 3 standard
+        errors.  A revision reports the accommodated explanation: it changes only on the
+        switching evidence (reporting whichever near-twin fits best at the moment would flip
+        between df1 and df2).
         """
         out = []
         thr = self.threshold()
@@ -758,26 +770,26 @@ class DefaultEngine:
                     f.checkpoint *= 2
                 if len(f.alts) > 1 and not changed:
                     rows = self._alt_fits(f)
-                    changed = self._narrow(f, rows)
+                    cur = next(r for r in rows if r[0] == f.index and r[1] == f.onset)
+                    best = max(rows, key=lambda r: r[4])
+                    if best[4] - cur[4] > switch_at:
+                        self._switch(f, t, *best[:4])
+                        rows = self._alt_fits(f) if f.alts else None
+                        changed = True
+                    if rows:
+                        changed = self._narrow(f, rows) or changed
             se = np.sqrt(f.p_omega * self.scale2)
             if changed or (at_checkpoint and abs(f.omega - f.reported) > 3.0 * se):
                 f.revision += 1
                 f.reported = f.omega
-                index, onset, omega = f.index, f.onset, float(f.omega)
-                stat = f.omega / se if se > 0 else np.inf
-                if rows is not None:
-                    i, d, Nk, Dk, chi = max(rows, key=lambda r: r[4])
-                    if (i, d) != (f.index, f.onset):  # report the best, accommodate the other
-                        index, onset, omega = i, d, float(Nk / Dk)
-                        stat = float(np.sign(Nk) * np.sqrt(chi))
                 out.append(
                     (
                         Detection(
-                            detected_at=onset,
-                            occurred_at=onset,
-                            index=index,
-                            magnitude=omega,
-                            t_statistic=stat,
+                            detected_at=f.onset,
+                            occurred_at=f.onset,
+                            index=f.index,
+                            magnitude=float(f.omega),
+                            t_statistic=f.omega / se if se > 0 else np.inf,
                             candidates=f.candidates,
                             event_id=f.event_id,
                             revision=f.revision,
