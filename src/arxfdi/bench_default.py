@@ -120,14 +120,18 @@ def _fault_job(args) -> list[dict]:
     rows = []
     for mode in MODES:
         cfg = _config(plant, mode, s.sigma_e, s.m, noise=plant_name != PAPER_BANK)
-        events = Diagnoser.from_config(cfg).process(sc.y, sc.u, trace=False).events
+        diag = Diagnoser.from_config(cfg)
+        # two chunks (a batch equals a loop of updates): the threshold in force at the onset
+        events = diag.process(sc.y[: tr.onset], sc.u[: tr.onset], trace=False).events
+        thr_onset = diag.detection_threshold
+        events += diag.process(sc.y[tr.onset :], sc.u[tr.onset :], trace=False).events
         firsts = [
             e for e in events if e.revision == 0 and tr.onset <= e.reported_at <= tr.onset + 200
         ]
         e = firsts[0] if firsts else None
         row = {"plant": plant_name, "mode": mode, "type": f"{loc}/{shape}", "shape": shape,
                "snr": snr, "detected": e is not None,
-               "isolable": f"{loc}/{shape}" in isolable}  # fmt: skip
+               "isolable": f"{loc}/{shape}" in isolable, "thr_onset": thr_onset}  # fmt: skip
         if e is None:
             row.update(exact=False, coverage=False, size=np.nan, delay=np.nan, mag_err=np.nan)
         else:
@@ -405,13 +409,24 @@ def write_default_page(res: DefaultModeResults, docs: Path, *, command: str) -> 
     c = res.threshold
     bound = stats.norm.sf(c - 5.0) + stats.norm.cdf(-c - 5.0)
     o5 = by[(by["mode"] == "default") & (by["shape"] == "outlier") & (by["snr"] == 5.0)]
-    if len(o5):
+    f5 = res.faults
+    f5 = f5[(f5["plant"] == "annealing") & (f5["mode"] == "default") & (f5["shape"] == "outlier")
+            & (f5["snr"] == 5.0)]  # fmt: skip
+    if len(o5) and len(f5):
+        c_on = f5["thr_onset"].to_numpy(float)
+        bound_on = float(np.mean(stats.norm.sf(c_on - 5.0) + stats.norm.cdf(-c_on - 5.0)))
         w.append("## Outliers at SNR 5 and the false-alarm bound\n")
         w.append(
             f"An isolated outlier gives no more evidence than its own samples: at SNR 5 the "
-            f"statistic of the true signature is N(5, 1), so a threshold of {c:.2f} (set by one "
-            f"false alarm per 10^6 samples) detects it with probability at most {bound:.3f}. "
-            f"Measured: {float(o5['detection'].iloc[0]):.3f}.\n"
+            f"statistic of the true signature is N(5, 1), so the long-run threshold of {c:.2f} "
+            f"(one false alarm per 10^6 samples, Gaussian tails) detects it with probability at "
+            f"most {bound:.3f}. The onsets here lie at samples 400-600, where the scale has "
+            f"only a few hundred errors behind it: the threshold in force is Student with its "
+            f"effective degrees of freedom (mean {np.mean(c_on):.2f} at the onsets, "
+            f"{np.min(c_on):.2f}..{np.max(c_on):.2f}), and the bound at those thresholds is "
+            f"{bound_on:.3f}. Measured: {float(o5['detection'].iloc[0]):.3f} (the statistic is "
+            "also divided by the parameter-uncertainty factor sqrt(kappa) before the "
+            "decision, docs/detection-modes.md).\n"
         )
     path = docs / "default-mode.md"
     path.write_text("\n".join(w), encoding="utf-8")
