@@ -190,3 +190,13 @@ def test_paired_comparison_is_the_exact_mcnemar_test():
 def test_holm_adjustment():
     assert holm([0.01, 0.04, 0.03]).tolist() == pytest.approx([0.03, 0.06, 0.06])
     assert holm([0.5, 0.9]).tolist() == pytest.approx([1.0, 1.0])
+
+
+def test_a_revision_that_re_isolates_has_no_final_error_against_the_first_type():
+    events = [_event(0, 0, 530, mag=1.6), _event(0, 1, 560, loc="T1", mag=19.0)]
+    o = score(alarms_from_reports(events), TRUTH, horizon=100)
+    assert o.type_right and o.magnitude_error == pytest.approx(0.2)
+    assert math.isnan(o.final_magnitude_error)  # the last revision names T1, not T2
+    events = [_event(0, 0, 530, loc="T1", mag=1.6), _event(0, 1, 560, mag=2.2)]
+    o = score(alarms_from_reports(events), TRUTH, horizon=100)
+    assert not o.type_right and o.final_magnitude_error == pytest.approx(0.1)

@@ -270,6 +270,7 @@ def _ff_job(args: tuple) -> dict[str, Any]:
     sc = fault_free_stream(plant, n, index, root_seed=s.root_seed)
     out: dict[str, Any] = {"plant": plant.name, "index": index, "n": n, "seconds": {}}
     for name, method in DIAG_METHODS.items():
+        _warm(_config(plant, method, s), sc)
         diag = Diagnoser.from_config(_config(plant, method, s))
         t0 = time.perf_counter()
         res = diag.process(sc.y, sc.u, trace=True)
@@ -298,6 +299,8 @@ def _ff_job(args: tuple) -> dict[str, Any]:
         if rate not in runs:
             diag = Diagnoser.from_config(_default_config(plant, s, rate))
             main = setting == "default"
+            if main:
+                _warm(_default_config(plant, s, rate), sc)
             t0 = time.perf_counter()
             res = diag.process(sc.y, sc.u, trace=main)
             if main:
@@ -307,6 +310,11 @@ def _ff_job(args: tuple) -> dict[str, Any]:
             out[f"{DEFAULT}:threshold@{rate:g}"] = float(diag.detection_threshold)
         out[f"{DEFAULT}@{setting}"] = runs[rate]
     return out
+
+
+def _warm(cfg: dict, sc) -> None:
+    """Compile (or load) the kernel outside the timed run: a short traced run."""
+    Diagnoser.from_config(cfg).process(sc.y[:300], sc.u[:300], trace=True)
 
 
 def _config(plant: Plant, method: str, s: QualitySettings, threshold: float | None = None):
@@ -759,7 +767,7 @@ _FMT.update({"report delay": ".1f", "coverage": ".3f", "set size": ".2f",
 def _metrics(df: pd.DataFrame, by: Sequence[str], extra: bool = False) -> pd.DataFrame:
     """:func:`arxfdi.metrics.summarise` with the page's column names; ``extra`` adds the
     report delay (mean), coverage, mean candidate-set size (over detections) and the median
-    final magnitude error (over type-right detections)."""
+    final magnitude error (over detections whose last revision names the true type)."""
     out = summarise(df, by).rename(columns=_METRIC_COLS)
     out["n"] = out["n"].astype(int)
     if extra:
@@ -767,9 +775,8 @@ def _metrics(df: pd.DataFrame, by: Sequence[str], extra: bool = False) -> pd.Dat
         out["report delay"] = g["report_delay"].mean()
         out["coverage"] = g["covered"].mean()
         out["set size"] = g["set_size"].mean()
-        right = df[df["type_right"]]
-        gr = right.groupby(list(by), sort=True) if by else right.groupby(lambda _: "all")
-        out["mag err final"] = gr["final_magnitude_error"].median()
+        gf = df.groupby(list(by), sort=True) if by else df.groupby(lambda _: "all")
+        out["mag err final"] = gf["final_magnitude_error"].median()
     return out
 
 
@@ -1140,10 +1147,11 @@ def _write_targets(res: QualityResults, w) -> None:
     if len(right):
         sh = right["type"].str.split("/").str[1]
         m0 = right.groupby(sh)["magnitude_error"].median()
-        m1 = right.groupby(sh)["final_magnitude_error"].median()
+        fin = gh.dropna(subset=["final_magnitude_error"])
+        m1 = fin.groupby(fin["type"].str.split("/").str[1])["final_magnitude_error"].median()
         rows.append((f"median relative magnitude error <= 5% at SNR {hi:g} when the best is "
                      "right, annealing (first report / last revision)",
-                     ", ".join(f"{k} {m0[k]:.3f} / {m1[k]:.3f}" for k in m0.index),
+                     ", ".join(f"{k} {m0[k]:.3f} / {m1.get(k, math.nan):.3f}" for k in m0.index),
                      yes(bool((m1 <= 0.05).all()))))  # fmt: skip
     rows.append(("after an accommodated persistent fault: one event id, no further alarms, "
                  "parameter error within 2x", "not measured by this benchmark: see "
@@ -1455,7 +1463,8 @@ def write_page(res: QualityResults, out_dir: str | Path, *, command: str) -> Pat
         )
     w("")
     w(
-        "Speed of `Diagnoser.process` in this run (fault-free streams, trace on): "
+        "Speed of `Diagnoser.process` in this run (fault-free streams, trace on, kernels "
+        "compiled beforehand; a loaded machine: compare ratios): "
         + ", ".join(f"{k} {v:,.0f} samples/s" for k, v in res.speed.items())
         + "."
     )
@@ -1576,7 +1585,9 @@ def write_page(res: QualityResults, out_dir: str | Path, *, command: str) -> Pat
         "**coverage**: true (location, shape) among the event's candidates with the onset "
         "within +-1 (+-3 for drifts) (a single diagnosis: type right and onset within that "
         "tolerance); **set size**: mean number of candidates over detections (1 for a single "
-        "diagnosis); **mag err final**: as mag err with the fault's last revision."
+        "diagnosis); **mag err final**: median relative error of the fault's last revision, over "
+        "detections whose last revision names the true type (the default mode may re-isolate "
+        "a persistent fault in a revision)."
     )
     w("")
     w("All SNR pooled:")

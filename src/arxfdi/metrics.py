@@ -41,8 +41,9 @@ Default mode (issue 9; :mod:`arxfdi.default_engine`)
       steps, +-3 for drifts (:func:`onset_tolerance`).  A diagnosis without candidates (paper
       mode) covers the truth when its type is right and its onset within the tolerance;
       **set size** is the number of candidates (1 for a single diagnosis);
-    * **final magnitude error**: as the magnitude error, with the magnitude of the matched
-      fault's last revision (the default mode keeps re-estimating an accommodated fault).
+    * **final magnitude error**: the relative error of the magnitude of the matched fault's
+      last revision (the default mode keeps re-estimating an accommodated fault, and may
+      re-isolate it), when that revision names the true location and shape (NaN otherwise).
 
 Paired comparison of two methods on the same scenarios (:func:`paired_comparison`)
     The exact McNemar test: of the scenarios where exactly one method is right, ``b`` favour
@@ -95,6 +96,8 @@ class Alarm:
     candidates: tuple = ()
     #: magnitude of the fault's last revision (NaN: the same as ``magnitude``)
     final_magnitude: float = float("nan")
+    #: ``"<location>/<shape>"`` of the last revision (``None``: the same as ``label``)
+    final_label: str | None = None
 
     @property
     def label(self) -> str | None:
@@ -129,9 +132,9 @@ def alarms_from_reports(events: Iterable) -> list[Alarm]:
     Each alarm carries the event's candidates and the magnitude of its last revision.
     """
     events = list(events)
-    last: dict[int, float] = {}
+    last: dict[int, tuple[float, str]] = {}
     for ev in events:
-        last[int(ev.id)] = float(ev.magnitude)
+        last[int(ev.id)] = (float(ev.magnitude), f"{ev.location}/{ev.shape}")
     return [
         Alarm(
             time=int(ev.reported_at),
@@ -141,7 +144,8 @@ def alarms_from_reports(events: Iterable) -> list[Alarm]:
             magnitude=float(ev.magnitude),
             reported=int(ev.reported_at),
             candidates=tuple(ev.candidates),
-            final_magnitude=last[int(ev.id)],
+            final_magnitude=last[int(ev.id)][0],
+            final_label=last[int(ev.id)][1],
         )
         for ev in events
         if int(ev.revision) == 0
@@ -204,8 +208,11 @@ def score(alarms: Sequence[Alarm], truth, *, horizon: int) -> Outcome:
         else nan
     )
     final = match.final_magnitude if np.isfinite(match.final_magnitude) else match.magnitude
+    final_label = match.final_label if match.final_label is not None else label
     final_err = (
-        abs(final - truth.omega) / abs(truth.omega) if type_right and np.isfinite(final) else nan
+        abs(final - truth.omega) / abs(truth.omega)
+        if final_label == truth.label and np.isfinite(final)
+        else nan
     )
     tol = onset_tolerance(truth.shape)
     if label is None:
