@@ -338,9 +338,10 @@ def _fault_job(args: tuple) -> list[dict[str, Any]]:
     base = {"plant": plant.name, "scenario": index}
     recs: list[dict[str, Any]] = []
 
-    def add(method: str, setting: str, threshold: float, alarms: list[Alarm]) -> None:
+    def add(method: str, setting: str, threshold: float, alarms: list[Alarm], **extra) -> None:
         o = score(alarms, truth, horizon=s.horizon).to_dict()
-        recs.append({**base, "method": method, "setting": setting, "threshold": threshold, **o})
+        recs.append({**base, "method": method, "setting": setting, "threshold": threshold, **o,
+                     **extra})  # fmt: skip
 
     bank15 = plant.plant_id == 0 and snr in s.bank15_snrs and loc != "noise"
     for name, method in DIAG_METHODS.items():
@@ -365,12 +366,22 @@ def _fault_job(args: tuple) -> list[dict[str, Any]]:
                 idx = river_alarms(x, det, **params)
                 add(det, "grid", v, [Alarm(int(s0 + i)) for i in idx])
     # the default mode: one run per false-alarm rate (the "threshold" column holds the rate)
+    # (at the default rate in two chunks, a batch being a loop of updates: the threshold in
+    # force at the onset, which the scale's degrees of freedom still raise)
     runs: dict[float, list[Alarm]] = {}
+    thr_onset = math.nan
     for setting, rate in _default_rates(plant, s):
         if rate not in runs:
             diag = _fresh(_default_config(plant, s, rate))
-            runs[rate] = alarms_from_reports(diag.process(sc.y, sc.u, trace=False).events)
-        add(DEFAULT, setting, rate, runs[rate])
+            if rate == s.default_rate:
+                d = truth.onset
+                events = diag.process(sc.y[:d], sc.u[:d], trace=False).events
+                thr_onset = float(diag.detection_threshold)
+                events += diag.process(sc.y[d:], sc.u[d:], trace=False).events
+            else:
+                events = diag.process(sc.y, sc.u, trace=False).events
+            runs[rate] = alarms_from_reports(events)
+        add(DEFAULT, setting, rate, runs[rate], thr_onset=thr_onset)
     if bank15:
         diag = _fresh(_default_config(plant, s, s.default_rate, noise=False))
         events = diag.process(sc.y, sc.u, trace=False).events
@@ -1082,11 +1093,15 @@ def _write_targets(res: QualityResults, w) -> None:
                      yes(bool((sd >= 0.9).all()))))  # fmt: skip
         c = res.default_threshold
         bound = float(stats.norm.sf(c - lo) + stats.norm.cdf(-c - lo))
-        det = gl[gl["type"].str.endswith("/outlier")]["detected"].mean()
-        rows.append((f"outliers at SNR {lo:g}: detection near the bound P(|N({lo:g}, 1)| >= c), "
-                     f"c = {c:.3f}",
-                     f"detected {det:.3f}, bound {bound:.3f} (ratio {det / bound:.2f})",
-                     "reported"))  # fmt: skip
+        out = gl[gl["type"].str.endswith("/outlier")]
+        det = out["detected"].mean()
+        c_on = out["thr_onset"].to_numpy(float)
+        b_on = float(np.mean(stats.norm.sf(c_on - lo) + stats.norm.cdf(-c_on - lo)))
+        rows.append((f"outliers at SNR {lo:g}: detection near the bound P(|N({lo:g}, 1)| >= c)",
+                     f"detected {det:.3f}; bound {b_on:.3f} at the thresholds in force at the "
+                     f"onsets (c {np.min(c_on):.2f}..{np.max(c_on):.2f}: the noise scale has a "
+                     f"few hundred samples behind it), {bound:.3f} at the long-run c = {c:.3f}; "
+                     f"ratio {det / b_on:.2f}", "reported"))  # fmt: skip
     gh = A[A["snr"] == hi]
     if len(gh):
         size = gh["set_size"].mean()
