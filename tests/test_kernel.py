@@ -402,9 +402,9 @@ def test_p_stays_symmetric_positive_definite_over_1e7_updates():
 def test_non_finite_updates_are_refused_as_in_the_reference(monkeypatch):
     """Finite but huge samples overflow e^2 or P phi: the update is refused, state kept.
 
-    The engines themselves: the diagnoser's filter (|x| > 1e150 is a missing sample) is lifted.
+    The engines' out-of-range filter (|x| > 1e150 is a missing sample) is lifted here.
     """
-    monkeypatch.setattr("arxfdi.diagnoser.MAX_ABS_VALUE", np.inf)
+    monkeypatch.setattr("arxfdi.reference.MAX_ABS_VALUE", np.inf)
     y, u = _annealing(600, seed=13)
     y[300] = 1e200
     u[400, 0] = 1e160

@@ -352,13 +352,14 @@ def test_runs_are_bit_identical(stream):
 
 
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")  # the reference overflows on purpose
-def test_huge_values_refused_updates_as_the_reference(stream):
+def test_huge_values_refused_updates_as_the_reference(stream, monkeypatch):
     y, u = _faulty(stream, [("T2", "step", 700, 2.0)])
     y, u = y[:1300].copy(), u[:1300].copy()
     y[400] = 1e170  # e^2 overflows: the identification update is refused
     y[402] = 1e300
     u[900, 0] = -1e200
-    # the engines themselves (the diagnoser treats |x| > 1e150 as missing before them)
+    # the engines' out-of-range filter (|x| > 1e150 is a missing sample) lifted: the refusals
+    monkeypatch.setattr("arxfdi.reference.MAX_ABS_VALUE", np.inf)
     runs = []
     for engine in ("kernel", "reference"):
         eng = Diagnoser.from_config(_cfg(), engine=engine)._engine

@@ -79,7 +79,7 @@ from scipy import stats
 from arxfdi.decision import Detection
 from arxfdi.faults import NOISE, location_polynomial
 from arxfdi.identification import IdentificationState, update
-from arxfdi.reference import EngineSpec, RunOutput, run_by_steps
+from arxfdi.reference import EngineSpec, RunOutput, in_range, run_by_steps
 
 __all__ = ["DefaultEngine", "default_threshold", "persistent_signatures", "scale_dof", "scale_gain"]
 
@@ -361,6 +361,7 @@ class DefaultEngine:
     # ------------------------------------------------------------------- step
     def step(self, y: float, u: np.ndarray) -> list[tuple[Detection, int]]:
         spec, m = self.spec, self.m
+        y, u = in_range(y, u)
         if not (np.isfinite(y) and np.all(np.isfinite(u))):
             self.n_skipped += 1
         t = self.t

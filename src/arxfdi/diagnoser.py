@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from arxfdi import reference
 from arxfdi.config import Config, load_config
 from arxfdi.data import signals_from_frame
 from arxfdi.decision import Detection
@@ -52,10 +53,8 @@ __all__ = ["Diagnoser", "DiagnosisResult", "FaultEvent", "StepRecord"]
 
 CHECKPOINT_FORMAT = 1
 PAPER_THRESHOLD = 6.0  # [detection] threshold of the paper mode when none is given
-#: Samples with a value beyond +-MAX_ABS_VALUE are treated as missing (like NaN; counted in
-#: ``n_skipped``): squares of such values overflow the window sums (eqs. 14-16) and would turn
-#: the statistics into NaN.  Real measurements never come near it; historian sentinels do.
-MAX_ABS_VALUE = 1e150
+#: Values beyond +-MAX_ABS_VALUE are missing samples (every engine; see arxfdi.reference).
+MAX_ABS_VALUE = reference.MAX_ABS_VALUE
 
 
 @dataclass(frozen=True)
@@ -331,12 +330,7 @@ class Diagnoser:
                 f"u has {u_arr.size} value(s), expected {self.structure.p} for inputs "
                 f"{list(self.structure.input_names)}"
             )
-        y = float(y)
-        if abs(y) > MAX_ABS_VALUE:
-            y = np.nan
-        if np.any(np.abs(u_arr) > MAX_ABS_VALUE):
-            u_arr = np.where(np.abs(u_arr) > MAX_ABS_VALUE, np.nan, u_arr)
-        dets = self._engine.step(y, u_arr)
+        dets = self._engine.step(float(y), u_arr)
         return [self._event(d, r) for d, r in dets] if dets else []
 
     # -------------------------------------------------------------------- batch
@@ -359,15 +353,7 @@ class Diagnoser:
             raise ShapeError(
                 f"u has {u.shape[1]} columns, expected {s.p} for {list(s.input_names)}"
             )
-        y = np.ascontiguousarray(y, dtype=float)
-        u = np.ascontiguousarray(u, dtype=float)
-        # beyond MAX_ABS_VALUE a sample is treated as missing (new arrays: the caller's are kept)
-        with np.errstate(invalid="ignore"):
-            if np.any(np.abs(y) > MAX_ABS_VALUE):
-                y = np.where(np.abs(y) > MAX_ABS_VALUE, np.nan, y)
-            if np.any(np.abs(u) > MAX_ABS_VALUE):
-                u = np.where(np.abs(u) > MAX_ABS_VALUE, np.nan, u)
-        return y, u
+        return np.ascontiguousarray(y, dtype=float), np.ascontiguousarray(u, dtype=float)
 
     def process(self, data: Any, u: Any = None, *, trace: bool = True) -> DiagnosisResult:
         """Run the samples of ``data`` as a loop of :meth:`update` would; events and trace.

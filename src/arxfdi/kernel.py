@@ -71,6 +71,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from arxfdi import reference
 from arxfdi.decision import Detection
 from arxfdi.faults import NOISE
 from arxfdi.reference import EngineSpec, RunOutput
@@ -168,7 +169,8 @@ K_THR = 1
 K_RSSTOL = 2
 K_CANCEL = 3
 K_THR2 = 4  # threshold^2
-N_CF_FIXED = 5
+K_MAXABS = 5  # MAX_ABS_VALUE: beyond it a value is missing
+N_CF_FIXED = 6
 
 
 def supports(spec: EngineSpec) -> bool:
@@ -523,7 +525,14 @@ def _step_at(fs, is_, cf, ci, y, u, uoff):
     t = is_[I_T]
     is_[I_NDET] = 0
     is_[I_WIN] = 0
-    if not (np.isfinite(y) and _all_finite(u, uoff, p)):
+    big = cf[K_MAXABS]
+    if not abs(y) <= big:
+        y = np.nan  # NaN, infinite or out of range: a missing value
+    finite = np.isfinite(y)
+    for j in range(p):
+        if not abs(u[uoff + j]) <= big:
+            finite = False
+    if not finite:
         is_[I_SKIP] += 1
     # 1. history and regressor phi(t)
     w = is_[I_W]
@@ -532,8 +541,11 @@ def _step_at(fs, is_, cf, ci, y, u, uoff):
     fs[ohy + w] = y
     fs[ohy + w + R] = y
     for j in range(p):
-        fs[ohu + w * p + j] = u[uoff + j]
-        fs[ohu + (w + R) * p + j] = u[uoff + j]
+        v = u[uoff + j]
+        if not abs(v) <= big:
+            v = np.nan
+        fs[ohu + w * p + j] = v
+        fs[ohu + (w + R) * p + j] = v
     ophi = ci[C_OPHI]
     ophb = ci[C_OPHB]
     ophm = ci[C_OPHM]
@@ -721,6 +733,7 @@ class _Layout:
         cfl[K_LAM], cfl[K_THR] = spec.forgetting, spec.threshold
         cfl[K_RSSTOL], cfl[K_CANCEL] = RSS_RELATIVE_FLOOR, GRAM_CANCELLATION
         cfl[K_THR2] = spec.threshold**2
+        cfl[K_MAXABS] = reference.MAX_ABS_VALUE
         ci[C_OG] = len(cfl)
         cfl += g.ravel().tolist()
         ci[C_OGRAM] = len(cfl)

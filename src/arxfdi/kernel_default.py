@@ -51,6 +51,7 @@ import numpy as np
 from numba import njit
 from scipy import stats
 
+from arxfdi import reference
 from arxfdi.decision import Detection
 from arxfdi.default_engine import (
     _TAIL_SHAPES,
@@ -155,7 +156,8 @@ K_CANCEL = 4
 K_RAMP = 5  # SCALE_RAMP of the noise scale's gain
 K_MARGIN = 6  # chi2_1^-1(1 - candidate_level)
 K_SETTLEF = 7  # SETTLE_FACTOR
-N_CF = 8
+K_MAXABS = 8  # MAX_ABS_VALUE: beyond it a value is missing
+N_CF = 9
 
 _RUN_DONE, _RUN_DECIDE, _RUN_REVISION = 0, 1, 2
 
@@ -581,9 +583,12 @@ def _part_a(S, K, X, y, u, need_row):
     nsh = ci[C_NSH]
     npar = ci[C_NPAR]
     p = ci[C_P]
+    big = cf[K_MAXABS]
+    if not abs(y) <= big:
+        y = np.nan  # NaN, infinite or out of range: a missing value
     finite = np.isfinite(y)
     for j in range(p):
-        if not np.isfinite(u[j]):
+        if not abs(u[j]) <= big:
             finite = False
     if not finite:
         iv[V_SKIP] += 1
@@ -591,7 +596,8 @@ def _part_a(S, K, X, y, u, need_row):
     iv[V_T] = t + 1
     raw_y[t % W] = y
     for j in range(p):
-        raw_u[t % W, j] = u[j]
+        v = u[j]
+        raw_u[t % W, j] = v if abs(v) <= big else np.nan
     nf = iv[V_NF]
     for f in range(nf):
         _advance(fi, fc, f, t - fi[f, FI_ONSET], W, num, nnum, den, nden)
@@ -1004,6 +1010,7 @@ class DefaultKernelEngine:
         cf[K_THR] = threshold if threshold is not None else np.nan
         cf[K_KAPPA], cf[K_CANCEL], cf[K_RAMP] = KAPPA, GRAM_CANCELLATION, SCALE_RAMP
         cf[K_MARGIN], cf[K_SETTLEF] = self.chi2_margin, SETTLE_FACTOR
+        cf[K_MAXABS] = reference.MAX_ABS_VALUE
         # tail of each shape for re-isolation: -1 none, 0 vanishes, 1 constant, 2 linear
         tail = np.array(
             [

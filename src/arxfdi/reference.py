@@ -32,6 +32,21 @@ from arxfdi.structure import ARXStructure
 
 __all__ = ["EngineSpec", "ReferenceEngine", "RunOutput", "run_by_steps"]
 
+#: Samples with a value beyond +-MAX_ABS_VALUE are treated as missing (like NaN; counted as
+#: skipped) by every engine: squares of such values overflow the window sums (eqs. 14-16) and
+#: would turn the statistics into NaN.  Real measurements never come near it; historian
+#: sentinels (1e300) do.  The compiled engines read it when they are built.
+MAX_ABS_VALUE = 1e150
+
+
+def in_range(y: float, u: np.ndarray) -> tuple[float, np.ndarray]:
+    """``(y, u)`` with every value beyond ``MAX_ABS_VALUE`` replaced by NaN (new array)."""
+    if not abs(y) <= MAX_ABS_VALUE:
+        y = np.nan
+    if u.size and not np.all(np.abs(u) <= MAX_ABS_VALUE):
+        u = np.where(np.abs(u) <= MAX_ABS_VALUE, u, np.nan)
+    return y, u
+
 
 @dataclass(frozen=True)
 class EngineSpec:
@@ -165,6 +180,7 @@ class ReferenceEngine:
         """Process sample ``(y(t), u(t))``; return the detections it completes."""
         spec = self.spec
         s, m, L, t = spec.structure, spec.m, spec.structure.max_lag, self.t
+        y, u = in_range(y, u)
         if not (np.isfinite(y) and np.all(np.isfinite(u))):
             self.n_skipped += 1
         # 1. regressor phi(t) = [y(t-1)..y(t-na), u_j(t-k) for k in the powers of input j]
