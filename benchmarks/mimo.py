@@ -499,12 +499,14 @@ key and the allowed ones.
 
 ```python
 from arxfdi.plant import PlantDiagnoser
+
 diag = PlantDiagnoser.from_config("plant.toml")
-for sample in stream:                       # {signal: value} or a vector in diag.signals order
+for sample in stream:  # {signal: value} or a vector in diag.signals order
     for ev in diag.update(sample):
         print(ev.location, ev.shape, ev.occurred_at, ev.magnitude, ev.other_signals)
-result = diag.process(frame)                # DataFrame with the signal columns
-diag.save("ckpt.npz"); diag = PlantDiagnoser.load("ckpt.npz")   # continues exactly
+result = diag.process(frame)  # DataFrame with the signal columns
+diag.save("ckpt.npz")
+diag = PlantDiagnoser.load("ckpt.npz")  # continues exactly
 ```
 
 A plant configuration takes `[data]` as a single-subsystem one does (docs/data.md: a `time`
