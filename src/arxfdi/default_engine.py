@@ -72,6 +72,7 @@ residual as usual.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 from scipy import stats
@@ -100,6 +101,19 @@ SETTLE_FACTOR = 2.0
 def scale_gain(n: int, memory: int) -> float:
     """Gain of the ``n``-th update of the noise scale (``n >= 1``)."""
     return max(min(1.0, SCALE_RAMP / n), 1.0 / memory)
+
+
+@lru_cache(maxsize=64)
+def _threshold_table(p_tail: float, memory: int) -> np.ndarray:
+    table = np.ascontiguousarray(stats.t.isf(p_tail, np.arange(1, 2 * memory)), dtype=float)
+    table.setflags(write=False)
+    return table
+
+
+def threshold_table(p_tail: float, memory: int) -> np.ndarray:
+    """Student thresholds ``t_dof^-1(1 - p_tail)`` for ``dof = 1 .. 2 memory - 1`` (cached:
+    ten thousand quantiles took two thirds of a default-mode diagnoser's construction)."""
+    return _threshold_table(float(p_tail), int(memory))
 
 
 def scale_dof(n: int, memory: int) -> int:
@@ -246,7 +260,7 @@ class DefaultEngine:
         self.chi2_margin = float(stats.chi2.isf(candidate_level, 1))
         # threshold per degrees of freedom of the scale, 1 .. 2K - 1 (then constant)
         p_tail = rate_per_million * 1e-6 / (2.0 * self.n_stats)
-        self._thr_table = stats.t.isf(p_tail, np.arange(1, 2 * scale_memory))
+        self._thr_table = threshold_table(p_tail, scale_memory)
         s = spec.structure
         self._loc_kind = []  # per location: ("y", -1) | ("u", j) | ("e", -1)
         for loc in spec.bank.locations:

@@ -62,6 +62,7 @@ from arxfdi.default_engine import (
     DefaultEngine,
     persistent_signatures,
     scale_dof,
+    threshold_table,
 )
 from arxfdi.faults import NOISE, _shape_response
 from arxfdi.reference import EngineSpec, RunOutput
@@ -948,9 +949,7 @@ class DefaultKernelEngine:
         self.n_stats = bank.size + int(self.persistent.sum())
         self.chi2_margin = float(stats.chi2.isf(candidate_level, 1))
         p_tail = rate_per_million * 1e-6 / (2.0 * self.n_stats)
-        self._thr_table = np.ascontiguousarray(
-            stats.t.isf(p_tail, np.arange(1, 2 * scale_memory)), dtype=float
-        )
+        self._thr_table = threshold_table(p_tail, scale_memory)
         npar, p, nloc, nsh, N = s.n_params, s.p, len(bank.locations), len(bank.shapes), bank.size
         self._npar, self._p, self._N, self._nsh = npar, p, N, nsh
         # regressor gather: phi = [y(t-1)..y(t-na), u_j(t-k) for k in the powers of input j]
