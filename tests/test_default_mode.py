@@ -134,6 +134,18 @@ def test_a_large_fault_is_seen_while_an_ambiguous_drift_settles(stream):
     assert {e.id for e in events} == {first.id, outliers[0].id}
 
 
+def test_reported_faults_are_confirmed_on_the_common_span():
+    """A detection is reported only if its best explanation on the common span reaches the
+    threshold too (|t_statistic| >= c): on 10^6 fault-free samples, a window that crossed c by
+    chance but whose best fit on the span has |t| = 4.3 is no longer reported."""
+    y, u = simulate_annealing(1_000_000, sigma_e=0.2, rng=3)
+    diag = _diag(_cfg())
+    events = diag.process(y, u, trace=False).events
+    c = diag.detection_threshold
+    assert all(abs(e.t_statistic) >= c for e in events if e.revision == 0)
+    assert len(events) <= 2  # the target is 1 per 10^6; Bonferroni is conservative
+
+
 def test_no_alarm_on_fault_free_data_and_scale_is_right(stream):
     y, u = stream
     diag = _diag(_cfg(sigma1=0.05))  # a wrong initial sigma_1 on purpose

@@ -58,7 +58,10 @@ is fitted on the same span: ``omega = H'Z / H'H``, ``chi2 = (H'Z)^2 / (s^2 H'H)`
 onset is a *candidate* when ``chi2_best - chi2_i <= chi2_1^{-1}(1 - candidate_level)`` (the
 likelihood-ratio test of the two explanations with known variance), with ``onset_range`` the
 first and last onsets of that signature that pass the same test: the candidate set is the set of
-(signature, onset) pairs not significantly worse than the best.
+(signature, onset) pairs not significantly worse than the best.  *Confirmation*: if even the
+best pair has ``chi2 < c^2`` on the common span (the window crossed ``c`` by chance and the
+samples that followed did not carry it on), nothing is reported and the search resumes after
+the detection time.
 
 **Accommodation.**  The diagnosed fault ``omega P_D(q) xi^d`` is subtracted from its measured
 signal (the output or an input; for the equation noise, from the regressand) from its onset on,
@@ -554,6 +557,11 @@ class DefaultEngine:
         i_star = int(order[0])
         k_star = int(best_k[i_star])
         best_chi = float(chi_i[i_star])
+        c = self.threshold()
+        if not best_chi >= c * c:
+            # not confirmed: on the common span no explanation reaches the detection's evidence
+            self.resume_at = self.open_time + 1
+            return []
         cands = []
         alts = []
         for i in order:

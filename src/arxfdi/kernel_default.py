@@ -1178,6 +1178,7 @@ class DefaultKernelEngine:
         view.active = []
         view.frozen = [(int(a), int(b)) for a, b in self._frozen[: int(iv[V_NFROZ])]]
         view._signatures = partial(DefaultEngine._signatures, view)
+        view.threshold = self.threshold
         out = DefaultEngine._decide(view, t)
         self._zbuf[zpos] = view.zbuf
         self._set_frozen(view.frozen)
