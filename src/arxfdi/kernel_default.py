@@ -13,13 +13,18 @@ correction of the measurements for the diagnosed faults (``_ShapeClock`` recursi
 fault's impulse response), the detection residual, the magnitude tracking (RLS on each
 accommodated ``omega``), the delayed identification (eqs. 12-13, plain RLS or fixed) with the
 clipped running noise scale, the GLR statistics of the short (``m + 1``) and long (``3m + 1``)
-spans, the Bonferroni/Student threshold, opening a detection, the revisions at the doubling
-checkpoints and the pruning of dead faults.  The *isolation* at the end of a common span
-(every ``(signature, onset)`` pair, candidate sets by ``delta chi2``, accommodation of the
-new fault) happens a few times per million samples: the compiled loop stops there and returns
-to Python, which runs the reference's own ``DefaultEngine._decide`` on a view of the kernel's
-state and copies its changes back (:meth:`DefaultKernelEngine._decide`), then resumes the
-loop; so the events and candidate sets are those of the reference's code by construction.
+spans, the Bonferroni/Student threshold, the parameter-uncertainty factor of a would-be
+alarm, opening a detection (with the settling threshold), the moments of re-isolation, the
+test whether a re-isolation switch is due, and the pruning of dead faults.  The *isolation*
+at the end of a common span (every ``(signature, onset)`` pair, candidate sets by
+``delta chi2``, confirmation, accommodation of the new fault) happens a few times per million
+samples: the compiled loop stops there and returns to Python, which runs the reference's own
+``DefaultEngine._decide`` on a view of the kernel's state and copies its changes back
+(:meth:`DefaultKernelEngine._decide`), then resumes the loop.  Step 6 when it has work (a
+revision checkpoint, whose ages double, or a re-isolation switch) also returns to Python,
+which runs ``DefaultEngine._revisions`` and ``_prune`` on a reference engine loaded with this
+engine's state and loads the result back (:meth:`DefaultKernelEngine._step6`).  So the
+events, candidate sets and revisions are those of the reference's code by construction.
 
 What is computed differently from the reference (same mathematics)
 ------------------------------------------------------------------
