@@ -70,6 +70,13 @@ least squares on the corrected residual with regressor ``h(t - d)``.  When the n
 since the onset doubles, a significant change (more than 3 standard errors) is emitted as a
 revision: same ``id``, ``revision + 1``.  A second, different fault is detected on the corrected
 residual as usual.
+
+**Re-isolation** (:meth:`DefaultEngine._revisions`).  A step or drift diagnosed with several
+candidate pairs keeps refitting all of them for ``SETTLE_SPANS`` common spans (span fit plus
+moments of the residual without its correction; past the transient of ``P_L`` a step's
+signature is constant and a drift's linear, :func:`tail_coefficients`); a pair better than the
+accommodated one by more than ``c^2`` replaces it, the checkpoints narrow the candidate set,
+and meanwhile a new detection needs ``SETTLE_FACTOR c``.
 """
 
 from __future__ import annotations
