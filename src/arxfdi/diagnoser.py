@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from itertools import pairwise
 from pathlib import Path
 from typing import Any
@@ -46,6 +46,7 @@ from arxfdi.default_engine import DefaultEngine
 from arxfdi.errors import ConfigError, ShapeError
 from arxfdi.faults import FaultShape, SignatureBank, resolve_shapes
 from arxfdi.identification import init_state
+from arxfdi.pipeline import map_event_to_rows
 from arxfdi.reference import EngineSpec, ReferenceEngine
 from arxfdi.structure import ARXStructure
 
@@ -444,7 +445,7 @@ class Diagnoser:
             trace["sample"] = np.searchsorted(tb.grid_of_row + base, trace["sample"].to_numpy())
             if tb.time_values is not None:
                 trace.insert(1, "time", tb.time_values[trace["sample"].to_numpy()])
-            events = [self._map_event(ev, tb, base) for ev in events]
+            events = [map_event_to_rows(ev, tb, base) for ev in events]
         return DiagnosisResult(
             events=events,
             trace=trace.reset_index(drop=True),
@@ -453,18 +454,6 @@ class Diagnoser:
             labels=tuple(self.bank.labels),
             threshold=self.detection_threshold,
         )
-
-    @staticmethod
-    def _map_event(ev: FaultEvent, tb, base: int) -> FaultEvent:
-        extra = dict(ev.extra)
-        fields = {}
-        for key in ("detected_at", "occurred_at", "reported_at"):
-            k = getattr(ev, key) - base
-            fields[key] = tb.row_of_grid(k)
-            when = tb.time_of_grid(k)
-            if when is not None:
-                extra[key.replace("_at", "_time")] = when
-        return replace(ev, extra=extra, **fields)
 
     # ----------------------------------------------------------------- checkpoint
     def save(self, path: str | Path) -> None:

@@ -19,6 +19,7 @@ data rows (0-based) and carry the timestamps.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -175,13 +176,8 @@ def _to_grid(values: np.ndarray, tb: TimeBase, interpolate: int) -> np.ndarray:
     return out
 
 
-def load_run_data(path: str | Path, diag) -> RunData:
-    """Read ``path`` and map it onto the diagnoser's sample grid (see the module docstring)."""
-    frame = read_table(path)
-    source = str(path)
-    s = diag.structure
-    y, u = signals_from_frame(frame, s.output, s.input_names, source=source)
-    dc = diag.config.data
+def frame_timebase(frame: pd.DataFrame, dc, source: str) -> TimeBase:
+    """The sample grid of ``frame`` under the ``[data]`` settings ``dc`` (docs/data.md)."""
     times, kind = (None, "rows")
     if dc.time is not None:
         times, kind = _time_seconds(frame, dc.time, source)
@@ -197,6 +193,31 @@ def load_run_data(path: str | Path, diag) -> RunData:
     )
     if times is not None:
         tb.time_values = frame[dc.time].to_numpy()
+    return tb
+
+
+def map_event_to_rows(ev, tb: TimeBase, base: int):
+    """``ev`` (a dataclass event with ``detected_at``, ``occurred_at``, ``reported_at`` and
+    ``extra``) with its sample indices mapped to data rows of ``tb`` and ``*_time`` fields."""
+    extra = dict(ev.extra)
+    fields = {}
+    for key in ("detected_at", "occurred_at", "reported_at"):
+        k = getattr(ev, key) - base
+        fields[key] = tb.row_of_grid(k)
+        when = tb.time_of_grid(k)
+        if when is not None:
+            extra[key.replace("_at", "_time")] = when
+    return dataclasses.replace(ev, extra=extra, **fields)
+
+
+def load_run_data(path: str | Path, diag) -> RunData:
+    """Read ``path`` and map it onto the diagnoser's sample grid (see the module docstring)."""
+    frame = read_table(path)
+    source = str(path)
+    s = diag.structure
+    y, u = signals_from_frame(frame, s.output, s.input_names, source=source)
+    dc = diag.config.data
+    tb = frame_timebase(frame, dc, source)
     need = s.max_lag + diag.warmup + 2 * diag.m + 1
     longest = np.diff([*tb.segment_starts, tb.n_grid]).max()
     if longest < need:

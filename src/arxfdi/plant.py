@@ -39,7 +39,6 @@ missing samples, interpolation, gaps that start a new segment) and
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import tempfile
 import types
@@ -78,7 +77,7 @@ from arxfdi.fusion import (
     local_signatures,
     shape_matrix,
 )
-from arxfdi.pipeline import RunData, TimeBase, _time_seconds, _to_grid, build_timebase
+from arxfdi.pipeline import RunData, _to_grid, frame_timebase, map_event_to_rows
 
 __all__ = [
     "FusionConfig",
@@ -428,19 +427,6 @@ class _Component:
 
 
 # ---------------------------------------------------------------------- time and gaps
-def _map_event(ev: FusedEvent, tb: TimeBase, base: int) -> FusedEvent:
-    """Sample indices of an event mapped to data rows (and times) of ``tb``."""
-    extra = dict(ev.extra)
-    fields = {}
-    for key in ("detected_at", "occurred_at", "reported_at"):
-        k = getattr(ev, key) - base
-        fields[key] = tb.row_of_grid(k)
-        when = tb.time_of_grid(k)
-        if when is not None:
-            extra[key.replace("_at", "_time")] = when
-    return dataclasses.replace(ev, extra=extra, **fields)
-
-
 def load_plant_data(path: str | Path, diag: PlantDiagnoser) -> RunData:
     """Read ``path`` (CSV or Parquet with the plant's signal columns) onto the sample grid.
 
@@ -454,21 +440,7 @@ def load_plant_data(path: str | Path, diag: PlantDiagnoser) -> RunData:
     y, u = signals_from_frame(frame, names[0], names[1:], source=source)
     X = np.column_stack((y, u))
     dc = diag.config.data
-    times, kind = (None, "rows")
-    if dc.time is not None:
-        times, kind = _time_seconds(frame, dc.time, source)
-    tb = build_timebase(
-        times,
-        len(frame),
-        period=dc.period,
-        jitter=dc.jitter,
-        interpolate=dc.interpolate,
-        max_missing=dc.max_missing,
-        source=source,
-        time_kind=kind,
-    )
-    if times is not None:
-        tb.time_values = frame[dc.time].to_numpy()
+    tb = frame_timebase(frame, dc, source)
     Xg = _to_grid(X, tb, dc.interpolate)
     return RunData(frame, Xg, np.empty((tb.n_grid, 0)), tb)
 
@@ -1226,7 +1198,7 @@ class PlantDiagnoser:
                 frame["sample"] = np.searchsorted(rows, frame["sample"].to_numpy())
                 if tb.time_values is not None:
                     frame.insert(1, "time", tb.time_values[frame["sample"].to_numpy()])
-            events = [_map_event(ev, tb, base) for ev in events]
+            events = [map_event_to_rows(ev, tb, base) for ev in events]
         return PlantResult(
             events=events,
             trace=frame.reset_index(drop=True),
