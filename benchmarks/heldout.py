@@ -31,6 +31,7 @@ from scipy import signal
 
 from arxfdi import Diagnoser
 from arxfdi.faults import inject_fault
+from arxfdi.metrics import covers
 from arxfdi.simulate import prbs, random_stable_structure, simulate
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -107,12 +108,7 @@ def run(plants: int) -> tuple[pd.DataFrame, pd.DataFrame]:
                             )
 
                         if e is not None and e.candidates:
-                            cov = any(
-                                c["location"] == loc
-                                and c["shape"] == shape
-                                and c["onset_range"][0] - tol <= onset <= c["onset_range"][1] + tol
-                                for c in e.candidates
-                            )
+                            cov = covers(e.candidates, loc, shape, onset, tol)
                             size = len(e.candidates)
                         else:
                             cov, size = _exact(e), (1 if e is not None else np.nan)

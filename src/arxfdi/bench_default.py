@@ -37,6 +37,7 @@ from arxfdi.default_engine import default_threshold, persistent_signatures
 from arxfdi.diagnoser import Diagnoser
 from arxfdi.faults import inject_fault
 from arxfdi.isolability import correlation_matrix
+from arxfdi.metrics import covers
 from arxfdi.scenarios import (
     SNR_GRID,
     annealing_plant,
@@ -138,12 +139,7 @@ def _fault_job(args) -> list[dict]:
             right = e.location == loc and e.shape == shape
             exact = right and abs(e.occurred_at - tr.onset) <= tol
             if e.candidates:
-                cov = any(
-                    c["location"] == loc
-                    and c["shape"] == shape
-                    and c["onset_range"][0] - tol <= tr.onset <= c["onset_range"][1] + tol
-                    for c in e.candidates
-                )
+                cov = covers(e.candidates, loc, shape, tr.onset, tol)
                 size = len(e.candidates)
             else:
                 cov, size = exact, 1

@@ -69,6 +69,7 @@ __all__ = [
     "alarms_from_events",
     "alarms_from_reports",
     "confusion_matrix",
+    "covers",
     "false_alarms_per_million",
     "holm",
     "onset_tolerance",
@@ -157,6 +158,17 @@ def onset_tolerance(shape: str) -> int:
     return 3 if shape == "drift" else 1
 
 
+def covers(candidates, location: str, shape: str, onset: int, tol: int) -> bool:
+    """True if ``(location, shape)`` is among ``candidates`` (event dicts) with an
+    ``onset_range`` reaching within ``tol`` samples of ``onset`` (the coverage of issue 9)."""
+    return any(
+        c["location"] == location
+        and c["shape"] == shape
+        and c["onset_range"][0] - tol <= onset <= c["onset_range"][1] + tol
+        for c in candidates
+    )
+
+
 @dataclass(frozen=True)
 class Outcome:
     """The score of one fault scenario (see the module docstring for the definitions)."""
@@ -218,12 +230,7 @@ def score(alarms: Sequence[Alarm], truth, *, horizon: int) -> Outcome:
     if label is None:
         covered, size = False, nan
     elif match.candidates:
-        covered = any(
-            c["location"] == truth.location
-            and c["shape"] == truth.shape
-            and c["onset_range"][0] - tol <= d <= c["onset_range"][1] + tol
-            for c in match.candidates
-        )
+        covered = covers(match.candidates, truth.location, truth.shape, d, tol)
         size = float(len(match.candidates))
     else:
         covered = bool(type_right and abs(onset_err) <= tol)

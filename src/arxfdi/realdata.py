@@ -106,7 +106,7 @@ from arxfdi.config import config_to_toml, load_config
 from arxfdi.default_engine import DefaultEngine
 from arxfdi.diagnoser import Diagnoser
 from arxfdi.faults import inject_fault
-from arxfdi.metrics import alarms_from_events, score, summarise
+from arxfdi.metrics import alarms_from_events, covers, score, summarise
 from arxfdi.pipeline import RunData, load_run_data
 from arxfdi.scenarios import SNR_GRID, FaultTruth, Plant, magnitude_for_snr
 from arxfdi.selection import SelectionResult, _common_rows, fit_arx, select_structure
@@ -490,12 +490,7 @@ def _bench_score(events, loc: str, shape: str, d: int, omega: float, m: int) -> 
     right = e.location == loc and e.shape == shape
     exact = right and abs(e.occurred_at - d) <= tol
     if e.candidates:
-        cov = any(
-            c["location"] == loc
-            and c["shape"] == shape
-            and c["onset_range"][0] - tol <= d <= c["onset_range"][1] + tol
-            for c in e.candidates
-        )
+        cov = covers(e.candidates, loc, shape, d, tol)
         size = len(e.candidates)
     else:
         cov, size = exact, 1
