@@ -114,16 +114,12 @@ def scale_gain(n: int, memory: int) -> float:
 
 
 @lru_cache(maxsize=64)
-def _threshold_table(p_tail: float, memory: int) -> np.ndarray:
+def threshold_table(p_tail: float, memory: int) -> np.ndarray:
+    """Student thresholds ``t_dof^-1(1 - p_tail)`` for ``dof = 1 .. 2 memory - 1`` (cached,
+    read-only: ten thousand quantiles took two thirds of a diagnoser's construction)."""
     table = np.ascontiguousarray(stats.t.isf(p_tail, np.arange(1, 2 * memory)), dtype=float)
     table.setflags(write=False)
     return table
-
-
-def threshold_table(p_tail: float, memory: int) -> np.ndarray:
-    """Student thresholds ``t_dof^-1(1 - p_tail)`` for ``dof = 1 .. 2 memory - 1`` (cached:
-    ten thousand quantiles took two thirds of a default-mode diagnoser's construction)."""
-    return _threshold_table(float(p_tail), int(memory))
 
 
 def scale_dof(n: int, memory: int) -> int:
@@ -685,11 +681,11 @@ class DefaultEngine:
         theta = spec.ident0.theta if spec.fixed_h is not None else self.ident.theta
         n_sh = len(spec.bank.shapes)
         S0, S1, n0, T1, T2 = f.moments
+        taps = {loc: location_polynomial(spec.structure, theta, loc) for loc in spec.bank.locations}
         rows = []
         for i, d, N, D in f.alts:
             sh = spec.bank.shapes[i % n_sh]
-            p_l = location_polynomial(spec.structure, theta, spec.bank.pair(i)[0])
-            a, b = tail_coefficients(p_l, sh.num, sh.den, f.origin - d)
+            a, b = tail_coefficients(taps[spec.bank.pair(i)[0]], sh.num, sh.den, f.origin - d)
             Nk = N + a * S0 + b * S1
             Dk = D + a * a * n0 + 2.0 * a * b * T1 + b * b * T2
             rows.append((i, d, Nk, Dk, Nk * Nk / (self.scale2 * Dk) if Dk > 0 else 0.0))
