@@ -553,7 +553,10 @@ raise fused events.
 
 **Isolation.** After a detection at scanned onset tau_D the span a = tau_D - m .. b = tau_D + m +
 isolation_span (default isolation_span = 4m + 1 - m) is awaited, then every signal, shape and
-onset tau_D - m .. tau_D + m is fitted jointly (signatures from the latest parameter estimates).
+onset tau_D - m .. max(tau_D + m, t_D) is fitted jointly (signatures from the latest parameter
+estimates; t_D is the sample of the detection: a fault detected at t_D began at or before it,
+and the longest scan span can cross the threshold with an onset far before the fault's when a
+ramp fitted across a step reaches h first).
 While the candidate set holds more than one (signal, shape), the span grows by one sample at a
 time, up to `max_isolation_span` (default isolation_span + 4m + 1): the decision is taken as soon
 as the likelihood-ratio set is a single candidate (a sequential use of the same level-0.05
@@ -662,7 +665,7 @@ _SHORT = """## What falls short, and what is left
 * The paper's "|B_1/A| + |B_2/A| about 1.7 at Nyquist" does not hold in the regression reading
   of the parameters: it is 0.94 at Nyquist and 2.29 at the resonance of A (0.92 rad/sample);
   the conclusion (unstable at coupling 1, stable at 0.5) holds for up to 6 zones.
-* Fault onsets are searched within +-m of the first crossing; the candidate set is a
+* Fault onsets are searched from m before the first crossing to its sample; the candidate set is a
   likelihood-ratio set at level 0.05 and is not calibrated for coverage.
 * Single fault at a time: while one isolation is open a second fault waits for it.
 * The fusion step is plain NumPy/Python: most of the cost per sample once the subsystems run

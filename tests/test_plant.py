@@ -189,6 +189,23 @@ def test_faults_are_isolated_with_their_signal_and_shape(full_run):
     assert [e for e in res.events if e.id == drift.id][-1].magnitude == pytest.approx(0.6, rel=0.05)
 
 
+def test_a_step_is_not_taken_for_a_ramp_begun_before_it():
+    """Regression (issue 8; benchmarks/mimo.py, seed 1, T4 step at SNR 5): the longest scan
+    span crossed the threshold first with a drift onset 24 samples before the step, and the
+    isolation searched onsets only within +-m of that scanned onset, so the step's own onset
+    was no candidate and the event said T4/drift.  Onsets now run up to the detection."""
+    meas, _ = simulate_line(2130, n_zones=4, sigma_e=0.2, rng=np.random.default_rng([20261212, 1]))
+    onset = 2016
+    meas = meas.iloc[: onset + 110].copy()
+    meas.iloc[onset:, meas.columns.get_loc("T4")] -= 0.4806366640320565  # SNR 5
+    res = PlantDiagnoser.from_config(line_config(4), engine=ENGINE).process(meas, trace=False)
+    first = [e for e in res.events if e.revision == 0]
+    assert first, "the step was not detected"
+    assert (first[0].location, first[0].shape) == ("T4", "step")
+    assert abs(first[0].occurred_at - onset) <= 1
+    assert first[0].occurred_at <= first[0].detected_at
+
+
 def test_process_equals_a_loop_of_update(full_run):
     data, res = full_run
     diag = _diag()

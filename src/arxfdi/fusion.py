@@ -59,8 +59,11 @@ Detection (the fusion's own confirmation test)
 Isolation
     After a detection with scanned onset ``tau_D``, the diagnoser waits until the common span
     ``a = tau_D - m .. b = tau_D + m + isolation_span`` is complete, then fits every candidate
-    signal and shape at every onset ``tau = tau_D - m .. tau_D + m`` over that span (signatures
-    rebuilt from the latest parameter estimates) and reports the best with its candidate set.
+    signal and shape at every onset ``tau = tau_D - m .. max(tau_D + m, t_D)`` over that span
+    (``t_D`` the sample of the detection, at or after the fault's onset; signatures rebuilt
+    from the latest parameter estimates) and reports the best with its candidate set.  The
+    onsets up to ``t_D`` matter when the longest scan span crosses the threshold first with an
+    onset far before the fault's (a ramp fitted across a step).
     The isolation is sequential: while the candidate set holds more than one (signal, shape)
     and the span is shorter than ``[fusion] max_isolation_span`` after the latest onset, the
     span grows by one sample and the fit is repeated.

@@ -935,7 +935,10 @@ class PlantDiagnoser:
         a = self._tau_d - m
         L = min(L, t - a + 1, self._buf_len)
         a = t - L + 1
-        n_on = min(2 * m + 1, L)
+        # candidate onsets: tau_D - m .. max(tau_D + m, t_D).  A long scan span can cross the
+        # threshold with an onset far before the fault's (a ramp fitted across a step), and a
+        # fault detected at t_D began at or before t_D: every such onset stays a candidate.
+        n_on = min(max(self._tau_d + m, self._t_d) - a + 1, L)
         zc = self._current_residuals()
         Zs = [zc[k, -L:] for k in range(len(self.subsystems))]
         thetas = [d.last_step.theta for d in self.subsystems]
