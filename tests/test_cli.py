@@ -176,7 +176,9 @@ def test_diagnose_accepts_a_plant_configuration(tmp_path):
     )
     assert res.exit_code == 0, res.output
     assert (tmp_path / "e.jsonl").read_text() == (out / "events.jsonl").read_text()
+    # the demo folder holds its own report: --report refuses it without --force
     _expect_error(
-        _run("diagnose", out / "data.csv", "-c", out / "config.toml", "--report", tmp_path / "r"),
-        "--report is not available for plant configurations",
+        _run("diagnose", out / "data.csv", "-c", out / "config.toml", "--report", out),
+        "report.html: already exists",
+        "--force",
     )

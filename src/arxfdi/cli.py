@@ -64,6 +64,13 @@ def _diagnose(
     for target in (events, trace):
         if target is not None and target.exists() and not force:
             raise ArxfdiError(f"{target}: already exists; pass --force to overwrite it")
+    if report is not None:  # fail before a long run (the writers check their figures too)
+        if report.exists() and not report.is_dir():
+            raise ArxfdiError(f"{report}: exists and is not a folder")
+        if (report / "report.html").exists() and not force:
+            raise ArxfdiError(
+                f"{report / 'report.html'}: already exists; pass --force to overwrite it"
+            )
     if _is_plant_config(config):
         _diagnose_plant(data, config, events, trace, report, force)
         return
@@ -115,13 +122,11 @@ def _diagnose_plant(data, config, events, trace, report, force) -> None:
     from arxfdi.output import events_table, write_events, write_trace
     from arxfdi.plant import PlantDiagnoser, load_plant_data
 
-    if report is not None:
-        raise ArxfdiError(f"{config}: --report is not available for plant configurations yet")
     plant = PlantDiagnoser.from_config(config)
     run = load_plant_data(data, plant)
     for msg in run.messages:
         err_console.print(escape(msg), highlight=False)
-    result = plant.process_run(run, trace=trace is not None)
+    result = plant.process_run(run, trace=trace is not None or report is not None)
     err_console.print(
         escape(f"plant of {len(plant.config.subsystems)} subsystems; fusion threshold "
                f"{result.threshold:.3f}"),
@@ -135,6 +140,19 @@ def _diagnose_plant(data, config, events, trace, report, force) -> None:
     if trace is not None:
         write_trace(trace, result.trace, overwrite=force)
         err_console.print(f"wrote trace ({len(result.trace)} rows) to {trace}", highlight=False)
+    if report is not None:
+        from arxfdi.plant_report import write_plant_report
+
+        # the trace and the events are on data rows: the report draws the rows as read
+        path = write_plant_report(
+            result,
+            report,
+            plant=plant,
+            measurements=run.frame,
+            title=f"arxfdi diagnosis of {data.name} (plant {plant.config.name})",
+            overwrite=force,
+        )
+        err_console.print(f"wrote report to {path}", highlight=False)
 
 
 def _threshold_line(diag) -> str:
