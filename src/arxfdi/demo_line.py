@@ -21,14 +21,10 @@ first report is a false alarm.
 
 from __future__ import annotations
 
-import html
-import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
-import numpy as np
 import pandas as pd
 
 from arxfdi.errors import ArxfdiError
@@ -224,187 +220,28 @@ def _print(console, result, scores, false, diag) -> None:
 
 # ---------------------------------------------------------------------- report
 def _write_report(out, meas, result, diag, scores, false, stab, paper, seed) -> Path:
-    from matplotlib.figure import Figure  # Agg canvas on savefig; no global backend switched
+    """The generic plant report (:mod:`arxfdi.plant_report`) with the scenario's truth first."""
+    from arxfdi.line import line_thetas
+    from arxfdi.plant_report import write_plant_report
 
-    fig_dir = out / "figures"
-    fig_dir.mkdir(exist_ok=True)
-    tr = result.trace
-    figs: list[tuple[str, str]] = []
-    onsets = [(f.onset, f"{f.shape} on {f.location}") for f in LINE_FAULTS]
-
-    def marks(ax) -> None:
-        for t, _ in onsets:
-            ax.axvline(t, color="tab:red", lw=0.8, ls="--")
-        for e in result.events:
-            if e.revision == 0:
-                ax.axvline(e.reported_at, color="tab:green", lw=0.8, ls=":")
-
-    # 1. measured tensions
-    f = Figure(figsize=(10, 6), layout="constrained")
-    axes = f.subplots(LINE_ZONES, 1, sharex=True)
-    for k, ax in enumerate(axes):
-        name = f"T{k + 1}"
-        ax.plot(meas.index, meas[name], lw=0.6)
-        ax.set_ylabel(f"{name} [t.u.]")
-        marks(ax)
-    axes[0].set_title("Recorded tensions (red dashed: fault onsets; green dotted: fused reports)")
-    axes[-1].set_xlabel("sample")
-    f.savefig(fig_dir / "tensions.png")
-    figs.append(("tensions.png", "Recorded zone tensions with the injected fault onsets."))
-    # 2. residuals per zone
-    f = Figure(figsize=(10, 6), layout="constrained")
-    axes = f.subplots(LINE_ZONES, 1, sharex=True)
-    for k, (ax, name) in enumerate(zip(axes, diag.names, strict=True)):
-        ax.plot(
-            tr["sample"], tr[f"z:{name}"], lw=0.5, label="z (faults removed after their report)"
-        )
-        s = tr[f"sigma:{name}"]
-        ax.plot(tr["sample"], 3 * s, color="k", lw=0.6, label="+-3 sigma_k")
-        ax.plot(tr["sample"], -3 * s, color="k", lw=0.6)
-        ax.set_ylabel(f"z {name} [t.u.]")
-        ax.set_ylim(-2, 2)
-        marks(ax)
-        if k == 0:
-            ax.legend(loc="upper right", fontsize=8)
-    axes[0].set_title("Residuals z_k of the zones (a-priori prediction errors, eq. 12)")
-    axes[-1].set_xlabel("sample")
-    f.savefig(fig_dir / "residuals.png")
-    figs.append(("residuals.png", "Residuals of the four zone diagnosers and 3 sigma_k."))
-    # 3. fused statistic against the per-subsystem paper statistic
-    f = Figure(figsize=(10, 4.5), layout="constrained")
-    ax = f.subplots()
-    for name in diag.names:
-        ax.plot(
-            tr["sample"], tr[f"paper_t:{name}"], lw=0.4, alpha=0.6, label=f"paper max|t| {name}"
-        )
-    ax.plot(tr["sample"], tr["stat"], color="k", lw=0.8, label="fused scan max|chi|")
-    ax.axhline(
-        diag.threshold, color="k", ls="--", lw=0.8, label=f"fused threshold {diag.threshold:.2f}"
-    )
-    ax.axhline(6.0, color="tab:gray", ls=":", lw=0.8, label="paper threshold 6")
-    ax.set_yscale("log")
-    ax.set_ylim(0.3, None)
-    ax.set_xlabel("sample")
-    ax.set_ylabel("statistic (dimensionless)")
-    ax.set_title("Detection statistics: fused scan (noise-scale chi) and per-subsystem t")
-    marks(ax)
-    ax.legend(loc="upper left", fontsize=8, ncol=3)
-    f.savefig(fig_dir / "statistics.png")
-    figs.append(
-        (
-            "statistics.png",
-            "Fused scan statistic (black; blank while an isolation is open) against the "
-            "paper's per-subsystem window t statistics.",
-        )
-    )
-    # 4. parameters a1 of every zone
-    f = Figure(figsize=(10, 3.5), layout="constrained")
-    ax = f.subplots()
-    for name in diag.names:
-        ax.plot(tr["sample"], tr[f"{name}:a1"], lw=0.7, label=f"a1 {name}")
-    ax.axhline(0.9461, color="k", ls="--", lw=0.8, label="true a1")
-    ax.set_ylim(0.5, 1.3)
-    ax.set_xlabel("sample")
-    ax.set_ylabel("a1 (dimensionless)")
-    ax.set_title("On-line robust identification: a1 of every zone")
-    marks(ax)
-    ax.legend(fontsize=8, ncol=5)
-    f.savefig(fig_dir / "parameters.png")
-    figs.append(("parameters.png", "Identified a1 of each zone (true value dashed)."))
-    # 5. per event: residuals of the subsystems the signal enters, with the fitted signature
-    for e in [e for e in result.events if e.revision == 0][:4]:
-        name = f"event{e.id}.png"
-        _fig_event(Figure, fig_dir / name, tr, e, diag)
-        figs.append(
-            (
-                name,
-                f"Event {e.id}: residuals of the subsystems that {e.location} enters around the "
-                f"onset {e.occurred_at}, with the jointly fitted {e.shape} (one magnitude "
-                f"{e.magnitude:.3g}) through each subsystem's P_L.",
-            )
-        )
-    parts = [
-        "<h1>arxfdi: 4-zone strip-tension line, fused diagnosis</h1>",
-        f"<p>{html.escape(str(stab))}. At the paper's gains: {html.escape(str(paper))}.</p>",
-        "<p>"
-        + html.escape(
-            f"Each zone is the paper's T2 subsystem (tension couplings x{DEFAULT_COUPLING:g}); "
-            f"{LINE_N} samples, seed {seed}, zone noise std {LINE_SIGMA_E:g}; on-line robust "
-            "identification from theta(0) = 0; fused detection |chi| >= "
-            f"{diag.threshold:.3f} (false_alarms_per_million = 1 per subsystem); candidate "
-            "sets by the likelihood-ratio test at level 0.05. Units: t.u. tension units, s.u. "
-            "speed set-point units."
-        )
-        + "</p>",
-        "<h2>Injected against diagnosed</h2>",
-        _html_table(_SCORE_HEADER, _score_rows(scores)),
-        f"<p>False alarms: {len(false)}.</p>",
-        "<h2>Fused events</h2>",
-        _html_table(_EVENT_HEADER, _event_rows(result.events)),
-        "<h2>Figures</h2>",
+    intro = [
+        f"{stab}. At the paper's gains: {paper}.",
+        f"Each zone is the paper's T2 subsystem (tension couplings x{DEFAULT_COUPLING:g}); "
+        f"{LINE_N} samples, seed {seed}, zone noise std {LINE_SIGMA_E:g}; on-line robust "
+        "identification from theta(0) = 0; candidate sets by the likelihood-ratio test at level "
+        "0.05. Units: t.u. tension units, s.u. speed set-point units.",
+        f"False alarms: {len(false)}.",
     ]
-    for fn, cap in figs:
-        parts.append(
-            f'<figure><img src="figures/{fn}" alt="{fn}"><figcaption>{html.escape(cap)}'
-            "</figcaption></figure>"
-        )
-    parts.append(
-        "<h2>Candidates of each event</h2><pre>"
-        + html.escape(
-            "\n".join(
-                json.dumps({"id": e.id, "revision": e.revision, "candidates": list(e.candidates)})
-                for e in result.events
-            )
-        )
-        + "</pre>"
+    thetas = line_thetas(LINE_ZONES, DEFAULT_COUPLING)
+    return write_plant_report(
+        result,
+        out,
+        plant=diag,
+        measurements=meas,
+        title="arxfdi: 4-zone strip-tension line, fused diagnosis",
+        overwrite=True,  # run_line has applied the --force rule to the whole folder
+        truth=list(LINE_FAULTS),
+        theta_true=dict(zip(diag.names, thetas, strict=True)),
+        intro=intro,
+        tables=[("Injected against diagnosed", _SCORE_HEADER, _score_rows(scores))],
     )
-    page = (
-        '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>arxfdi demo line'
-        "</title><style>body{font-family:sans-serif;max-width:1100px;margin:auto}"
-        "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:2px 6px}"
-        "img{max-width:100%}</style></head><body>\n" + "\n".join(parts) + "\n</body></html>\n"
-    )
-    path = out / "report.html"
-    path.write_text(page, encoding="utf-8")
-    return path
-
-
-def _fig_event(Figure, path: Path, tr: pd.DataFrame, ev: FusedEvent, diag) -> None:
-    from arxfdi.fusion import local_signatures, shape_matrix
-
-    subs = [s["name"] for s in ev.subsystems]
-    f = Figure(figsize=(10, 2.2 * len(subs) + 0.6), layout="constrained")
-    axes = np.atleast_1d(f.subplots(len(subs), 1, sharex=True))
-    a, b = ev.occurred_at - diag.m, ev.reported_at + 1
-    rows = tr[(tr["sample"] >= a) & (tr["sample"] < b)]
-    shape_i = [s.name for s in diag.cmap.shapes].index(ev.shape)
-    for ax, sname, info in zip(axes, subs, ev.subsystems, strict=True):
-        k = diag.names.index(sname)
-        d = diag.subsystems[k]
-        local = d.structure.output if info["role"] == "output" else ev.location
-        if info["role"] == "noise":
-            local = "noise"
-        theta = rows[[f"{sname}:{p}" for p in d.structure.param_names]].to_numpy()[-1]
-        S = shape_matrix(diag.cmap.shapes, diag._S.shape[1], b - ev.occurred_at)
-        g = local_signatures(d.structure, theta, [local], S)[0, shape_i]
-        smp = rows["sample"].to_numpy()
-        fit = np.zeros(len(rows))
-        post = smp >= ev.occurred_at
-        fit[post] = ev.magnitude * g[smp[post] - ev.occurred_at]
-        # the trace holds each residual as it arrived: up to the report it still has the fault
-        ax.plot(smp, rows[f"z:{sname}"], ".-", lw=0.6, ms=3, label="residual z_k")
-        ax.plot(rows["sample"], fit, color="tab:red", lw=1.2, label="omega g_k (joint fit)")
-        ax.axvline(ev.occurred_at, color="tab:red", ls="--", lw=0.8)
-        ax.set_ylabel(f"z {sname} [t.u.]")
-        ax.set_title(f"{sname}: {ev.location} as {info['role']}, chi_k = {info['statistic']:.1f}")
-        ax.legend(fontsize=8, loc="upper left")
-    axes[-1].set_xlabel("sample")
-    f.savefig(path)
-
-
-def _html_table(header: list[str], rows: list[list[Any]]) -> str:
-    head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
-    body = "".join(
-        "<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in r) + "</tr>" for r in rows
-    )
-    return f"<table><tr>{head}</tr>{body}</table>"
