@@ -203,7 +203,10 @@ def _limits(values: np.ndarray, q: float = 0.5, pad: float = 0.15) -> tuple[floa
 
 
 def _chunks(items: Sequence[Any], size: int = PANELS_PER_FIGURE) -> list[list[Any]]:
-    return [list(items[i : i + size]) for i in range(0, len(items), size)] or [[]]
+    """Consecutive groups of at most ``size`` items, of nearly equal lengths."""
+    n_groups = max(1, math.ceil(len(items) / size))
+    per = math.ceil(len(items) / n_groups) if items else 1
+    return [list(items[i : i + per]) for i in range(0, len(items), per)] or [[]]
 
 
 def _firsts(events: Sequence[FusedEvent]) -> list[FusedEvent]:
@@ -457,7 +460,7 @@ def _fig_event(ctx: _Ctx, ev: FusedEvent, path: Path) -> list[str]:
             notes.append(f"{sname}: no fitted signature (no finite parameters or magnitude 0)")
         ax.axvline(ev.occurred_at, color="tab:red", ls="--", lw=0.8, label="onset")
         out_unit = ctx.unit(d.structure.output)
-        ax.set_ylabel(f"z {sname}\n({out_unit})", fontsize=9)
+        ax.set_ylabel(f"z {sname} ({out_unit})")
         ax.set_title(
             f"{sname}: {ev.location} as {role or '?'}, chi_k = {float(info['statistic']):.1f}"
             + (" (saw it)" if info.get("saw") else ""),
