@@ -275,6 +275,8 @@ class _Ctx:
         self.theta_true = dict(theta_true or {})
         self.units = dict(plant.units)
         self.firsts = _firsts(result.events)
+        # process_run with a time column maps the trace to data rows
+        self.xlabel = "data row" if "time" in self.tr.columns else "sample"
 
     def unit(self, signal: str) -> str:
         return self.units.get(signal) or "data units"
@@ -319,7 +321,7 @@ def _fig_signals(ctx: _Ctx, names: list[str], path: Path) -> None:
     axes[0].set_title("Measured signals (solid purple: a fused event on this signal)")
     if ctx.firsts or ctx.truth:
         axes[0].legend(loc="upper right", fontsize=8, ncols=2)
-    axes[-1].set_xlabel("sample")
+    axes[-1].set_xlabel(ctx.xlabel)
     fig.savefig(path)
 
 
@@ -345,7 +347,7 @@ def _fig_residuals(ctx: _Ctx, names: list[str], path: Path) -> None:
         ax.set_ylabel(f"z {name}\n({ctx.unit(outputs[name])})", fontsize=9)
     axes[0].set_title("Residuals z_k of the subsystems (a-priori prediction errors, eq. 12)")
     axes[0].legend(loc="upper right", fontsize=8, ncols=4)
-    axes[-1].set_xlabel("sample")
+    axes[-1].set_xlabel(ctx.xlabel)
     fig.savefig(path)
 
 
@@ -376,7 +378,7 @@ def _fig_statistics(ctx: _Ctx, path: Path) -> bool:
             0.5, 0.5, "no scan statistic: the fusion warm-up was not completed",
             transform=ax.transAxes, ha="center", va="center", color="tab:red",
         )  # fmt: skip
-    ax.set_xlabel("sample")
+    ax.set_xlabel(ctx.xlabel)
     ax.set_ylabel("statistic (dimensionless)")
     ax.set_title("Detection statistics: fused scan (noise-scale chi) and per-subsystem t")
     ax.legend(loc="upper left", fontsize=8, ncols=3)
@@ -413,7 +415,7 @@ def _fig_parameters(ctx: _Ctx, names: list[str], path: Path) -> None:
     axes[0].set_title(
         f"On-line parameter estimates theta_k(t) (y-axes from the samples after the warm-up{note})"
     )
-    axes[-1].set_xlabel("sample")
+    axes[-1].set_xlabel(ctx.xlabel)
     fig.savefig(path)
 
 
@@ -470,7 +472,7 @@ def _fig_event(ctx: _Ctx, ev: FusedEvent, path: Path) -> list[str]:
     from matplotlib.ticker import MaxNLocator
 
     axes[-1].xaxis.set_major_locator(MaxNLocator(integer=True))
-    axes[-1].set_xlabel("sample")
+    axes[-1].set_xlabel(ctx.xlabel)
     fig.suptitle(
         f"Event {ev.id}: {ev.shape} on {ev.location} from {ev.occurred_at}, "
         f"omega = {ev.magnitude:.4g} {_unit(ev, ctx.units)}",
