@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import html
 import re
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -47,6 +48,18 @@ def test_report_names_the_fused_event_and_draws_the_gap(run, tmp_path):
     assert [(e.location, e.shape) for e in first] == [("T2", "step")]  # the scenario itself
     ev = first[0]
     assert np.isnan(res.trace["z:T2"].iloc[GAP]).all()  # the gap reaches the report's data
+    # beside the real event, two made-up ones the scenario does not produce: a withdrawal of
+    # it (a revision: no figure) and a new fault on subsystem T3's equation noise (a figure)
+    gone = replace(ev, revision=1, magnitude=0.0, extra={"status": "withdrawn"})
+    noise = replace(
+        ev,
+        id=7,
+        location="noise:T3",
+        kind="equation",
+        shape="outlier",
+        subsystems=({"name": "T3", "role": "noise", "statistic": 6.5, "saw": True},),
+    )
+    res = replace(res, events=[*res.events, gone, noise])
     path = write_plant_report(
         res, tmp_path / "r", plant=plant, measurements=meas, title="Line <3 zones> & co"
     )
@@ -54,9 +67,8 @@ def test_report_names_the_fused_event_and_draws_the_gap(run, tmp_path):
     page = path.read_text(encoding="utf-8")
     assert "<title>Line &lt;3 zones&gt; &amp; co</title>" in page  # the title is escaped
     figs = sorted(p.name for p in (tmp_path / "r" / "figures").glob("*.png"))
-    assert figs == sorted(
-        ["signals.png", "residuals.png", "statistics.png", "parameters.png", f"event{ev.id}.png"]
-    )
+    drawn = ["signals", "residuals", "statistics", "parameters", f"event{ev.id}", "event7"]
+    assert figs == sorted(f"{n}.png" for n in drawn)
     for name in figs:
         assert f'src="figures/{name}"' in page
         assert (tmp_path / "r" / "figures" / name).stat().st_size > 10_000
@@ -73,6 +85,9 @@ def test_report_names_the_fused_event_and_draws_the_gap(run, tmp_path):
     assert "T2" in saw
     assert f"|chi| >= {res.threshold:.4g}: [fusion] false_alarms_per_million = 1" in text
     assert "Every sample is drawn" in text
+    assert f"{ev.id} 1 {ev.detected_at}" in text and "withdrawn" in text
+    assert "1 withdrawn" in text
+    assert "7 0 " in text and "noise:T3 equation outlier" in text
 
 
 def test_report_refuses_to_overwrite(run, tmp_path):

@@ -430,7 +430,7 @@ def _fig_event(ctx: _Ctx, ev: FusedEvent, path: Path) -> list[str]:
     """One panel per subsystem of the event; returns notes on panels without a fitted line."""
     tr = ctx.tr
     plant = ctx.plant
-    subs = [s for s in ev.subsystems if s["name"] in plant.names] or []
+    subs = [s for s in ev.subsystems if s["name"] in plant.names]
     if not subs:
         raise ArxfdiError(f"event {ev.id} names no subsystem of this plant")
     a, b = ev.occurred_at - plant.m, ev.reported_at + 1
@@ -453,10 +453,9 @@ def _fig_event(ctx: _Ctx, ev: FusedEvent, path: Path) -> list[str]:
         ok = np.flatnonzero(np.isfinite(theta).all(axis=1))
         if ev.shape in shapes and ok.size and ev.magnitude:
             g = _signature(d, theta[ok[-1]], local, shapes[ev.shape], int(b - ev.occurred_at))
-            fit = np.where(smp >= ev.occurred_at, 0.0, np.nan)
+            fit = np.zeros(smp.size)
             post = smp >= ev.occurred_at
             fit[post] = ev.magnitude * g[(smp[post] - ev.occurred_at).astype(int)]
-            fit[~post] = 0.0
             ax.plot(smp, fit, color="tab:red", lw=1.3, label="omega g_k (joint fit)")
         else:
             notes.append(f"{sname}: no fitted signature (no finite parameters or magnitude 0)")
