@@ -44,8 +44,10 @@ from arxfdi.report import _CSS, _RC, FIGURE_DIR, MAX_EVENT_FIGURES
 
 __all__ = [
     "ENVELOPE_BINS",
+    "FUSED_EVENT_HEADER",
     "MAX_POINTS",
     "PANELS_PER_FIGURE",
+    "envelope",
     "fused_event_rows",
     "write_plant_report",
 ]
