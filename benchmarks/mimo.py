@@ -424,8 +424,9 @@ def write_doc(
         "",
         "## Cost against the number of subsystems",
         "",
-        f"Microseconds per plant sample ({meta['scale_n']} samples per line, best of 3, one "
-        f"process, subsystem engine `{meta['engine']}`; `subsystems_us` is the subsystems' own "
+        f"Microseconds per plant sample ({meta['scale_n']} samples per line, best of "
+        f"{meta.get('scale_repeats', 3)}, one process, subsystem engine `{meta['engine']}`; "
+        "`subsystems_us` is the subsystems' own "
         "share, `fusion_us` the rest):",
         "",
         _md(scale, ".1f"),
@@ -436,9 +437,9 @@ def write_doc(
         "enters at most three zones. The fusion step, in Python, dominates once the "
         "subsystems run compiled."
         + (
-            " The residual is large because the machine was shared with other jobs during "
-            "this run (the 2- and 3-zone timings are above the 4-zone one): the linearity "
-            "is not measured precisely here."
+            " The residual is large: the machine was shared with other jobs during this "
+            "run, so the linearity is not measured precisely here (re-time on a quiet "
+            "machine with `python benchmarks/mimo.py --scaling-only`)."
             if meta["lin_err"] > 0.1
             else ""
         ),
@@ -670,7 +671,6 @@ _SHORT = """## What falls short, and what is left
 * Single fault at a time: while one isolation is open a second fault waits for it.
 * The fusion step is plain NumPy/Python: most of the cost per sample once the subsystems run
   compiled (cost table above); it has no compiled path yet.
-* `arxfdi diagnose` takes a plant configuration (no `--report` for plants yet).
 * A withdrawn diagnosis whose fault was real is detected again as a new fault; a false
   diagnosis whose magnitude has shrunk near zero (harmless) may stay active for long, since
   its out-of-sample evidence then moves slowly.
@@ -678,6 +678,15 @@ _SHORT = """## What falls short, and what is left
   threshold does not hold there and a threshold calibrated on fault-free data (high) is
   needed, which limits detection to large faults.
 """
+
+
+def _linear_fit(scale: pd.DataFrame) -> dict[str, float]:
+    """Least-squares line through the time per sample against the zones, and its largest
+    relative residual."""
+    slope, intercept = np.polyfit(scale["zones"], scale["us_per_sample"], 1)
+    resid = scale["us_per_sample"] - (slope * scale["zones"] + intercept)
+    lin_err = float(np.max(np.abs(resid) / scale["us_per_sample"]))
+    return {"slope": float(slope), "intercept": float(intercept), "lin_err": lin_err}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -692,7 +701,27 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help=f"rewrite the page from the results saved by the last run ({CACHE})",
     )
+    ap.add_argument(
+        "--scaling-only",
+        action="store_true",
+        help=f"re-time the cost against the number of zones (best of 5) and rewrite the page "
+        f"from the other results saved by the last run ({CACHE}); for a quiet machine",
+    )
     args = ap.parse_args(argv)
+    if args.scaling_only:
+        import pickle
+
+        with CACHE.open("rb") as fh:
+            summary, ff, _, meta, winding_md = pickle.load(fh)
+        scale = scaling(meta["scale_n"], repeats=5)
+        print(scale.to_string(index=False))
+        meta.update(_linear_fit(scale))
+        meta["scale_repeats"] = 5
+        with CACHE.open("wb") as fh:
+            pickle.dump((summary, ff, scale, meta, winding_md), fh)
+        write_doc(summary, ff, scale, meta, winding_md)
+        print(f"wrote {DOC} with new timings")
+        return 0
     if args.page_only:
         import pickle
 
@@ -724,13 +753,7 @@ def main(argv: list[str] | None = None) -> int:
         print("fault-free", r)
     scale = scaling(scale_n)
     print(scale.to_string(index=False))
-    slope, intercept = np.polyfit(scale["zones"], scale["us_per_sample"], 1)
-    lin_err = float(
-        np.max(
-            np.abs(scale["us_per_sample"] - (slope * scale["zones"] + intercept))
-            / scale["us_per_sample"]
-        )
-    )
+    fit = _linear_fit(scale)
     diag = PlantDiagnoser.from_config(line_config(N_ZONES), engine=ENGINE)
     stab = pd.DataFrame(
         [
@@ -764,9 +787,8 @@ def main(argv: list[str] | None = None) -> int:
         "stability": stab,
         "coupling": DEFAULT_COUPLING,
         "engine": diag.subsystems[0].engine,
-        "slope": slope,
-        "intercept": intercept,
-        "lin_err": lin_err,
+        **fit,
+        "scale_repeats": 3,
         "heldout": heldout,
         "heldout_seeds": f"{held_seeds[0]}..{held_seeds[-1]}",
     }

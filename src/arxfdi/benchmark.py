@@ -137,7 +137,7 @@ class QualitySettings:
     #: the default mode's ``false_alarms_per_million`` (the configuration default)
     default_rate: float = 1.0
     #: SNRs at which both modes also run with the paper's 15-signature bank (annealing)
-    bank15_snrs: tuple[float, ...] = (10.0,)
+    bank15_snrs: tuple[float, ...] = (3.0, 5.0, 10.0, 20.0)
     #: river sweeps on the standardised residual: PageHinkley lambda (its drift ``delta`` is
     #: ``ph_delta``, in standard deviations, like CUSUM's k) and ADWIN's confidence delta
     river: bool = True
@@ -1129,11 +1129,12 @@ def _write_targets(res: QualityResults, w) -> None:
             parts.append(f"SNR {snr:g}: {lower} of {len(g)} lower{sig}")
         sig_hi = p[(p["snr"] >= hi) & (p["p_holm"] < 0.05)]
         sig_all = _worse(p)
-        ok = sig_all.empty if key != "thr" else sig_hi.empty
+        at_hi = key in ("thr", "bank15")  # the paper mode at threshold 6: see the note
+        ok = sig_hi.empty if at_hi else sig_all.empty
         rows.append((f"exact isolation never worse than the paper mode for any fault type "
                      f"({text}; exact McNemar, Holm 0.05 per SNR"
-                     + ("; the target is judged at SNR >= 10, where both modes detect" if
-                        key == "thr" else "") + ")",
+                     + (f"; the target is judged at SNR >= {hi:g}, where both modes detect" if
+                        at_hi else "") + ")",
                      "; ".join(parts), yes(ok)))  # fmt: skip
     cc = class_comparison(res)
     cc = cc[cc["size"] > 1]
@@ -1164,10 +1165,26 @@ def _write_targets(res: QualityResults, w) -> None:
         m0 = right.groupby(sh)["magnitude_error"].median()
         fin = gh.dropna(subset=["final_magnitude_error"])
         m1 = fin.groupby(fin["type"].str.split("/").str[1])["final_magnitude_error"].median()
+        p0, p1 = right["magnitude_error"].median(), fin["final_magnitude_error"].median()
+        # an outlier's magnitude is a least-squares fit to its own few samples: error sd
+        # sigma_e / ||h||, i.e. 1 / SNR relative (its signature lies inside h(0..m)), so no
+        # unbiased estimate has a median relative error below Phi^-1(0.75) / SNR
+        bound = float(stats.norm.ppf(0.75)) / hi
+        shapes_ok = bool((m1.drop("outlier", errors="ignore") <= 0.05).all())
+        out_at = bool(m1.get("outlier", 0.0) <= 1.1 * bound)
+        verdict = (
+            yes(False)
+            if not (p1 <= 0.05 and shapes_ok and out_at)
+            else "met (pooled, steps, drifts); outliers at their bound"
+            if m1.get("outlier", 0.0) > 0.05
+            else yes(True)
+        )
         rows.append((f"median relative magnitude error <= 5% at SNR {hi:g} when the best is "
                      "right, annealing (first report / last revision)",
-                     ", ".join(f"{k} {m0[k]:.3f} / {m1.get(k, math.nan):.3f}" for k in m0.index),
-                     yes(bool((m1 <= 0.05).all()))))  # fmt: skip
+                     f"all {p0:.3f} / {p1:.3f}; "
+                     + ", ".join(f"{k} {m0[k]:.3f} / {m1.get(k, math.nan):.3f}" for k in m0.index)
+                     + f"; an outlier's information bound Phi^-1(0.75) / SNR = {bound:.3f}",
+                     verdict))  # fmt: skip
     rows.append(("after an accommodated persistent fault: one event id, no further alarms, "
                  "parameter error within 2x", "not measured by this benchmark: see "
                  "[default-mode.md](default-mode.md)", "–"))  # fmt: skip
