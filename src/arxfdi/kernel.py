@@ -457,6 +457,25 @@ def _window(fs, is_, cf, ci, zoff):
             HH[i] = hh
 
 
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _last_values(fs, is_, ci, npar, nsig, theta_out):
+    """``theta(t)`` into ``theta_out``; ``(z(t), max_i |t_i|)`` (``KernelEngine.last_values``)."""
+    off = ci[C_OTH]
+    for i in range(npar):
+        theta_out[i] = fs[off + i]
+    if is_[I_WIN] != 1 or nsig == 0:
+        return fs[F_LASTZ], np.nan
+    off = ci[C_OTROW]
+    m = fs[off]
+    for i in range(1, nsig):  # np.max: NaN propagates
+        v = fs[off + i]
+        if np.isnan(m):
+            break
+        if np.isnan(v) or v > m:
+            m = v
+    return fs[F_LASTZ], np.sqrt(m)
+
+
 @njit(cache=True, error_model="numpy", fastmath=_FM, _nrt=False)
 def _t_value(fs, ci, i):
     """``t_i`` of the last window from its ``t_i^2`` and the sign of ``H_i'Z`` (eq. 16)."""
@@ -845,6 +864,16 @@ class KernelEngine:
             return None
         hz = self._block(C_OHZ, self._lay.nsig)
         return np.copysign(np.sqrt(self._trow()), np.where(hz < 0.0, -1.0, 1.0))
+
+    def last_values(self, theta_out: np.ndarray) -> tuple[float, float]:
+        """``(z(t), max_i |t_i|)`` of the last step, with ``theta(t)`` copied into ``theta_out``.
+
+        The same values as ``last_z``, ``theta`` and ``np.max(np.abs(last_t_row))`` (``NaN``
+        when the step evaluated no window), read without building the row (``|t_i|`` is
+        ``sqrt(t_i^2)`` and the square root is monotone): the per-sample read of
+        :class:`arxfdi.plant.PlantDiagnoser`.
+        """
+        return _last_values(self._fs, self._is, self._ci, self._lay.npar, self._lay.nsig, theta_out)
 
     def state_dict(self) -> dict[str, np.ndarray]:
         """The engine state in the checkpoint format shared by all engines."""

@@ -40,6 +40,7 @@ missing samples, interpolation, gaps that start a new segment) and
 from __future__ import annotations
 
 import json
+import math
 import tempfile
 import types
 import typing
@@ -67,6 +68,8 @@ from arxfdi.diagnoser import Diagnoser, FaultEvent, read_checkpoint
 from arxfdi.errors import ConfigError, ShapeError
 from arxfdi.faults import BUILTIN_SHAPES, NOISE, FaultShape, location_polynomial, resolve_shapes
 from arxfdi.fusion import (
+    _WINSOR_BIAS,
+    _WINSOR_C,
     CandidateMap,
     FusedEvent,
     NoiseScale,
@@ -445,6 +448,125 @@ def load_plant_data(path: str | Path, diag: PlantDiagnoser) -> RunData:
     return RunData(frame, Xg, np.empty((tb.n_grid, 0)), tb)
 
 
+# ---------------------------------------------------------------------- compiled fusion
+def _scale_update(s: NoiseScale, z: float) -> None:
+    """:meth:`arxfdi.fusion.NoiseScale.update` on a Python float, with the same arithmetic
+    (the per-sample path of the compiled plant; ``tests/test_kernel_fusion.py`` compares)."""
+    if not math.isfinite(z):
+        return
+    s.count += 1
+    if s.count == 1 or not math.isfinite(s.var) or s.var <= 0.0:
+        s.var = max(z * z, 1e-300)
+        return
+    w = max(1.0 / s.count, 1.0 / s.window)
+    zz = min(z * z, _WINSOR_C**2 * s.var) / _WINSOR_BIAS
+    s.var += w * (zz - s.var)
+
+
+class _CompiledFusion:
+    """The per-sample fusion of a plant through :mod:`arxfdi.kernel_fusion`.
+
+    Holds the stacked constants of the compiled scan (rows = local locations of every
+    subsystem, module notes of :mod:`arxfdi.kernel_fusion`) and its work arrays; the state stays
+    in the :class:`PlantDiagnoser` (checkpoints are those of the reference path).
+    """
+
+    def __init__(self, diag: PlantDiagnoser, kernel: types.ModuleType, kernel_engine: type):
+        self._kernel = kernel
+        self._kernel_engine = kernel_engine
+        n_par = [d.structure.n_params for d in diag.subsystems]
+        off = np.concatenate(([0], np.cumsum(n_par))).astype(int)
+        self.theta_slices = [slice(int(a), int(b)) for a, b in pairwise(off)]
+        self.n_par = int(off[-1])
+        n_taps = diag._S.shape[1]
+        P0, pos, idx, sign, row_sub, row_loc = [], [], [], [], [], []
+        row = 0
+        for k, pm in enumerate(diag._pmaps):
+            P0.append(pm.P0)
+            pos.append(pm.pos + row * n_taps)
+            idx.append(pm.idx + off[k])
+            sign.append(pm.sign)
+            n_rows = pm.P0.shape[0]
+            row_sub += [k] * n_rows
+            row_loc += [int(v) for v in diag.cmap.local_index[k]]
+            row += n_rows
+        lmax = max(diag.spans)
+        self.P0 = np.ascontiguousarray(np.concatenate(P0).reshape(row, n_taps))
+        self.pos = np.concatenate(pos).astype(np.int64)
+        self.idx = np.concatenate(idx).astype(np.int64)
+        self.sign = np.concatenate(sign).astype(float)
+        self.row_sub = np.array(row_sub, dtype=np.int64)
+        self.row_loc = np.array(row_loc, dtype=np.int64)
+        self.n_loc = diag.cmap.n_locations
+        self.S = np.ascontiguousarray(diag._S[:, :, :lmax])
+        self.spans = np.array(diag.spans, dtype=np.int64)
+        self.span_mask = np.ascontiguousarray(diag._span_mask)
+        self.P = np.empty_like(self.P0)
+        self.gram, self.gmax = kernel.gram_matrices(self.S, self.spans)
+        self.theta_all = np.zeros(self.n_par)
+
+    def step_subsystems(
+        self, diag: PlantDiagnoser, x: np.ndarray, sub_events: list[FaultEvent]
+    ) -> tuple[np.ndarray, list[np.ndarray], np.ndarray]:
+        """Every subsystem takes its sample; ``z(t)``, ``theta(t)`` per subsystem and the
+        subsystems' own max ``|t_i|`` (the values :attr:`arxfdi.Diagnoser.last_step` gives)."""
+        K = len(diag.subsystems)
+        z = np.empty(K)
+        paper_t = np.empty(K)
+        th = np.empty(self.n_par)
+        for k, d in enumerate(diag.subsystems):
+            oi, ii = diag._cols[k]
+            ev = d.update(x[oi], x[ii])
+            if ev:
+                sub_events.extend(ev)
+            e = d._engine
+            sl = self.theta_slices[k]
+            if type(e) is self._kernel_engine:
+                z[k], paper_t[k] = e.last_values(th[sl])
+            else:
+                rec = d.last_step
+                z[k] = rec.z
+                th[sl] = rec.theta
+                paper_t[k] = (
+                    float(np.max(np.abs(rec.t_row)))
+                    if rec.t_row is not None and rec.t_row.size
+                    else np.nan
+                )
+        self.theta_all = th
+        return z, [th[sl] for sl in self.theta_slices], paper_t
+
+    @staticmethod
+    def sigmas(diag: PlantDiagnoser) -> np.ndarray:
+        """:attr:`PlantDiagnoser.sigmas` (the same values)."""
+        return np.sqrt(np.array([s.var if s.count else math.nan for s in diag._scales]))
+
+    def scan(self, diag: PlantDiagnoser, t: int, sig: np.ndarray) -> tuple[float, int, int]:
+        """:meth:`PlantDiagnoser._scan` with the signatures of the latest parameters."""
+        best, c, tau = self._kernel.fusion_scan(
+            self.theta_all, self.P0, self.pos, self.idx, self.sign, self.P, self.S, self.gram,
+            self.gmax, self.row_sub, self.row_loc, self.n_loc, diag._zu, diag._C, diag._omega,
+            diag._Minv, sig * sig, self.spans, self.span_mask, t,
+        )  # fmt: skip
+        return float(best), int(c), int(tau)
+
+
+def _compiled_fusion(diag: PlantDiagnoser, engine: str) -> _CompiledFusion | None:
+    """The compiled fusion for ``engine`` ``"auto"`` (when numba is there) or ``"kernel"``;
+    ``None`` (the NumPy reference, :meth:`PlantDiagnoser._scan`) for ``"reference"``."""
+    if engine == "reference":
+        return None
+    try:
+        from arxfdi import kernel_fusion
+        from arxfdi.kernel import KernelEngine
+    except ImportError:
+        if engine == "kernel":
+            raise ConfigError(
+                "the compiled fusion is not available (arxfdi.kernel_fusion needs numba)"
+            ) from None
+        return None
+    return _CompiledFusion(diag, kernel_fusion, KernelEngine)
+
+
 # ---------------------------------------------------------------------- diagnoser
 class PlantDiagnoser:
     """On-line diagnosis of a MIMO plant: one :class:`arxfdi.Diagnoser` per subsystem + fusion.
@@ -553,6 +675,8 @@ class PlantDiagnoser:
         self._withdraw_crit = self.threshold**2
         self._scale_start = [d.structure.max_lag + d.warmup for d in self.subsystems]
         self._shape_cache: dict[str, np.ndarray] = {}
+        self._labels = self.cmap.labels
+        self._fused = _compiled_fusion(self, engine)
         self.reset()
 
     # ------------------------------------------------------------------ building
@@ -562,7 +686,11 @@ class PlantDiagnoser:
     ) -> PlantDiagnoser:
         """Build from a TOML path, a mapping or a :class:`PlantConfig`.
 
-        ``engine`` is passed to every :class:`arxfdi.Diagnoser` (same results for all).
+        ``engine`` is passed to every :class:`arxfdi.Diagnoser` (same results for all) and
+        selects the fusion step's per-sample scan: compiled (:mod:`arxfdi.kernel_fusion`) for
+        ``"auto"`` (when numba is installed) and ``"kernel"``, the NumPy reference
+        (:meth:`_scan`) for ``"reference"``; the same results to rounding
+        (``tests/test_kernel_fusion.py``).
         """
         return cls(load_plant_config(source), engine=engine)
 
@@ -593,6 +721,7 @@ class PlantDiagnoser:
         self._Minv = np.zeros((0, 0))
         self.last_row: dict[str, Any] | None = None
         self.last_subsystem_events: list[FaultEvent] = []
+        self._scan_on = False  # compiled path: `scanning`, cached once true
 
     # ------------------------------------------------------------------ read-only
     @property
@@ -823,18 +952,22 @@ class PlantDiagnoser:
             x = x - self._signal_correction(t)
             x[~np.isfinite(x)] = np.nan
         K = len(self.subsystems)
-        z = np.empty(K)
-        thetas = []
+        fused = self._fused
         sub_events: list[FaultEvent] = []
-        paper_t = np.full(K, np.nan)
-        for k, d in enumerate(self.subsystems):
-            oi, ii = self._cols[k]
-            sub_events.extend(d.update(x[oi], x[ii]))
-            rec = d.last_step
-            z[k] = rec.z
-            thetas.append(rec.theta)
-            if rec.t_row is not None and rec.t_row.size:
-                paper_t[k] = float(np.max(np.abs(rec.t_row)))
+        if fused is None:
+            z = np.empty(K)
+            thetas = []
+            paper_t = np.full(K, np.nan)
+            for k, d in enumerate(self.subsystems):
+                oi, ii = self._cols[k]
+                sub_events.extend(d.update(x[oi], x[ii]))
+                rec = d.last_step
+                z[k] = rec.z
+                thetas.append(rec.theta)
+                if rec.t_row is not None and rec.t_row.size:
+                    paper_t[k] = float(np.max(np.abs(rec.t_row)))
+        else:
+            z, thetas, paper_t = fused.step_subsystems(self, x, sub_events)
         self.last_subsystem_events = sub_events
         events: list[FusedEvent] = []
         zu = z.copy()
@@ -845,7 +978,10 @@ class PlantDiagnoser:
         if not self._excl[0]:
             for k in range(K):
                 if old_t >= self._scale_start[k]:
-                    self._scales[k].update(self._z[k, 0])
+                    if fused is None:
+                        self._scales[k].update(self._z[k, 0])
+                    else:
+                        _scale_update(self._scales[k], float(self._z[k, 0]))
         self._z[:, :-1] = self._z[:, 1:]
         self._z[:, -1] = z
         self._zu[:, :-1] = self._zu[:, 1:]
@@ -856,16 +992,26 @@ class PlantDiagnoser:
         self._excl[:-1] = self._excl[1:]
         self._excl[-1] = self._open
         stat, best_label = np.nan, None
-        if self.scanning:
-            S = self._S[:, :, : max(self.spans)]
-            G = [
-                np.einsum("lj,djn->ldn", pm.matrix(th), S)
-                for pm, th in zip(self._pmaps, thetas, strict=True)
-            ]
+        if fused is None:
+            scanning = self.scanning
+        else:
+            sig = fused.sigmas(self)
+            if not self._scan_on:  # noise-scale counts only grow (until reset / load)
+                self._scan_on = self.scanning
+            scanning = self._scan_on
+        if scanning:
             if not self._open:
-                stat, c_best, tau_best = self._scan(G, t)
+                if fused is None:
+                    S = self._S[:, :, : max(self.spans)]
+                    G = [
+                        np.einsum("lj,djn->ldn", pm.matrix(th), S)
+                        for pm, th in zip(self._pmaps, thetas, strict=True)
+                    ]
+                    stat, c_best, tau_best = self._scan(G, t)
+                else:
+                    stat, c_best, tau_best = fused.scan(self, t, sig)
                 if np.isfinite(stat):
-                    best_label = self.cmap.labels[c_best]
+                    best_label = self._labels[c_best]
                     if stat >= self.threshold:
                         self._open = True
                         self._tau_d = tau_best
@@ -883,7 +1029,7 @@ class PlantDiagnoser:
         self.last_row = {
             "sample": t,
             "z": z,
-            "sigma": self.sigmas,
+            "sigma": self.sigmas if fused is None else sig,
             "theta": thetas,
             "paper_t": paper_t,
             "stat": stat,
