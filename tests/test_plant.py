@@ -384,6 +384,10 @@ def test_time_column_gaps_and_fused_events_files(tmp_path):
     ev = first[0]
     assert abs(ev.occurred_at - 997) <= 1  # a data row: sample 1000 minus the 3 missing ones
     assert ev.extra["occurred_time"] == pytest.approx(100.0 + 0.5 * 1000, abs=0.6)
+    # the candidates' onsets are data rows too (the best candidate is the event itself)
+    assert ev.candidates[0]["onset"] == ev.occurred_at
+    assert all(c["onset"] < 1000 for c in ev.candidates)
+    assert all(e.detected_at < len(data) for e in res.subsystem_events)
     assert len(res.trace) == len(data)
     assert float(res.trace["time"].iloc[-1]) == data["t"].iloc[-1]
     write_events(tmp_path / "ev.jsonl", res.events)

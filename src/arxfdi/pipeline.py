@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -198,15 +199,31 @@ def frame_timebase(frame: pd.DataFrame, dc, source: str) -> TimeBase:
 
 def map_event_to_rows(ev, tb: TimeBase, base: int):
     """``ev`` (a dataclass event with ``detected_at``, ``occurred_at``, ``reported_at`` and
-    ``extra``) with its sample indices mapped to data rows of ``tb`` and ``*_time`` fields."""
+    ``extra``) with its sample indices mapped to data rows of ``tb`` and ``*_time`` fields.
+
+    The onsets of its ``candidates`` (``onset`` of a fused event's, ``occurred_at`` and
+    ``onset_range`` of a subsystem event's) are mapped to data rows too.
+    """
     extra = dict(ev.extra)
-    fields = {}
+    fields: dict[str, Any] = {}
     for key in ("detected_at", "occurred_at", "reported_at"):
         k = getattr(ev, key) - base
         fields[key] = tb.row_of_grid(k)
         when = tb.time_of_grid(k)
         if when is not None:
             extra[key.replace("_at", "_time")] = when
+    cands = getattr(ev, "candidates", ())
+    if cands:
+        mapped = []
+        for c in cands:
+            c = dict(c)
+            for key in ("onset", "occurred_at"):
+                if key in c:
+                    c[key] = tb.row_of_grid(int(c[key]) - base)
+            if "onset_range" in c:
+                c["onset_range"] = [tb.row_of_grid(int(v) - base) for v in c["onset_range"]]
+            mapped.append(c)
+        fields["candidates"] = type(cands)(mapped)
     return dataclasses.replace(ev, extra=extra, **fields)
 
 

@@ -1348,6 +1348,7 @@ class PlantDiagnoser:
                 if tb.time_values is not None:
                     frame.insert(1, "time", tb.time_values[frame["sample"].to_numpy()])
             events = [map_event_to_rows(ev, tb, base) for ev in events]
+            sub_events = [map_event_to_rows(ev, tb, base) for ev in sub_events]
         return PlantResult(
             events=events,
             trace=frame.reset_index(drop=True),
