@@ -624,6 +624,15 @@ def write_page(res: SpeedResult, out: Path, *, command: str) -> Path:
         "gives `t = 0`, `RSS = 0` gives `|t| = inf`). A run continued from a checkpoint in "
         "the kernel is bit-identical to the uninterrupted run.",
         "",
+        "## Plants of several subsystems",
+        "",
+        "The plant diagnoser's fusion step (docs/mimo.md) has its own compiled scan "
+        "(`src/arxfdi/kernel_fusion.py`, held to the NumPy scan by "
+        "`tests/test_kernel_fusion.py`); its cost per plant sample against the number of "
+        "subsystems, and its speed-up over the NumPy scan measured in the same run, are in "
+        "[mimo.md](mimo.md#cost-against-the-number-of-subsystems) (`python benchmarks/mimo.py "
+        "--scaling-only`).",
+        "",
     ]
     page = out / "performance.md"
     page.write_text("\n".join(lines))
