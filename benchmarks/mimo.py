@@ -147,14 +147,16 @@ def scaling(n_samples: int, repeats: int = 3) -> pd.DataFrame:
     """Time per plant sample against the number of zones (the best of ``repeats`` runs).
 
     2..6 zones at coupling 0.5, 8 and 12 zones at coupling 0.4 (stable for every length); the
-    subsystems' own share is timed on the same samples without the fusion.
+    subsystems' own share is timed on the same samples without the fusion, and the same plant
+    with the fusion's NumPy reference scan (``_fused = None``, what ``engine="reference"``
+    plants run, here with compiled subsystems) gives the compiled scan's speed-up in this run.
     """
     cases = [(nz, 0.5) for nz in (2, 3, 4, 5, 6)] + [(8, 0.4), (12, 0.4)]
     data = {
         nz: simulate_line(n_samples, n_zones=nz, coupling=c, sigma_e=SIGMA_E, rng=[7, nz])[0]
         for nz, c in cases
     }
-    best: dict[int, list[float]] = {nz: [np.inf, np.inf] for nz, _ in cases}
+    best: dict[int, list[float]] = {nz: [np.inf, np.inf, np.inf] for nz, _ in cases}
     for _ in range(repeats):
         for nz, _c in cases:
             X = data[nz].to_numpy()
@@ -172,10 +174,17 @@ def scaling(n_samples: int, repeats: int = 3) -> pd.DataFrame:
                 for d, (oi, ii) in zip(subs, diag._cols, strict=True):
                     d.update(row[oi], row[ii])
             sub_t = time.perf_counter() - t0
-            best[nz] = [min(best[nz][0], total), min(best[nz][1], sub_t)]
+            ref = PlantDiagnoser.from_config(line_config(nz), engine=ENGINE)
+            ref._fused = None  # the NumPy reference scan of arxfdi.plant
+            ref.process(X[:50], trace=False)
+            ref.reset()
+            t0 = time.perf_counter()
+            ref.process(X, trace=False)
+            ref_t = time.perf_counter() - t0
+            best[nz] = [min(b, v) for b, v in zip(best[nz], (total, sub_t, ref_t), strict=True)]
     out = []
     for nz, c in cases:
-        total, sub_t = best[nz]
+        total, sub_t, ref_t = best[nz]
         out.append(
             {
                 "zones": nz,
@@ -185,6 +194,9 @@ def scaling(n_samples: int, repeats: int = 3) -> pd.DataFrame:
                 "us_per_sample_per_zone": 1e6 * total / n_samples / nz,
                 "subsystems_us": 1e6 * sub_t / n_samples,
                 "fusion_us": 1e6 * (total - sub_t) / n_samples,
+                "numpy_scan_us": 1e6 * ref_t / n_samples,
+                "speedup": ref_t / total,
+                "fusion_speedup": (ref_t - sub_t) / (total - sub_t),
             }
         )
     return pd.DataFrame(out)
@@ -425,17 +437,27 @@ def write_doc(
         "## Cost against the number of subsystems",
         "",
         f"Microseconds per plant sample ({meta['scale_n']} samples per line, best of "
-        f"{meta.get('scale_repeats', 3)}, one process, subsystem engine `{meta['engine']}`; "
-        "`subsystems_us` is the subsystems' own "
-        "share, `fusion_us` the rest):",
+        f"{meta.get('scale_repeats', 3)}"
+        + (
+            ", re-timed on a quiet machine by `python benchmarks/mimo.py --scaling-only`"
+            if meta.get("scale_repeats", 3) == 5
+            else ""
+        )
+        + f", one process, subsystem engine `{meta['engine']}`; "
+        "`subsystems_us` is the subsystems' own share, `fusion_us` the rest; "
+        "`numpy_scan_us` the same plant with the fusion's NumPy reference scan, and "
+        "`speedup`, `fusion_speedup` the ratios of the two, measured in this run):",
         "",
         _md(scale, ".1f"),
         "",
         f"A least-squares line through `us_per_sample` gives {meta['slope']:.0f} us per zone "
         f"plus {meta['intercept']:.0f} us (largest relative residual {meta['lin_err']:.0%}): "
         "the cost grows linearly with the number of subsystems, since each candidate signal "
-        "enters at most three zones. The fusion step, in Python, dominates once the "
-        "subsystems run compiled."
+        "enters at most three zones. The per-sample detection scan runs compiled "
+        "(`arxfdi.kernel_fusion`: sums from shape/residual correlations and constant Gram "
+        "matrices, no signature rebuilt per sample; `tests/test_kernel_fusion.py` holds it to "
+        "the NumPy scan's events and trace at 1e-9); isolation, accommodation and withdrawal, "
+        "a few times per fault, stay NumPy."
         + (
             " The residual is large: the machine was shared with other jobs during this "
             "run, so the linearity is not measured precisely here (re-time on a quiet "
@@ -620,17 +642,24 @@ def _tension5(summary: dict[str, pd.DataFrame], meta: dict) -> str:
     tb = bound[bound["signal"].str.startswith("T")]["P_detect_bound"].mean()
     ceiling = (tb + 1.0 + 1.0) / 3.0
     verdict = "meets" if t5 >= 0.8 else "is short of"
+    n5 = int(summary["overall"].set_index(["snr", "kind"]).loc[(5.0, "tension"), "runs"])
+    se = (t5 * (1.0 - t5) / n5) ** 0.5
     return (
-        f"* Exact isolation of tension-sensor faults at SNR 5 is {t5:.3f} ({verdict} 0.8). "
+        f"* Exact isolation of tension-sensor faults at SNR 5 is {t5:.3f} ({verdict} 0.8; "
+        f"standard error {se:.3f} over {n5} runs, so close to the target either way). "
         f"Outliers are detection-bound: their detection rate {out5:.2f} sits on the bound of "
         f"the outlier table (mean {tb:.2f} over T1..T4), because the fused test already uses "
         "the joint statistic over every zone an outlier enters (its joint SNR is only 5.0-5.4: "
         "the neighbours see a tension through 0.5 B_1, 0.5 B_2) and the threshold is fixed by "
         "the false-alarm target. With every step and drift isolated exactly the tension "
-        f"figure could reach only about {ceiling:.2f}. Steps ({step5:.2f} exact) lose to "
-        "step/drift confusions and to the end-zone pairs (T1/df0, T4/df4: the outer set point "
-        "enters that zone only, so the two look alike after the first samples), which the "
-        "sequential isolation span (up to 4m + 1 more samples) does not resolve. The SNR "
+        f"figure could reach only about {ceiling:.2f}. Steps ({step5:.2f} exact) lose what is "
+        "left to step/drift confusions and to the end-zone pairs (T1/df0, T4/df4: the outer "
+        "set point enters that zone only, so the two look alike after the first samples). "
+        "Until 2026-12-17 the isolation searched onsets only within +-m of the scanned onset "
+        "tau_D; when the longest scan span crossed the threshold first with a ramp fitted "
+        "across a step (onset 13-24 samples early) the step's own onset was no candidate and "
+        "the event said drift: tension steps at SNR 5 were 0.900 exact on the previous page "
+        "(seeds 0..39), and onsets now run up to the detection sample. The SNR "
         "definition is the issue's: "
         "|omega| max_k ||h_k(0..m)|| / sigma_e with the true signatures (the most sensitive "
         f"subsystem), `arxfdi.line.snr_magnitude`.{held_txt}"
@@ -669,8 +698,6 @@ _SHORT = """## What falls short, and what is left
 * Fault onsets are searched from m before the first crossing to its sample; the candidate set is a
   likelihood-ratio set at level 0.05 and is not calibrated for coverage.
 * Single fault at a time: while one isolation is open a second fault waits for it.
-* The fusion step is plain NumPy/Python: most of the cost per sample once the subsystems run
-  compiled (cost table above); it has no compiled path yet.
 * A withdrawn diagnosis whose fault was real is detected again as a new fault; a false
   diagnosis whose magnitude has shrunk near zero (harmless) may stay active for long, since
   its out-of-sample evidence then moves slowly.
