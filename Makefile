@@ -27,6 +27,8 @@ format: $(STAMP)
 	$(BIN)/ruff check --fix .
 
 bench: $(STAMP)
+	@echo "[make] installing the optional river baselines of the quality benchmark"
+	$(BIN)/python -m pip install --quiet --progress-bar off -e '.[river]'
 	$(BIN)/arxfdi bench quality
 	$(BIN)/arxfdi bench speed
 

@@ -1898,7 +1898,9 @@ def write_page(res: QualityResults, out_dir: str | Path, *, command: str) -> Pat
     _write_paired(res, w)
     w("## Reproduce")
     w("")
-    w(f"`{command}` (about {res.runtime_s / 60:.1f} minutes here).  The quick variant "
+    w(f"`{command}` (about {res.runtime_s / 60:.1f} minutes here), or `make bench`, which "
+      "first installs the optional river baselines (`pip install -e '.[river]'`; without "
+      "them their rows say *not run*).  The quick variant "
       "`arxfdi bench quality --quick` runs in CI as `tests/test_bench_quality.py`.")  # fmt: skip
     w("")
     path = out_dir / "benchmarks.md"
