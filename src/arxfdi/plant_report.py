@@ -40,7 +40,7 @@ import pandas as pd
 from arxfdi.errors import ArxfdiError, ShapeError
 from arxfdi.faults import NOISE, location_polynomial
 from arxfdi.fusion import FusedEvent, local_signatures, shape_matrix
-from arxfdi.report import _CSS, _RC, FIGURE_DIR, MAX_EVENT_FIGURES
+from arxfdi.report import FIGURE_DIR, MAX_EVENT_FIGURES, RC, html_page
 
 __all__ = [
     "ENVELOPE_BINS",
@@ -639,7 +639,7 @@ def write_plant_report(
     w = max(_bin_width(n), _bin_width(X.shape[0]))
     figs: list[tuple[str, str]] = []
     notes: list[str] = []
-    with matplotlib.rc_context(_RC):
+    with matplotlib.rc_context(RC):
         for fn, chunk in zip(sig_files, sig_chunks, strict=True):
             _fig_signals(ctx, chunk, fig_dir / fn)
             figs.append((fn, "Measured " + ", ".join(chunk) + "; vertical lines: onsets of the "
@@ -728,11 +728,5 @@ def write_plant_report(
     more = len(ctx.firsts) - len(ev_figs)
     if more > 0:
         parts.append(f"<p>{more} further fault(s) are listed in the table only.</p>")
-    page = (
-        '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
-        f"<title>{html.escape(title)}</title><style>{_CSS}</style></head><body>\n"
-        + "\n".join(parts)
-        + "\n</body></html>\n"
-    )
-    report.write_text(page, encoding="utf-8")
+    report.write_text(html_page(title, parts), encoding="utf-8")
     return report

@@ -42,7 +42,7 @@ __all__ = ["ReportRun", "Truth", "window_fit", "write_report", "write_runs_repor
 FIGURE_DIR = "figures"
 MAX_EVENT_FIGURES = 4
 
-_RC = {
+RC = {  # matplotlib settings of every arxfdi report figure
     "font.size": 11,
     "axes.titlesize": 12,
     "axes.labelsize": 11,
@@ -855,7 +855,7 @@ def write_runs_report(
     parts += [f"<p>{html.escape(p)}</p>" for p in intro]
     for caption, header, rows in tables:
         parts.append(f"<h3>{html.escape(caption)}</h3>" + _table(header, rows))
-    with matplotlib.rc_context(_RC):
+    with matplotlib.rc_context(RC):
         for run, plan in zip(runs, plans, strict=True):
             parts.append(f"<h2>{html.escape(run.name)}</h2>")
             parts += [f"<p>{html.escape(p)}</p>" for p in run.notes]
@@ -884,14 +884,19 @@ def write_runs_report(
             n_more = len(run.result.events) - sum(1 for f, ev in plan if f.kind == "event_t")
             if n_more > 0:
                 parts.append(f"<p>{n_more} further event(s) are listed in the table only.</p>")
-    page = (
+    report.write_text(html_page(title, parts), encoding="utf-8")
+    return report
+
+
+def html_page(title: str, parts: Sequence[str]) -> str:
+    """The report page around ``parts`` (HTML fragments): the title, escaped, and the style
+    of every arxfdi report (this module's and :mod:`arxfdi.plant_report`'s)."""
+    return (
         '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
         f"<title>{html.escape(title)}</title><style>{_CSS}</style></head><body>\n"
         + "\n".join(parts)
         + "\n</body></html>\n"
     )
-    report.write_text(page, encoding="utf-8")
-    return report
 
 
 def write_report(
