@@ -14,7 +14,7 @@ import pytest
 
 from arxfdi.fusion import NoiseScale
 from arxfdi.line import LineFault, line_config, simulate_line, snr_magnitude
-from arxfdi.plant import PlantDiagnoser, _compiled_fusion, _scale_update
+from arxfdi.plant import PlantDiagnoser, _compiled_fusion
 
 pytest.importorskip("numba")
 
@@ -164,7 +164,7 @@ def test_engine_selects_the_fusion_path():
     assert PlantDiagnoser.from_config(cfg, engine="kernel")._fused is not None
 
 
-def test_noise_scale_update_equals_the_reference():
+def test_noise_scale_update_is_the_same_for_numpy_and_python_floats():
     rng = np.random.default_rng(20261217)
     zs = rng.normal(scale=0.3, size=400)
     zs[[5, 50]] = np.nan
@@ -176,7 +176,7 @@ def test_noise_scale_update_equals_the_reference():
         ref, fast = NoiseScale(window), NoiseScale(window)
         for z in zs:
             ref.update(z)
-            _scale_update(fast, float(z))
+            fast.update(float(z))
             assert (fast.var == ref.var or (np.isnan(ref.var) and np.isnan(fast.var))) and (
                 fast.count == ref.count
             )

@@ -97,6 +97,7 @@ Withdrawal (prequential test)
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -315,10 +316,11 @@ class NoiseScale:
     count: int = 0
 
     def update(self, z: float) -> None:
-        if not np.isfinite(z):
+        z = float(z)  # Python floats: the same IEEE arithmetic as numpy's, less per-call work
+        if not math.isfinite(z):
             return
         self.count += 1
-        if self.count == 1 or not np.isfinite(self.var) or self.var <= 0.0:
+        if self.count == 1 or not math.isfinite(self.var) or self.var <= 0.0:
             self.var = max(z * z, 1e-300)
             return
         w = max(1.0 / self.count, 1.0 / self.window)

@@ -68,8 +68,6 @@ from arxfdi.diagnoser import Diagnoser, FaultEvent, read_checkpoint
 from arxfdi.errors import ConfigError, ShapeError
 from arxfdi.faults import BUILTIN_SHAPES, NOISE, FaultShape, location_polynomial, resolve_shapes
 from arxfdi.fusion import (
-    _WINSOR_BIAS,
-    _WINSOR_C,
     CandidateMap,
     FusedEvent,
     NoiseScale,
@@ -449,20 +447,6 @@ def load_plant_data(path: str | Path, diag: PlantDiagnoser) -> RunData:
 
 
 # ---------------------------------------------------------------------- compiled fusion
-def _scale_update(s: NoiseScale, z: float) -> None:
-    """:meth:`arxfdi.fusion.NoiseScale.update` on a Python float, with the same arithmetic
-    (the per-sample path of the compiled plant; ``tests/test_kernel_fusion.py`` compares)."""
-    if not math.isfinite(z):
-        return
-    s.count += 1
-    if s.count == 1 or not math.isfinite(s.var) or s.var <= 0.0:
-        s.var = max(z * z, 1e-300)
-        return
-    w = max(1.0 / s.count, 1.0 / s.window)
-    zz = min(z * z, _WINSOR_C**2 * s.var) / _WINSOR_BIAS
-    s.var += w * (zz - s.var)
-
-
 class _CompiledFusion:
     """The per-sample fusion of a plant through :mod:`arxfdi.kernel_fusion`.
 
@@ -978,10 +962,7 @@ class PlantDiagnoser:
         if not self._excl[0]:
             for k in range(K):
                 if old_t >= self._scale_start[k]:
-                    if fused is None:
-                        self._scales[k].update(self._z[k, 0])
-                    else:
-                        _scale_update(self._scales[k], float(self._z[k, 0]))
+                    self._scales[k].update(self._z[k, 0])
         self._z[:, :-1] = self._z[:, 1:]
         self._z[:, -1] = z
         self._zu[:, :-1] = self._zu[:, 1:]
