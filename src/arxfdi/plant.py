@@ -455,13 +455,9 @@ class _CompiledFusion:
     in the :class:`PlantDiagnoser` (checkpoints are those of the reference path).
     """
 
-    def __init__(self, diag: PlantDiagnoser, kernel: types.ModuleType, kernel_engine: type):
+    def __init__(self, diag: PlantDiagnoser, kernel: types.ModuleType):
         self._kernel = kernel
-        self._kernel_engine = kernel_engine
-        n_par = [d.structure.n_params for d in diag.subsystems]
-        off = np.concatenate(([0], np.cumsum(n_par))).astype(int)
-        self.theta_slices = [slice(int(a), int(b)) for a, b in pairwise(off)]
-        self.n_par = int(off[-1])
+        off = [sl.start for sl in diag._theta_slices]
         n_taps = diag._S.shape[1]
         P0, pos, idx, sign, row_sub, row_loc = [], [], [], [], [], []
         row = 0
@@ -487,47 +483,14 @@ class _CompiledFusion:
         self.span_mask = np.ascontiguousarray(diag._span_mask)
         self.P = np.empty_like(self.P0)
         self.gram, self.gmax = kernel.gram_matrices(self.S, self.spans)
-        self.theta_all = np.zeros(self.n_par)
 
-    def step_subsystems(
-        self, diag: PlantDiagnoser, x: np.ndarray, sub_events: list[FaultEvent]
-    ) -> tuple[np.ndarray, list[np.ndarray], np.ndarray]:
-        """Every subsystem takes its sample; ``z(t)``, ``theta(t)`` per subsystem and the
-        subsystems' own max ``|t_i|`` (the values :attr:`arxfdi.Diagnoser.last_step` gives)."""
-        K = len(diag.subsystems)
-        z = np.empty(K)
-        paper_t = np.empty(K)
-        th = np.empty(self.n_par)
-        for k, d in enumerate(diag.subsystems):
-            oi, ii = diag._cols[k]
-            ev = d.update(x[oi], x[ii])
-            if ev:
-                sub_events.extend(ev)
-            e = d._engine
-            sl = self.theta_slices[k]
-            if type(e) is self._kernel_engine:
-                z[k], paper_t[k] = e.last_values(th[sl])
-            else:
-                rec = d.last_step
-                z[k] = rec.z
-                th[sl] = rec.theta
-                paper_t[k] = (
-                    float(np.max(np.abs(rec.t_row)))
-                    if rec.t_row is not None and rec.t_row.size
-                    else np.nan
-                )
-        self.theta_all = th
-        return z, [th[sl] for sl in self.theta_slices], paper_t
-
-    @staticmethod
-    def sigmas(diag: PlantDiagnoser) -> np.ndarray:
-        """:attr:`PlantDiagnoser.sigmas` (the same values)."""
-        return np.sqrt(np.array([s.var if s.count else math.nan for s in diag._scales]))
-
-    def scan(self, diag: PlantDiagnoser, t: int, sig: np.ndarray) -> tuple[float, int, int]:
-        """:meth:`PlantDiagnoser._scan` with the signatures of the latest parameters."""
+    def scan(
+        self, diag: PlantDiagnoser, t: int, sig: np.ndarray, theta_all: np.ndarray
+    ) -> tuple[float, int, int]:
+        """:meth:`PlantDiagnoser._scan` with the signatures of the latest parameters
+        (``theta_all``: every subsystem's ``theta(t)``, concatenated in subsystem order)."""
         best, c, tau = self._kernel.fusion_scan(
-            self.theta_all, self.P0, self.pos, self.idx, self.sign, self.P, self.S, self.gram,
+            theta_all, self.P0, self.pos, self.idx, self.sign, self.P, self.S, self.gram,
             self.gmax, self.row_sub, self.row_loc, self.n_loc, diag._zu, diag._C, diag._omega,
             diag._Minv, sig * sig, self.spans, self.span_mask, t,
         )  # fmt: skip
@@ -541,14 +504,13 @@ def _compiled_fusion(diag: PlantDiagnoser, engine: str) -> _CompiledFusion | Non
         return None
     try:
         from arxfdi import kernel_fusion
-        from arxfdi.kernel import KernelEngine
     except ImportError:
         if engine == "kernel":
             raise ConfigError(
                 "the compiled fusion is not available (arxfdi.kernel_fusion needs numba)"
             ) from None
         return None
-    return _CompiledFusion(diag, kernel_fusion, KernelEngine)
+    return _CompiledFusion(diag, kernel_fusion)
 
 
 # ---------------------------------------------------------------------- diagnoser
@@ -660,6 +622,8 @@ class PlantDiagnoser:
         self._scale_start = [d.structure.max_lag + d.warmup for d in self.subsystems]
         self._shape_cache: dict[str, np.ndarray] = {}
         self._labels = self.cmap.labels
+        off = np.cumsum([0] + [d.structure.n_params for d in self.subsystems])
+        self._theta_slices = [slice(int(a), int(b)) for a, b in pairwise(off)]
         self._fused = _compiled_fusion(self, engine)
         self.reset()
 
@@ -705,7 +669,6 @@ class PlantDiagnoser:
         self._Minv = np.zeros((0, 0))
         self.last_row: dict[str, Any] | None = None
         self.last_subsystem_events: list[FaultEvent] = []
-        self._scan_on = False  # compiled path: `scanning`, cached once true
 
     # ------------------------------------------------------------------ read-only
     @property
@@ -715,7 +678,7 @@ class PlantDiagnoser:
     @property
     def sigmas(self) -> np.ndarray:
         """Current noise-scale estimates ``sigma_k`` (NaN before the first update)."""
-        return np.array([s.sigma for s in self._scales])
+        return np.sqrt(np.array([s.var if s.count else math.nan for s in self._scales]))
 
     @property
     def scanning(self) -> bool:
@@ -936,22 +899,9 @@ class PlantDiagnoser:
             x = x - self._signal_correction(t)
             x[~np.isfinite(x)] = np.nan
         K = len(self.subsystems)
-        fused = self._fused
         sub_events: list[FaultEvent] = []
-        if fused is None:
-            z = np.empty(K)
-            thetas = []
-            paper_t = np.full(K, np.nan)
-            for k, d in enumerate(self.subsystems):
-                oi, ii = self._cols[k]
-                sub_events.extend(d.update(x[oi], x[ii]))
-                rec = d.last_step
-                z[k] = rec.z
-                thetas.append(rec.theta)
-                if rec.t_row is not None and rec.t_row.size:
-                    paper_t[k] = float(np.max(np.abs(rec.t_row)))
-        else:
-            z, thetas, paper_t = fused.step_subsystems(self, x, sub_events)
+        z, theta_all, paper_t = self._step_subsystems(x, sub_events)
+        thetas = [theta_all[sl] for sl in self._theta_slices]
         self.last_subsystem_events = sub_events
         events: list[FusedEvent] = []
         zu = z.copy()
@@ -973,16 +923,10 @@ class PlantDiagnoser:
         self._excl[:-1] = self._excl[1:]
         self._excl[-1] = self._open
         stat, best_label = np.nan, None
-        if fused is None:
-            scanning = self.scanning
-        else:
-            sig = fused.sigmas(self)
-            if not self._scan_on:  # noise-scale counts only grow (until reset / load)
-                self._scan_on = self.scanning
-            scanning = self._scan_on
-        if scanning:
+        sig = self.sigmas
+        if self.scanning:
             if not self._open:
-                if fused is None:
+                if self._fused is None:
                     S = self._S[:, :, : max(self.spans)]
                     G = [
                         np.einsum("lj,djn->ldn", pm.matrix(th), S)
@@ -990,7 +934,7 @@ class PlantDiagnoser:
                     ]
                     stat, c_best, tau_best = self._scan(G, t)
                 else:
-                    stat, c_best, tau_best = fused.scan(self, t, sig)
+                    stat, c_best, tau_best = self._fused.scan(self, t, sig, theta_all)
                 if np.isfinite(stat):
                     best_label = self._labels[c_best]
                     if stat >= self.threshold:
@@ -1010,7 +954,7 @@ class PlantDiagnoser:
         self.last_row = {
             "sample": t,
             "z": z,
-            "sigma": self.sigmas if fused is None else sig,
+            "sigma": sig,
             "theta": thetas,
             "paper_t": paper_t,
             "stat": stat,
@@ -1020,6 +964,32 @@ class PlantDiagnoser:
         return events
 
     # ------------------------------------------------------------------ fusion
+    def _step_subsystems(
+        self, x: np.ndarray, sub_events: list[FaultEvent]
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every subsystem takes its sample (its events appended to ``sub_events``); returns
+        ``z(t)``, every ``theta(t)`` concatenated in subsystem order and each subsystem's own
+        ``max_i |t_i|`` (NaN when it evaluated no window), the values of
+        :attr:`arxfdi.Diagnoser.last_step`, read without building it from a compiled engine."""
+        K = len(self.subsystems)
+        z = np.empty(K)
+        paper_t = np.empty(K)
+        theta = np.empty(self._theta_slices[-1].stop)
+        for k, d in enumerate(self.subsystems):
+            oi, ii = self._cols[k]
+            sub_events.extend(d.update(x[oi], x[ii]))
+            sl = self._theta_slices[k]
+            fast = getattr(d._engine, "last_values", None)  # arxfdi.kernel.KernelEngine
+            if fast is not None:
+                z[k], paper_t[k] = fast(theta[sl])
+                continue
+            rec = d.last_step
+            z[k] = rec.z
+            theta[sl] = rec.theta
+            has_t = rec.t_row is not None and rec.t_row.size
+            paper_t[k] = float(np.max(np.abs(rec.t_row))) if has_t else np.nan
+        return z, theta, paper_t
+
     def _scan(self, G: list[np.ndarray], t: int) -> tuple[float, int, int]:
         """max |chi| over candidates and scan spans for onsets ``t - l + 1`` (arxfdi.fusion)."""
         n_loc, n_d = self.cmap.n_locations, self.cmap.n_shapes
