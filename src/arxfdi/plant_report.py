@@ -40,7 +40,7 @@ import pandas as pd
 from arxfdi.errors import ArxfdiError, ShapeError
 from arxfdi.faults import NOISE, location_polynomial
 from arxfdi.fusion import FusedEvent, local_signatures, shape_matrix
-from arxfdi.report import FIGURE_DIR, MAX_EVENT_FIGURES, RC, html_page
+from arxfdi.report import FIGURE_DIR, MAX_EVENT_FIGURES, RC, html_page, html_table
 
 __all__ = [
     "ENVELOPE_BINS",
@@ -134,16 +134,7 @@ _LEFT = {
 
 
 def _table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
-    def cell(tag: str, value: Any, i: int) -> str:
-        left = i < len(header) and header[i].lower() in _LEFT
-        attr = ' class="l"' if left else ""
-        return f"<{tag}{attr}>{html.escape(str(value))}</{tag}>"
-
-    head = "".join(cell("th", h, i) for i, h in enumerate(header))
-    body = "".join(
-        "<tr>" + "".join(cell("td", v, i) for i, v in enumerate(r)) + "</tr>" for r in rows
-    )
-    return f"<table><tr>{head}</tr>{body}</table>"
+    return html_table(header, rows, left=_LEFT)
 
 
 def _measurement_matrix(measurements: Any, signals: Sequence[str]) -> np.ndarray:

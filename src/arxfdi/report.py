@@ -614,10 +614,20 @@ code { background: #f4f4f4; padding: 0 0.2em; }
 """
 
 
-def _table(header: Sequence[str], rows: Sequence[Sequence[Any]], *, classes=None) -> str:
+def html_table(
+    header: Sequence[str],
+    rows: Sequence[Sequence[Any]],
+    *,
+    classes: Sequence[str] | None = None,
+    left: frozenset[str] | set[str] | None = None,
+) -> str:
+    """An escaped HTML table; columns whose lower-case header is in ``left`` (default: this
+    report's) are left-aligned, ``classes[k]`` is row ``k``'s CSS class."""
+    left_cols = _LEFT if left is None else left
+
     def cell(tag: str, value: Any, i: int) -> str:
         text = html.escape(str(value))
-        left = i < len(header) and header[i].lower() in _LEFT
+        left = i < len(header) and header[i].lower() in left_cols
         attr = ' class="l"' if left else ""
         return f"<{tag}{attr}>{text}</{tag}>"
 
@@ -690,7 +700,7 @@ def _events_html(run: ReportRun) -> str:
             f"{html.escape(tr.location)} from sample {tr.onset}. The row matching it in location, "
             "shape and onset is highlighted.</p>"
         )
-    return note + _table(header, rows, classes=classes)
+    return note + html_table(header, rows, classes=classes)
 
 
 def _settings_html(run: ReportRun) -> str:
@@ -708,7 +718,7 @@ def _settings_html(run: ReportRun) -> str:
          f"shapes {', '.join(s.name for s in diag.bank.shapes)}"],
         ["samples", f"{len(run.result.trace)} in the trace, {run.result.n_skipped} skipped"],
     ]  # fmt: skip
-    return _table(["setting", "value"], rows)
+    return html_table(["setting", "value"], rows)
 
 
 def _figure_plan(run: ReportRun) -> list[tuple[_Figure, Any]]:
@@ -854,7 +864,7 @@ def write_runs_report(
     parts = [f"<h1>{html.escape(title)}</h1>"]
     parts += [f"<p>{html.escape(p)}</p>" for p in intro]
     for caption, header, rows in tables:
-        parts.append(f"<h3>{html.escape(caption)}</h3>" + _table(header, rows))
+        parts.append(f"<h3>{html.escape(caption)}</h3>" + html_table(header, rows))
     with matplotlib.rc_context(RC):
         for run, plan in zip(runs, plans, strict=True):
             parts.append(f"<h2>{html.escape(run.name)}</h2>")
