@@ -1172,13 +1172,12 @@ def _write_targets(res: QualityResults, w) -> None:
         bound = float(stats.norm.ppf(0.75)) / hi
         shapes_ok = bool((m1.drop("outlier", errors="ignore") <= 0.05).all())
         out_at = bool(m1.get("outlier", 0.0) <= 1.1 * bound)
-        verdict = (
-            yes(False)
-            if not (p1 <= 0.05 and shapes_ok and out_at)
-            else "met (pooled, steps, drifts); outliers at their bound"
-            if m1.get("outlier", 0.0) > 0.05
-            else yes(True)
-        )
+        if not (p1 <= 0.05 and shapes_ok and out_at):
+            verdict = yes(False)
+        elif m1.get("outlier", 0.0) > 0.05:
+            verdict = "met (pooled, steps, drifts); outliers at their bound"
+        else:
+            verdict = yes(True)
         rows.append((f"median relative magnitude error <= 5% at SNR {hi:g} when the best is "
                      "right, annealing (first report / last revision)",
                      f"all {p0:.3f} / {p1:.3f}; "
