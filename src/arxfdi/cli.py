@@ -132,6 +132,18 @@ def _diagnose(
         err_console.print(f"wrote report to {path}", highlight=False)
 
 
+def _configured_target(config: Path) -> float:
+    """The false-alarm target a config states (``[detection]``, or ``[fusion]`` of a plant)."""
+    from arxfdi.io.config import read_toml
+
+    raw = read_toml(config)
+    section = raw.get("fusion" if "subsystems" in raw else "detection", {})
+    value = section.get("false_alarms_per_million", 1.0) if isinstance(section, dict) else 1.0
+    if not isinstance(value, (int, float)) or isinstance(value, bool):
+        raise ArxfdiError(f"{config}: false_alarms_per_million = {value!r} is not a number")
+    return float(value)
+
+
 def _is_plant_config(config: Path) -> bool:
     """A configuration with ``[[subsystems]]`` describes a plant of several MISO subsystems."""
     import tomllib
@@ -941,8 +953,11 @@ def bench_live(
 def calibrate(
     data: Path = typer.Argument(..., help="Fault-free training data (CSV or Parquet)."),
     config: Path = typer.Option(..., "--config", "-c", help="TOML configuration."),
-    false_alarms_per_million: float = typer.Option(
-        ..., "--false-alarms-per-million", help="Target false alarms per 1e6 samples."
+    false_alarms_per_million: Optional[float] = typer.Option(  # noqa: UP045
+        None,
+        "--false-alarms-per-million",
+        help="Target false alarms per 1e6 samples (per subsystem in a plant); default: the "
+        "config's false_alarms_per_million ([detection], or [fusion] for a plant), else 1.",
     ),
     out: Optional[Path] = typer.Option(  # noqa: UP045
         None, "--out", help="Write the calibrated config here (default: CONFIG, needs --force)."
@@ -954,7 +969,11 @@ def calibrate(
     def run() -> None:
         from arxfdi.tune.calibrate import calibrate_config
 
-        cal, path = calibrate_config(data, config, false_alarms_per_million, out=out, force=force)
+        target = false_alarms_per_million
+        if target is None:
+            target = _configured_target(config)
+            say(f"target: {target:g} false alarms per 1e6 samples (the config's)")
+        cal, path = calibrate_config(data, config, target, out=out, force=force)
         lines = cal.summary_lines()
         console.print(escape(lines[0]), highlight=False, soft_wrap=True)
         for line in lines[1:]:
@@ -964,7 +983,7 @@ def calibrate(
         if cal.expected_alarms < 5:
             say(
                 f"warning: the target means only {cal.expected_alarms:.2g} alarm(s) on these "
-                f"data; the threshold is {cal.method} (see above), not counted"
+                "data, too few to count it: the threshold is chosen as said above"
             )
         say(f"wrote {path}")
 

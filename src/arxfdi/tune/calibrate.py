@@ -103,6 +103,7 @@ __all__ = [
     "calibrate",
     "calibrate_config",
     "calibrate_default_run",
+    "calibrate_plant_run",
     "calibrate_run",
     "choose_threshold",
     "count_alarms",
@@ -315,12 +316,16 @@ class Calibration:
             "extrapolated": "extrapolated: the largest of the Gumbel tail fit's threshold "
             f"({self.tail_threshold:.3f}) and the floor ({self.floor:.3f}"
             + (
-                f" = derived {self.derived:.3f} x sqrt(max(1, inflation {self.inflation:.2f}))"
-                if np.isfinite(self.derived)
-                else ", the counting answer"
+                ", the counting answer"
+                if not np.isfinite(self.derived)
+                else f" = derived {self.derived:.3f}"
+                if not np.isfinite(self.inflation)
+                else f" = derived {self.derived:.3f} x sqrt(max(1, inflation {self.inflation:.2f}))"
             )
             + "); never below the derived threshold without the data to show it",
             "assessed": "as configured",
+            "derived": "derived: the threshold the target gives by theory; too few samples "
+            "for a tail fit, and no alarm on them at it",
         }[self.method]
         lo, hi = self.observed_interval
         lines = [
@@ -343,8 +348,12 @@ class Calibration:
             )
         if np.isfinite(self.derived):
             lines.append(
-                f"derived threshold for this target: {self.derived:.3f}; measured variance "
-                f"inflation of the statistics k = {self.inflation:.2f}"
+                f"derived threshold for this target: {self.derived:.3f}"
+                + (
+                    f"; measured variance inflation of the statistics k = {self.inflation:.2f}"
+                    if np.isfinite(self.inflation)
+                    else ""
+                )
             )
         if self.method not in ("count", "assessed"):
             lines.append(
@@ -453,16 +462,19 @@ def _regime(expected: float) -> str:
     return "tail" if expected >= 1.0 else "extrapolated"
 
 
-def _tail_fields(values: np.ndarray, m: int, target: float, phi: float = 1.0) -> dict:
+def _tail_fields(
+    values: np.ndarray, m: int, target: float, phi: float = 1.0, block: int | None = None
+) -> dict:
     """The tail fit of ``values`` (per-sample statistics) and its threshold for ``target``
     (crossings confirmed with probability ``phi``), with a 90 % interval.  The shape is free
     when the target lies within the data (``E >= 1``), Gumbel beyond (:mod:`arxfdi.tune.tail`).
+    Blocks of ``block`` samples (default :func:`_block` of ``m``).
     """
     from arxfdi.tune.tail import fit_tail
 
     values = np.asarray(values, dtype=float)
     values = values[np.isfinite(values)]
-    B = _block(m)
+    B = _block(m) if block is None else int(block)
     if values.size < 3 * B:
         return {}
     shape = "gumbel" if _regime(target * values.size / 1e6) == "extrapolated" else "free"
@@ -757,20 +769,34 @@ def calibrate_config(
     if target.exists() and not force:
         hint = "" if out is not None else " (or write a new file with --out NEW.toml)"
         raise ArxfdiError(f"{target}: already exists; pass --force to overwrite it{hint}")
-    diag = Diagnoser.from_config(config)
-    run = load_run_data(data, diag)
-    if diag.mode == "default":
-        cal = calibrate_default_run(diag.config, run, target_per_million)
-    else:
-        cal = calibrate_run(diag, run, target_per_million)
     raw = tomllib.loads(config.read_text(encoding="utf-8"))
-    det = raw.setdefault("detection", {})
-    det["threshold"] = cal.threshold
-    if diag.mode == "default":  # the target the threshold was chosen for, for the reader
-        det["false_alarms_per_million"] = float(target_per_million)
-    load_config(raw)  # still valid
+    if "subsystems" in raw:  # a plant: the fusion's scan threshold
+        from arxfdi.plant.config import load_plant_config
+        from arxfdi.plant.data import load_plant_data
+        from arxfdi.plant.diagnoser import PlantDiagnoser
+
+        plant = PlantDiagnoser(load_plant_config(config))
+        cal = calibrate_plant_run(plant.config, load_plant_data(data, plant), target_per_million)
+        fus = raw.setdefault("fusion", {})
+        fus["threshold"] = cal.threshold
+        fus["false_alarms_per_million"] = float(target_per_million)
+        load_plant_config(raw)  # still valid
+        section = "[fusion]"
+    else:
+        diag = Diagnoser.from_config(config)
+        run = load_run_data(data, diag)
+        if diag.mode == "default":
+            cal = calibrate_default_run(diag.config, run, target_per_million)
+        else:
+            cal = calibrate_run(diag, run, target_per_million)
+        det = raw.setdefault("detection", {})
+        det["threshold"] = cal.threshold
+        if diag.mode == "default":  # the target the threshold was chosen for, for the reader
+            det["false_alarms_per_million"] = float(target_per_million)
+        load_config(raw)  # still valid
+        section = "[detection]"
     header = (
-        f"# [detection] threshold = {cal.threshold:g} calibrated by `arxfdi calibrate` on "
+        f"# {section} threshold = {cal.threshold:g} calibrated by `arxfdi calibrate` on "
         f"{Path(data).name}, target {target_per_million:g} false alarms per 1e6 samples:\n"
         + "".join(f"# {line}\n" for line in cal.summary_lines()[1:])
     )
@@ -779,3 +805,101 @@ def calibrate_config(
     target.parent.mkdir(parents=True, exist_ok=True)
     target.write_text(header + compact_arrays(tomli_w.dumps(raw)), encoding="utf-8")
     return cal, target
+
+
+def _with_fusion(config, **update):
+    fus = config.fusion.model_copy(update=update)
+    return config.model_copy(update={"fusion": fus})
+
+
+def calibrate_plant_run(
+    config, run, target_per_million: float, *, low: float = 2.0, high: float = 12.0
+) -> Calibration:
+    """Calibrate a plant's fusion threshold (``[fusion] threshold``) on fault-free ``run``.
+
+    The procedure of :func:`calibrate_default_run` applied to the fusion's scan
+    (:mod:`arxfdi.plant.fusion`, *Detection*): one run with the scan unable to alarm records
+    its statistic ``max |chi|`` per sample (trace column ``stat``, NaN while not scanning); the
+    tail fit of those values (blocks of twice the longest scan span), the regime of the module
+    docstring (count / tail / extrapolated) and the confirmed fraction ``phi`` follow, counting
+    fused first reports (revision 0) of full runs.  The floor of an extrapolation is the
+    fusion's derived (Bonferroni) threshold for the target.
+
+    Rates follow ``[fusion] false_alarms_per_million``: per 10^6 samples **per subsystem**, so
+    a plant of ``K`` subsystems may raise ``K`` times the target per 10^6 plant samples;
+    ``n_monitored`` counts subsystem samples (``K`` per scanned plant sample) and every rate
+    reported is per 10^6 of them.
+    """
+    from dataclasses import replace
+
+    from arxfdi.plant.diagnoser import PlantDiagnoser
+
+    if not (np.isfinite(target_per_million) and target_per_million > 0):
+        raise ConfigError(
+            f"false alarms per million = {target_per_million!r} must be a finite number > 0"
+        )
+
+    def alarms(h: float) -> int:
+        diag = PlantDiagnoser(_with_fusion(config, threshold=float(h)))
+        return sum(1 for e in diag.process_run(run, trace=False).events if e.revision == 0)
+
+    quiet = PlantDiagnoser(_with_fusion(config, threshold=NO_ALARM))
+    values = quiet.process_run(run).trace["stat"].to_numpy(dtype=float)
+    K = len(quiet.subsystems)
+    derived = float(
+        PlantDiagnoser(
+            _with_fusion(config, threshold=None, false_alarms_per_million=float(target_per_million))
+        ).threshold
+    )
+    n_scan = int(np.isfinite(values).sum())
+    plant_target = K * float(target_per_million)  # per 10^6 plant samples
+    block = 2 * max(quiet.spans)
+    tail = _tail_fields(values, quiet.m, plant_target, block=block)
+    expected = plant_target * n_scan / 1e6
+    if "_fit" in tail:
+        fit = tail["_fit"]
+        a = alarms(fit.threshold(10.0 / max(n_scan, 1)))
+        tail = _tail_threshold(fit, plant_target, float(np.clip(a / 10.0, 0.1, 1.0)))
+    method, h = _choose(expected, math.nan, tail, derived)
+    if method == "count":
+        budget = plant_target * n_scan / 1e6
+        lo, hi = low, high
+        n_hi = alarms(hi)
+        if n_hi > budget:
+            raise DataError(
+                f"even fusion threshold {high:g} gives {n_hi} alarm(s) on {n_scan} scanned "
+                f"samples, more than the target {target_per_million:g} per 1e6 per subsystem: "
+                "the training data are not fault-free, or the models do not fit them"
+            )
+        while hi - lo > 1e-3:
+            mid = 0.5 * (lo + hi)
+            if alarms(mid) <= budget:
+                hi = mid
+            else:
+                lo = mid
+        h = hi
+        if expected < MIN_EXPECTED and h < derived:
+            # too few scanned samples for a tail fit: they cannot show a lower threshold
+            method, h = "derived", derived
+    h = float(np.ceil(h * 1000.0) / 1000.0)
+    k = alarms(h)
+    n_mon = max(K * n_scan, 1)
+    base = Calibration(
+        threshold=h,
+        target_per_million=float(target_per_million),
+        rate_per_million=1e6 * k / n_mon,
+        n_alarms=k,
+        n_monitored=n_mon,
+        exceedance_per_million=float("nan"),
+    )
+    fit = tail.get("_fit")
+    cal = _finish(base, tail, method=method, derived=derived, floor=derived)
+    if fit is not None:  # the fit's rates are per plant sample: per subsystem sample
+        exp = _expected(fit, cal.threshold, cal.confirmed)
+        lo_, hi_ = exp["expected_interval"]
+        cal = replace(
+            cal,
+            expected_per_million=exp["expected_per_million"] / K,
+            expected_interval=(lo_ / K, hi_ / K),
+        )
+    return cal
