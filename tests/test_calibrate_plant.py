@@ -103,3 +103,16 @@ def test_calibrate_defaults_to_the_configs_target(tmp_path):
     out = load_config(tmp_path / "cal.toml")
     assert out.detection.false_alarms_per_million == 2000.0
     assert "target 2000" in (tmp_path / "cal.toml").read_text().splitlines()[0]
+
+
+def test_an_invalid_config_is_named_before_the_output_file(tmp_path):
+    cfg = tmp_path / "model.toml"
+    cfg.write_text(
+        '[model]\noutput = "y"\nna = 1\ninputs = [{ name = "u", nb = 1 }]\n'
+        '[detection]\nthreshold = "high"\n'
+    )
+    pd.DataFrame({"y": np.zeros(50), "u": np.zeros(50)}).to_csv(tmp_path / "d.csv", index=False)
+    res = runner.invoke(app, ["calibrate", str(tmp_path / "d.csv"), "-c", str(cfg)])
+    assert res.exit_code != 0
+    assert "detection.threshold" in res.output and "already exists" not in res.output
+    assert "Traceback" not in res.output

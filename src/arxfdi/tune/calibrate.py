@@ -752,30 +752,34 @@ def calibrate_config(
 ) -> tuple[Calibration, Path]:
     """``arxfdi calibrate``: calibrate on fault-free ``data`` and write the threshold.
 
-    The configuration ``config`` is copied with ``[detection] threshold`` replaced (other keys
-    as the user wrote them) into ``out``, or into ``config`` itself; an existing file is only
-    replaced with ``force``.  Returns the calibration and the path written.
+    The configuration ``config`` is copied with ``[detection] threshold`` replaced (a plant
+    config: ``[fusion] threshold``, :func:`calibrate_plant_run`; other keys as the user wrote
+    them) into ``out``, or into ``config`` itself; an existing file is only replaced with
+    ``force`` (checked once the config is known to be valid).  Returns the calibration and the
+    path written.
     """
-    import tomllib
-
     import tomli_w
 
     from arxfdi.diagnoser import Diagnoser
-    from arxfdi.io.config import load_config
+    from arxfdi.io.config import load_config, read_toml
     from arxfdi.io.timebase import load_run_data
 
     config = Path(config)
-    target = Path(out) if out is not None else config
-    if target.exists() and not force:
-        hint = "" if out is not None else " (or write a new file with --out NEW.toml)"
-        raise ArxfdiError(f"{target}: already exists; pass --force to overwrite it{hint}")
-    raw = tomllib.loads(config.read_text(encoding="utf-8"))
+    raw = read_toml(config)
+    plant = diag = None
     if "subsystems" in raw:  # a plant: the fusion's scan threshold
         from arxfdi.plant.config import load_plant_config
         from arxfdi.plant.data import load_plant_data
         from arxfdi.plant.diagnoser import PlantDiagnoser
 
         plant = PlantDiagnoser(load_plant_config(config))
+    else:
+        diag = Diagnoser.from_config(config)
+    target = Path(out) if out is not None else config  # checked once the config is valid
+    if target.exists() and not force:
+        hint = "" if out is not None else " (or write a new file with --out NEW.toml)"
+        raise ArxfdiError(f"{target}: already exists; pass --force to overwrite it{hint}")
+    if plant is not None:
         cal = calibrate_plant_run(plant.config, load_plant_data(data, plant), target_per_million)
         fus = raw.setdefault("fusion", {})
         fus["threshold"] = cal.threshold
@@ -783,7 +787,6 @@ def calibrate_config(
         load_plant_config(raw)  # still valid
         section = "[fusion]"
     else:
-        diag = Diagnoser.from_config(config)
         run = load_run_data(data, diag)
         if diag.mode == "default":
             cal = calibrate_default_run(diag.config, run, target_per_million)
