@@ -277,9 +277,6 @@ def _identify(
 ) -> None:
     if out is not None and out.exists() and not force:
         raise ArxfdiError(f"{out}: already exists; pass --force to overwrite it")
-    if _is_plant_config(config):
-        _identify_plant(data, config, out, criterion, max_order, max_delay, report)
-        return
     if report is not None:
         if report.exists() and not report.is_dir():
             raise ArxfdiError(f"{report}: exists and is not a folder")
@@ -287,6 +284,10 @@ def _identify(
             raise ArxfdiError(
                 f"{report / 'commissioning.html'}: already exists; pass --force to overwrite it"
             )
+    if _is_plant_config(config):
+        _identify_plant(data, config, out, criterion, max_order, max_delay, report, force)
+        return
+    if report is not None:
         from arxfdi.tune.commission import commission_file
 
         com, base, messages = commission_file(
@@ -326,22 +327,41 @@ def _identify(
         say(f"wrote {out}")
 
 
-def _identify_plant(data, config, out, criterion, max_order, max_delay, report) -> None:
+def _identify_plant(
+    data, config, out, criterion, max_order, max_delay, report, force=False
+) -> None:
     from arxfdi.tune.identify import identify_plant_file, plant_toml
 
+    kw = {"criterion": criterion, "max_order": max_order, "max_delay": max_delay}
     if report is not None:
-        raise ArxfdiError(
-            "--report is written for one subsystem: run identify --report on a config with the "
-            "[model] of the subsystem you want to see"
-        )
-    d, results, messages = identify_plant_file(
-        data, config, criterion=criterion, max_order=max_order, max_delay=max_delay
-    )
+        from arxfdi.tune.plant_commission import commission_plant_file
+
+        com, d, results, messages = commission_plant_file(data, config, **kw)
+    else:
+        d, results, messages = identify_plant_file(data, config, **kw)
     for line in messages:
         say(line)
     for sub, res in zip(d["subsystems"], results, strict=True):
         for line in res.summary_lines():
             say(f"subsystem {sub.get('name', sub['output'])!r}: {line}")
+    if report is not None:
+        from arxfdi.report.commission import write_plant_commissioning_report
+
+        a = com.assessment
+        expected = (
+            f"expected {a.expected_per_million:.3g} false alarms per 1e6 subsystem samples "
+            f"(90 % interval {a.expected_interval[0]:.3g} .. {a.expected_interval[1]:.3g})"
+            if a.expected_per_million == a.expected_per_million
+            else "too few samples for a tail fit of the scan statistic"
+        )
+        say(
+            f"fusion threshold {com.threshold:.3f}: {expected}; {a.n_alarms} alarm(s) in "
+            f"{a.n_monitored} subsystem samples of the training data"
+        )
+        page = write_plant_commissioning_report(
+            com, report, title=f"arxfdi commissioning on {data.name}", overwrite=force
+        )
+        say(f"wrote commissioning report {page}")
     text = plant_toml(d, results, source=data.name)
     if out is None:
         sys.stdout.write(text)

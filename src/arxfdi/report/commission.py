@@ -20,7 +20,7 @@ import numpy as np
 from arxfdi.errors import ArxfdiError
 from arxfdi.report.html import FIGURE_DIR, RC, html_page, html_table
 
-__all__ = ["FIGURES", "write_commissioning_report"]
+__all__ = ["FIGURES", "write_commissioning_report", "write_plant_commissioning_report"]
 
 FIGURES = ("commission-fit.png", "commission-acf.png", "commission-residual.png")
 PAGE = "commissioning.html"
@@ -108,13 +108,13 @@ def _p(text: str) -> str:
     return f"<p>{html.escape(text)}</p>"
 
 
-def _sections(com) -> list[str]:
+def _fit_parts(com, figures: tuple[str, str, str] = FIGURES, h: int = 2) -> list[str]:
+    """The fit and residual sections of one (sub)system: ``com`` has the fields of
+    :class:`arxfdi.tune.plant_commission.SubsystemFit`; headings at level ``h``."""
     sel = com.selection
-    cfg = com.config
     nm = sel.noise
-    a = com.assessment
     parts: list[str] = []
-    parts.append("<h2>Fit</h2>")
+    parts.append(f"<h{h}>Fit</h{h}>")
     parts.append(
         html_table(
             ["quantity", "value"],
@@ -140,7 +140,7 @@ def _sections(com) -> list[str]:
         )
     )
     if sel.offsets:
-        parts.append("<h3>Operating point ([model] offsets)</h3>")
+        parts.append(f"<h{h + 1}>Operating point ([model] offsets)</h{h + 1}>")
         parts.append(
             html_table(
                 ["signal", "operating point", "SD in the training data"],
@@ -152,11 +152,11 @@ def _sections(com) -> list[str]:
             )
         )
     parts.append(
-        f'<figure><img src="{FIGURE_DIR}/{FIGURES[0]}" alt="fit"><figcaption>The first '
+        f'<figure><img src="{FIGURE_DIR}/{figures[0]}" alt="fit"><figcaption>The first '
         "rows of the estimation sample: measured output, one-step prediction and free-run "
         "simulation (deviations from the operating point).</figcaption></figure>"
     )
-    parts.append("<h2>Residual: whiteness and distribution (the noise model)</h2>")
+    parts.append(f"<h{h}>Residual: whiteness and distribution (the noise model)</h{h}>")
     white = "white" if sel.white else "NOT white"
     tails = f"Student-t with {nm.dof:.3g} degrees of freedom" if nm.dof else "Gaussian"
     colour = (", ".join(f"{c:+.3f}" for c in nm.ar)) if nm.ar else "none (AR order 0 by BIC)"
@@ -186,15 +186,22 @@ def _sections(com) -> list[str]:
         )
     )
     parts.append(
-        f'<figure><img src="{FIGURE_DIR}/{FIGURES[1]}" alt="acf"><figcaption>Autocorrelations '
+        f'<figure><img src="{FIGURE_DIR}/{figures[1]}" alt="acf"><figcaption>Autocorrelations '
         "of the one-step residual; outside the dashed band the residual is not white at the "
         "5 % level (each lag on its own).</figcaption></figure>"
     )
     parts.append(
-        f'<figure><img src="{FIGURE_DIR}/{FIGURES[2]}" alt="residual"><figcaption>Distribution '
+        f'<figure><img src="{FIGURE_DIR}/{figures[2]}" alt="residual"><figcaption>Distribution '
         "of the residual over its robust scale (log density): heavy tails show as mass far "
         "above the Gaussian curve.</figcaption></figure>"
     )
+    return parts
+
+
+def _sections(com) -> list[str]:
+    cfg = com.config
+    a = com.assessment
+    parts = _fit_parts(com)
     parts.append("<h2>False alarms</h2>")
     if math.isfinite(a.expected_per_million) or a.n_monitored:
         lo, hi = a.expected_interval
@@ -334,5 +341,157 @@ def write_commissioning_report(
         _fig_residual(com, fig_dir / FIGURES[2])
     parts = [f"<h1>{html.escape(title)}</h1>", _p(f"Fault-free training data: {com.source}.")]
     parts += _sections(com)
+    page.write_text(html_page(title, parts), encoding="utf-8")
+    return page
+
+
+def _plant_figures(k: int) -> tuple[str, str, str]:
+    return tuple(f.replace("commission-", f"commission-{k}-") for f in FIGURES)  # type: ignore[return-value]
+
+
+def _plant_sections(com) -> list[str]:
+    a = com.assessment
+    cfg = com.config
+    fc = cfg.fusion
+    parts: list[str] = ["<h2>Plant</h2>"]
+    parts.append(
+        html_table(
+            ["subsystem", "output", "inputs", "structure"],
+            [
+                [
+                    f.name,
+                    f.selection.structure.output,
+                    ", ".join(f.selection.structure.input_names),
+                    f.selection.describe(),
+                ]
+                for f in com.subsystems
+            ],
+            left={"subsystem", "output", "inputs", "structure"},
+        )
+    )
+    lo, hi = a.expected_interval
+    olo, ohi = a.observed_interval
+    how = "explicit" if fc.threshold else f"derived for {fc.false_alarms_per_million:g} per 1e6"
+    parts.append("<h2>False alarms of the fusion</h2>")
+    parts.append(
+        html_table(
+            ["quantity", "value"],
+            [
+                ["scan threshold on |chi|", f"{com.threshold:.3f} ({how})"],
+                ["warm-up (noise-scale updates before the scan)", str(com.warmup)],
+                [
+                    "expected false alarms per 1e6 subsystem samples (tail fit, 90 % interval)",
+                    f"{_fmt(a.expected_per_million, '.3g')} ({_fmt(lo, '.3g')} .. "
+                    f"{_fmt(hi, '.3g')}); {a.n_blocks} block maxima, confirmed fraction "
+                    f"{a.confirmed:.2f}",
+                ],
+                [
+                    "threshold the tail fit gives the target (90 % interval)",
+                    f"{_fmt(a.tail_threshold, '.3f')} ({_fmt(a.tail_interval[0], '.3f')} .. "
+                    f"{_fmt(a.tail_interval[1], '.3f')})",
+                ],
+                [
+                    "alarms on the training data",
+                    f"{a.n_alarms} in {a.n_monitored} subsystem samples (90 % interval "
+                    f"{1e6 * olo:.3g} .. {1e6 * ohi:.3g} per 1e6)",
+                ],
+                [
+                    "fault-free samples to count the target",
+                    f"{a.samples_needed} subsystem samples (the target then means 5 alarms)",
+                ],
+            ],
+        )
+    )
+    parts.append(
+        _p(
+            "The target counts per subsystem ([fusion] false_alarms_per_million). arxfdi "
+            "calibrate on this plant config chooses [fusion] threshold from such data "
+            "(docs/commissioning.md)."
+        )
+    )
+    parts.append("<h2>Which faults can be detected, and at what size</h2>")
+    parts.append(
+        _p(
+            "The smallest magnitude the fusion's scan detects with probability 0.9 by one scan "
+            "length (the best of [fusion] spans), with every subsystem the fault enters; in the "
+            "signal's units and in training SDs of the signal; earliest = samples after the "
+            "onset at which that scan length is complete (arxfdi.tune.plant_commission)."
+        )
+    )
+    parts.append(
+        html_table(
+            ["fault", "seen by", "span", "detectable size", "in SDs of the signal", "earliest"],
+            [
+                [
+                    d["label"],
+                    ", ".join(d["subsystems"]),
+                    d["span"],
+                    _fmt(d["omega_90"]),
+                    _fmt(d["in_sd"], ".3g"),
+                    d["earliest"],
+                ]
+                for d in com.detectability
+            ],
+            left={"fault", "seen by"},
+        )
+    )
+    parts.append("<h2>Which faults can be told apart</h2>")
+    parts.append(
+        _p(
+            "For each fault, the other explanations most alike on the fusion's common span "
+            "(every subsystem's residual over its scale, onsets within m samples), and the "
+            "magnitude from which each leaves the candidate set; 'never' means the plant "
+            "cannot tell the two apart at any size."
+        )
+    )
+    rows: list[list[Any]] = []
+    for d in com.detectability:
+        alike = com.separation[d["label"]][:3]
+        text = "; ".join(
+            f"{x['other']} (rho {x['rho']:.3f}, from {_fmt(x['omega_sep'])})" for x in alike
+        )
+        never = [x["other"] for x in com.separation[d["label"]] if math.isinf(x["omega_sep"])]
+        rows.append([d["label"], text, ", ".join(never) or "–"])
+    parts.append(
+        html_table(
+            ["fault", "most alike (rho, told apart from size)", "never told apart from"],
+            rows,
+            left={"fault", "most alike (rho, told apart from size)", "never told apart from"},
+        )
+    )
+    for k, f in enumerate(com.subsystems):
+        parts.append(f"<h2>Subsystem {html.escape(f.name)}</h2>")
+        parts += _fit_parts(f, _plant_figures(k), h=3)
+    if com.messages:
+        parts.append("<h2>Notes</h2>" + "".join(_p(m) for m in com.messages))
+    return parts
+
+
+def write_plant_commissioning_report(
+    com, out_dir: str | Path, *, title: str, overwrite: bool = False
+) -> Path:
+    """Write ``out_dir/commissioning.html`` for a plant
+    (:class:`arxfdi.tune.plant_commission.PlantCommissioning`) with three figures per
+    subsystem in ``out_dir/figures/``; returns the page's path."""
+    import matplotlib
+
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ArxfdiError(f"{out_dir}: exists and is not a folder")
+    page = out_dir / PAGE
+    fig_dir = out_dir / FIGURE_DIR
+    names = [_plant_figures(k) for k in range(len(com.subsystems))]
+    if not overwrite:
+        for target in [page, *(fig_dir / f for fs in names for f in fs)]:
+            if target.exists():
+                raise ArxfdiError(f"{target}: already exists; pass --force to overwrite it")
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    with matplotlib.rc_context(RC):
+        for f, fs in zip(com.subsystems, names, strict=True):
+            _fig_fit(f, fig_dir / fs[0])
+            _fig_acf(f, fig_dir / fs[1])
+            _fig_residual(f, fig_dir / fs[2])
+    parts = [f"<h1>{html.escape(title)}</h1>", _p(f"Fault-free training data: {com.source}.")]
+    parts += _plant_sections(com)
     page.write_text(html_page(title, parts), encoding="utf-8")
     return page

@@ -99,6 +99,7 @@ __all__ = [
     "Calibration",
     "Recording",
     "alarm_centres",
+    "assess_plant_threshold",
     "assess_threshold",
     "calibrate",
     "calibrate_config",
@@ -846,8 +847,7 @@ def calibrate_plant_run(
         diag = PlantDiagnoser(_with_fusion(config, threshold=float(h)))
         return sum(1 for e in diag.process_run(run, trace=False).events if e.revision == 0)
 
-    quiet = PlantDiagnoser(_with_fusion(config, threshold=NO_ALARM))
-    values = quiet.process_run(run).trace["stat"].to_numpy(dtype=float)
+    quiet, values = _plant_quiet(config, run)
     K = len(quiet.subsystems)
     derived = float(
         PlantDiagnoser(
@@ -904,5 +904,62 @@ def calibrate_plant_run(
             cal,
             expected_per_million=exp["expected_per_million"] / K,
             expected_interval=(lo_ / K, hi_ / K),
+        )
+    return cal
+
+
+def _plant_quiet(config, run):
+    """``(quiet diagnoser, max |chi| per sample)`` of a plant run whose scan cannot alarm."""
+    from arxfdi.plant.diagnoser import PlantDiagnoser
+
+    quiet = PlantDiagnoser(_with_fusion(config, threshold=NO_ALARM))
+    return quiet, quiet.process_run(run).trace["stat"].to_numpy(dtype=float)
+
+
+def assess_plant_threshold(config, run, threshold: float | None = None) -> Calibration:
+    """What a plant ``config`` can promise on fault-free ``run`` (the plant commissioning
+    report, :mod:`arxfdi.tune.plant_commission`): at ``threshold`` (default: the fusion's own,
+    explicit or derived), the rate the tail fit of the scan statistic expects with its
+    interval and the fused first reports a run counts; rates per 10^6 subsystem samples as in
+    :func:`calibrate_plant_run`.  ``method = "assessed"``."""
+    from dataclasses import replace
+
+    from arxfdi.plant.diagnoser import PlantDiagnoser
+
+    quiet, values = _plant_quiet(config, run)
+    K = len(quiet.subsystems)
+    target = float(config.fusion.false_alarms_per_million)
+    derived = float(PlantDiagnoser(_with_fusion(config, threshold=None)).threshold)
+    if threshold is None:
+        threshold = config.fusion.threshold if config.fusion.threshold else derived
+
+    def alarms(h: float) -> int:
+        diag = PlantDiagnoser(_with_fusion(config, threshold=float(h)))
+        return sum(1 for e in diag.process_run(run, trace=False).events if e.revision == 0)
+
+    n_scan = max(int(np.isfinite(values).sum()), 1)
+    tail = _tail_fields(values, quiet.m, K * target, block=2 * max(quiet.spans))
+    if "_fit" in tail:
+        fit = tail["_fit"]
+        a = alarms(fit.threshold(10.0 / n_scan))
+        tail = _tail_threshold(fit, K * target, float(np.clip(a / 10.0, 0.1, 1.0)))
+    fit = tail.get("_fit")
+    k = alarms(float(threshold))
+    base = Calibration(
+        threshold=float(threshold),
+        target_per_million=target,
+        rate_per_million=1e6 * k / (K * n_scan),
+        n_alarms=k,
+        n_monitored=K * n_scan,
+        exceedance_per_million=float("nan"),
+    )
+    cal = _finish(base, tail, method="assessed", derived=derived, floor=derived)
+    if fit is not None:
+        exp = _expected(fit, cal.threshold, cal.confirmed)
+        lo, hi = exp["expected_interval"]
+        cal = replace(
+            cal,
+            expected_per_million=exp["expected_per_million"] / K,
+            expected_interval=(lo / K, hi / K),
         )
     return cal
