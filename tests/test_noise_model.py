@@ -232,3 +232,34 @@ def test_calibrate_fits_the_tail_of_the_engines_own_statistics():
     cal = calibrate_default_run(cfg, run, 1.0)
     assert cal.method == "extrapolated"
     assert cal.derived <= cal.threshold < 1.3 * cal.derived, cal
+
+
+def _short_run(y, u):
+    from arxfdi.io.timebase import RunData, TimeBase
+
+    tb = TimeBase(grid_of_row=np.arange(y.size), n_grid=y.size, segment_starts=[0])
+    return RunData(frame=pd.DataFrame({"y": y, "u": u[:, 0]}), y=y, u=u, timebase=tb)
+
+
+def test_calibrate_reads_its_extrapolation_against_the_fitted_law():
+    """``arxfdi calibrate`` on 1,500 samples (target 1 per 10^6: extrapolated).  Data that
+    follow the config's law (t 3.5, AR 0.4): the Gumbel fit and the inflation alone ask for
+    more than the derived threshold, their excess over the law's own records does not, so the
+    threshold stays near the derived one.  Data with heavier tails than the config says (t 2.5
+    against a claimed 30 degrees of freedom): the threshold stays well above it."""
+    from arxfdi.io.config import load_config
+    from arxfdi.tune.calibrate import calibrate_default_run
+
+    y, u = _plant(1500, seed=33)
+    cal = calibrate_default_run(load_config(_cfg({"ar": list(AR), "dof": DOF})), _short_run(y, u),
+                                1.0)  # fmt: skip
+    assert cal.method == "extrapolated"
+    uncorrected = max(cal.tail_threshold, cal.derived * np.sqrt(max(1.0, cal.inflation)))
+    assert cal.law_interval[0] <= cal.tail_threshold <= cal.law_interval[1], cal
+    assert cal.derived <= cal.threshold < 1.15 * cal.derived < uncorrected, cal
+    assert any("records of the fitted noise law" in line for line in cal.summary_lines())
+    y, u = _plant(1500, seed=33, dof=2.5)
+    light = calibrate_default_run(load_config(_cfg({"ar": list(AR), "dof": 30.0})),
+                                  _short_run(y, u), 1.0)  # fmt: skip
+    assert light.tail_threshold > light.law_interval[1], light
+    assert light.threshold > 1.3 * light.derived, light

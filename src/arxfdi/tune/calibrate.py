@@ -52,7 +52,8 @@ Short data: what the data can show (issue 15)
       ``k`` the measured variance inflation of the statistics (the largest robust variance,
       ``(1.4826 MAD)^2``, of a signature's statistic; 1 for white residuals of the assumed
       scale); in the paper mode the counting answer.  A threshold is never below the derived
-      one unless the data show it.
+      one unless the data show it.  In the default mode both are read against the fitted law
+      (*Under the fitted law*, below).
 
     Every calibration reports the rate it expects at the chosen threshold with a 90 %
     interval (the tail fit's, bootstrap over blocks), the alarms counted there on the
@@ -76,6 +77,31 @@ Short data: what the data can show (issue 15)
     the tail fit's rates are multiplied by ``phi`` (the rate expected at ``h`` is
     ``phi lambda(h)``, the threshold for the target solves ``phi lambda(h) = r``).  In the
     paper mode every crossing is an alarm: ``phi = 1``.
+
+Under the fitted law (default mode, extrapolated regime)
+    The Gumbel extrapolation and the inflation ``k`` are biased where the statistics are not
+    Gaussian below the target's level: with Student-t tails every statistic is divided by a
+    tail factor that makes its tail Gaussian *at the derived level* only, and the block maxima
+    of a few thousand samples lie far below it.  Measured on the DaISy winding model
+    (docs/real-data.md): on residuals drawn from its own fitted law (t, 3.8 degrees of freedom)
+    the derived threshold 5.53 raised no alarm in 10^6 samples, while the Gumbel extrapolation
+    from 1,250 of them gave 6.2 to 8.8 and ``k`` was about 1.4.  So the same procedure is run on
+    records that follow the fitted law exactly (:func:`law_reference`: :data:`LAW_REPLICATES`
+    seeded records of the monitored length drawn from ``[noise] ar, dof`` and the scale, the
+    statistics of the same engine): its median threshold ``h_law`` and inflation ``k_law`` are
+    what the procedure gives when the derived threshold is right (a parametric-bootstrap bias
+    estimate; Efron and Tibshirani, *An Introduction to the Bootstrap*, 1993, ch. 10).  The
+    data's excess over them is applied to the derived threshold ``c``::
+
+        h = max(c h_tail / h_law,  c sqrt(max(1, k / k_law)))      (never below c)
+
+    (a scale-type excess: residuals a factor ``a`` larger than the law's scale multiply every
+    statistic, its maxima and ``h_tail`` by ``a``).  The rate expected at ``h`` is the data's
+    tail fit read at ``h h_law / c``, where the law's extrapolation puts the same threshold.
+    Without a noise model the law is white Gaussian of the engine's scale (``h_law`` is then
+    the Gumbel's known excess over the Gaussian, :mod:`arxfdi.tune.tail`).  ``law_interval``
+    (5 % and 95 % of the replicates' thresholds) says whether the data's tail fit lies within
+    what the law itself gives on as many samples.
 """
 
 from __future__ import annotations
@@ -300,6 +326,9 @@ class Calibration:
     inflation: float = float("nan")
     n_blocks: int = 0
     confirmed: float = 1.0  # phi: the fraction of crossings that become alarms
+    law_threshold: float = float("nan")
+    law_interval: tuple[float, float] = (float("nan"), float("nan"))
+    law_inflation: float = float("nan")
 
     @property
     def samples_needed(self) -> int:
@@ -314,16 +343,27 @@ class Calibration:
             "count": "counted: the smallest threshold within the target on these data",
             "tail": "tail fit: the extreme-value fit of the statistic's block maxima "
             "(interpolated within the data)",
-            "extrapolated": "extrapolated: the largest of the Gumbel tail fit's threshold "
-            f"({self.tail_threshold:.3f}) and the floor ({self.floor:.3f}"
-            + (
-                ", the counting answer"
-                if not np.isfinite(self.derived)
-                else f" = derived {self.derived:.3f}"
-                if not np.isfinite(self.inflation)
-                else f" = derived {self.derived:.3f} x sqrt(max(1, inflation {self.inflation:.2f}))"
+            "extrapolated": (
+                "extrapolated: the largest of the Gumbel tail fit's threshold "
+                f"({self.tail_threshold:.3f}) and the floor ({self.floor:.3f}"
+                + (
+                    ", the counting answer"
+                    if not np.isfinite(self.derived)
+                    else f" = derived {self.derived:.3f}"
+                    if not np.isfinite(self.inflation)
+                    else f" = derived {self.derived:.3f} x sqrt(max(1, inflation "
+                    f"{self.inflation:.2f}))"
+                )
+                + "); never below the derived threshold without the data to show it"
             )
-            + "); never below the derived threshold without the data to show it",
+            if not np.isfinite(self.law_threshold)
+            else (
+                f"extrapolated against the fitted noise law: derived {self.derived:.3f} x the "
+                f"larger of tail fit {self.tail_threshold:.3f} / the law's own "
+                f"{self.law_threshold:.3f} and sqrt(max(1, inflation {self.inflation:.2f} / "
+                f"the law's {self.law_inflation:.2f})); never below the derived threshold "
+                "without the data to show it"
+            ),
             "assessed": "as configured",
             "derived": "derived: the threshold the target gives by theory; too few samples "
             "for a tail fit, and no alarm on them at it",
@@ -355,6 +395,14 @@ class Calibration:
                     if np.isfinite(self.inflation)
                     else ""
                 )
+            )
+        if np.isfinite(self.law_threshold):
+            lo_l, hi_l = self.law_interval
+            lines.append(
+                f"the same extrapolation on {LAW_REPLICATES} records of the fitted noise law "
+                f"(as long as these data): threshold {self.law_threshold:.3f} (90 % of them "
+                f"{lo_l:.3f} .. {hi_l:.3f}), k = {self.law_inflation:.2f}; these data's tail "
+                f"fit {self.tail_threshold:.3f}"
             )
         if self.method not in ("count", "assessed"):
             lines.append(
@@ -521,7 +569,10 @@ def _finish(base: Calibration, tail: dict, **fields) -> Calibration:
     fields.update({k: v for k, v in tail.items() if not k.startswith("_")})
     cal = replace(base, **fields)
     if fit is not None and not np.isfinite(cal.expected_per_million):
-        cal = replace(cal, **_expected(fit, cal.threshold, cal.confirmed))
+        # under the law correction the data's fit is read where the law's extrapolation
+        # would put the threshold (module docstring, *Under the fitted law*)
+        bias = cal.derived / cal.law_threshold if np.isfinite(cal.law_threshold) else 1.0
+        cal = replace(cal, **_expected(fit, cal.threshold / bias, cal.confirmed))
     return replace(cal, observed_interval=poisson_interval(cal.n_alarms, cal.n_monitored, LEVEL))
 
 
@@ -563,27 +614,92 @@ def default_statistics(diag, trace: pd.DataFrame) -> tuple[np.ndarray, np.ndarra
     ``M[j]`` belongs to ``samples[j]`` (NaN where a statistic is missing or the engine did not
     evaluate windows yet); ``k`` is the largest robust variance of one signature's statistic.
     """
-    from arxfdi.engine.default import residual_statistics
-
     samples = trace["sample"].to_numpy(dtype=np.int64)
     z = trace["z"].to_numpy(dtype=float)
     evaluated = np.isfinite(trace["max_abs_t"].to_numpy(dtype=float))
+    M, k_max = _largest_statistic(diag, z, evaluated)
+    return samples, M, k_max[0]
+
+
+def _largest_statistic(
+    diag, z: np.ndarray, evaluated: np.ndarray, pieces: int = 1
+) -> tuple[np.ndarray, list[float]]:
+    """``(M, k)`` of :func:`default_statistics` for residuals ``z`` (``evaluated``: where the
+    engine evaluated windows); ``k`` is given for each of ``pieces`` equal consecutive parts of
+    the record (one statistic evaluation for several records, :func:`law_reference`)."""
+    from arxfdi.engine.default import residual_statistics
+
     rate = float(diag.config.detection.false_alarms_per_million)
     stats_ = residual_statistics(
         diag.spec, diag.noise_law, diag.theta, z, float(diag.noise_scale), rate
     )
     n = z.size
     M = np.full(n, -np.inf)
-    k_max = 0.0
+    step = n // pieces
+    k_max = [0.0] * pieces
     for _, _, g in stats_:
         g = np.where(evaluated, g, np.nan)
         ok = np.isfinite(g)
-        if ok.sum() > 10:
-            med = np.median(g[ok])
-            k_max = max(k_max, float((1.4826 * np.median(np.abs(g[ok] - med))) ** 2))
+        for r in range(pieces):
+            gr, okr = g[r * step : (r + 1) * step], ok[r * step : (r + 1) * step]
+            if okr.sum() > 10:
+                med = np.median(gr[okr])
+                k = float((1.4826 * np.median(np.abs(gr[okr] - med))) ** 2)
+                k_max[r] = max(k_max[r], k)
         M = np.where(ok, np.maximum(M, np.abs(np.where(ok, g, 0.0))), M)
     M = np.where(np.isfinite(M), M, np.nan)
-    return samples, M, k_max
+    return M, k_max
+
+
+def law_residuals(law, scale: float, n: int, rng: np.random.Generator) -> np.ndarray:
+    """``n`` raw residuals drawn from the fitted noise law (:mod:`arxfdi.engine.noise`):
+    ``z = w / C(q)`` with ``w = rho s T``, ``T`` Student-t with ``[noise] dof`` degrees of
+    freedom (standard normal without tails), so that ``s`` is the engine's robust scale of
+    ``z``; ``z = s Z`` (white Gaussian) without a noise law.  The filter starts from rest after
+    a burn-in of 200 samples."""
+    from scipy import signal
+
+    if law is None:
+        return scale * rng.standard_normal(n)
+    burn = 200
+    T = rng.standard_t(law.dof, n + burn) if law.dof is not None else rng.standard_normal(n + burn)
+    w = law.rho * scale * T
+    return signal.lfilter([1.0], law.whitening, w)[burn:]
+
+
+#: Replicates of the fitted law's own extrapolation (module docstring, *Under the fitted law*)
+#: and the seed of their draws (calibration is deterministic).
+LAW_REPLICATES = 20
+LAW_SEED = 15
+
+
+def law_reference(diag, n: int, target: float, phi: float) -> dict:
+    """The extrapolation of :func:`calibrate_default_run` applied to data that follow the
+    fitted noise law exactly (module docstring, *Under the fitted law*): for
+    :data:`LAW_REPLICATES` records of ``n`` residuals drawn by :func:`law_residuals` (seeded),
+    the Gumbel tail fit's threshold for ``target`` (crossings confirmed with probability
+    ``phi``) and the variance inflation ``k``.  Returns ``law_threshold`` and ``law_inflation``
+    (their medians) and ``law_interval`` (the 5 % and 95 % quantiles of the threshold)."""
+    from arxfdi.tune.tail import fit_tail
+
+    rng = np.random.default_rng(LAW_SEED)
+    B = _block(diag.m)
+    R = LAW_REPLICATES
+    # one record of R n residuals (one evaluation of the statistics), cut into R records
+    z = law_residuals(diag.noise_law, float(diag.noise_scale), R * n, rng)
+    M_all, ks = _largest_statistic(diag, z, np.ones(R * n, dtype=bool), pieces=R)
+    hs = []
+    for r in range(R):
+        M = M_all[r * n : (r + 1) * n]
+        M = M[np.isfinite(M)]
+        if M.size < 3 * B:
+            return {}
+        hs.append(fit_tail(M, B, shape="gumbel").threshold(target * 1e-6 / phi))
+    return {
+        "law_threshold": float(np.median(hs)),
+        "law_interval": (float(np.quantile(hs, 0.05)), float(np.quantile(hs, 0.95))),
+        "law_inflation": float(np.median(ks)),
+    }
 
 
 #: an explicit threshold no statistic reaches: the engine runs without detections
@@ -668,6 +784,13 @@ def calibrate_default_run(
         a = alarms(fit.threshold(10.0 / n_mon))
         tail = _tail_threshold(fit, target_per_million, float(np.clip(a / 10.0, 0.1, 1.0)))
     method, h = _choose(expected, math.nan, tail, floor)
+    law: dict = {}
+    if method == "extrapolated":
+        law = law_reference(quiet, n_mon, target_per_million, float(tail["confirmed"]))
+    if law:
+        # the data's excess over the law's own extrapolation, on the law's threshold
+        floor = derived * float(np.sqrt(max(1.0, k_infl / law["law_inflation"])))
+        h = max(derived * float(tail["tail_threshold"]) / law["law_threshold"], floor)
     if method == "count":
         budget = target_per_million * n / 1e6
         lo, hi = low, high
@@ -699,7 +822,7 @@ def calibrate_default_run(
     )
     return _finish(
         base, tail, method=method, derived=float(derived), floor=float(floor),
-        inflation=float(k_infl),
+        inflation=float(k_infl), **law,
     )  # fmt: skip
 
 
