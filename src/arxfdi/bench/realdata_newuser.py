@@ -24,7 +24,21 @@ has; the second half is new data, never seen while commissioning:
    report's ``reported_at - d`` (the alarm, raised at the detection: issue 15).
 6. Winding: alarms outside rows 1300-1420 (a real disturbance, docs/real-data.md) and the
    number of faults (ids) reported inside them.
-7. SKAB: identify and calibrate on the first half of ``anomaly-free.csv``; each labelled file's
+7. Winding, why faults at SNR 10 are missed (:func:`outlier_levels`, :func:`law_null_check`):
+   per fault type; for each outlier signature the statistic an outlier at SNR 10 makes
+   without noise (``omega ||h_w|| / s = SNR sigma_e / s`` in robust scales of the residual),
+   the level the fitted law needs at the target (``threshold x f_i``, ``f_i`` the tail factor
+   of :mod:`arxfdi.engine.noise`) and the largest the training half's normal noise reached;
+   and the derived threshold's false alarms on 10^6 samples drawn from the fitted law itself
+   (inputs: the training half's, repeated).
+8. The variance test (docs/stochastic.md) for bursts of raised noise (:func:`variance_runs`):
+   ``[faults] shapes`` + ``"variance"`` on the calibrated config, ``[stochastic] commission`` =
+   the training rows less ``10 m`` (the test commissions on the first samples it sees, so the
+   diagnoser runs from the training half on into the test half, as a monitor commissioned on
+   that history would; alarms are counted on the test half only), once with the default
+   design ratios (increases and decreases) and once with the increases only
+   (``[stochastic.variance] ratios`` = those above 1: a burst of raised noise).
+9. SKAB: identify and calibrate on the first half of ``anomaly-free.csv``; each labelled file's
    operating point differs (flow about 125 L/min anomaly-free, about 32 in valve1), so its
    ``[model] offsets`` are set to the means of its leading normal part (rows before the first
    ``anomaly = 1``, as the rest of the page centres it); false alarms per hour of normal
@@ -49,6 +63,7 @@ from arxfdi.io.timebase import load_run_data
 from arxfdi.model.faults import inject_fault
 from arxfdi.tune.calibrate import calibrate_config
 from arxfdi.tune.identify import identify_file
+from arxfdi.tune.tail import poisson_interval
 
 __all__ = ["newuser_daisy", "newuser_section", "newuser_skab"]
 
@@ -159,7 +174,140 @@ def newuser_daisy(spec, root: Path, examples: Path, onsets) -> dict:
             cfg = configs[label]
             run = load_run_data(test, Diagnoser(cfg))
             trials[label] = _trials(cfg, run.y, run.u, ds, com["selection"].sigma_e)
-    return {"spec": spec, "n_test": n - n_est, **com, "fa": fa, "trials": trials}
+        cal_cfg = configs["calibrated, 1 per 1e6"]
+        variance = variance_runs(cal_cfg, train, test, winding=spec.key == "winding")
+        extra = {}
+        if spec.key == "winding":
+            extra["levels"] = outlier_levels(
+                {"derived": com["model"], "calibrated": cal_cfg}, train, com["selection"].sigma_e
+            )
+            extra["null"] = law_null_check(com["model"], train)
+            extra["spikes"] = residual_spikes(com["model"], path)
+    return {"spec": spec, "n_test": n - n_est, **com, "fa": fa, "trials": trials,
+            "variance": variance, **extra}  # fmt: skip
+
+
+def _arrays(path: Path, diag: Diagnoser) -> tuple[np.ndarray, np.ndarray]:
+    run = load_run_data(path, diag)
+    return run.y, run.u
+
+
+def variance_runs(cfg, train: Path, test: Path, *, winding: bool = False) -> dict:
+    """The variance test beside ``cfg`` (module docstring, item 8): ``{label: record}`` with
+    the first reports on the test half (``n``; for the winding ``outside`` rows 1300-1420 and
+    ``inside_ids``, by the detection's row) and their ``(detection row, onset row, location,
+    shape, magnitude)`` (rows of the test half)."""
+    from arxfdi.engine.variance import default_ratios
+
+    out = {}
+    for label, ratios in (
+        ("variance test, default ratios", None),
+        ("variance test, increases only", [k for k in default_ratios() if k > 1.0]),
+    ):
+        d = cfg.to_dict()
+        d["faults"]["shapes"] = [*d["faults"]["shapes"], "variance"]
+        diag0 = Diagnoser(cfg)
+        yt, ut = _arrays(train, diag0)
+        d["stochastic"] = {"commission": int(yt.size - 10 * diag0.m)}
+        if ratios is not None:
+            d["stochastic"]["variance"] = {"ratios": ratios}
+        diag = Diagnoser(load_config(d))
+        diag.process(yt, ut, trace=False)
+        y, u = _arrays(test, diag)
+        res = diag.process(y, u, trace=False)
+        ev = [e for e in _first_reports(res.events)]
+        rows = [(e.detected_at - yt.size, e.occurred_at - yt.size, e.location, e.shape,
+                 float(e.magnitude)) for e in ev]  # fmt: skip
+        rec = {"n": len(ev), "events": rows, "n_test": int(y.size)}
+        if winding:
+            n_est = yt.size
+            a, b = (r - n_est for r in WINDING_DISTURBANCE)
+            rec["outside"] = sum(1 for r in rows if not a <= r[0] <= b)
+            rec["inside_ids"] = len({e.id for e, r in zip(ev, rows, strict=True) if a <= r[0] <= b})
+        out[label] = rec
+    return out
+
+
+def outlier_levels(configs: dict, train: Path, sigma_e: float, snr: float = 10.0) -> list[dict]:
+    """Per location (module docstring, item 7): ``injected`` (the noiseless statistic of an
+    outlier at ``snr``), ``level:<label>`` (threshold x tail factor of the outlier's statistic
+    for each config of ``configs``), ``normal`` (the largest the training half reached)."""
+    from arxfdi.engine.default import noise_setup, persistent_signatures, residual_statistics
+    from arxfdi.tune.calibrate import NO_ALARM, _with_detection
+
+    base = next(iter(configs.values()))
+    quiet = Diagnoser(_with_detection(base, threshold=NO_ALARM))
+    y, u = _arrays(train, quiet)
+    tr = quiet.process(y, u, trace=True).trace
+    spec, law, s = quiet.spec, quiet.noise_law, float(quiet.noise_scale)
+    rate = float(base.detection.false_alarms_per_million)
+    n_stats = spec.bank.size + int(persistent_signatures(spec).sum())
+    _, cw, f_s, *_ = noise_setup(spec, law, rate, n_stats)
+    stats_ = residual_statistics(spec, law, quiet.theta, tr["z"].to_numpy(), s, rate)
+    shapes = [sh.name for sh in spec.bank.shapes]
+    H = spec.bank.matrix(spec.structure, quiet.theta, spec.m + 1)
+    rows = []
+    for li, loc in enumerate(spec.bank.locations):
+        if "outlier" not in shapes:
+            break
+        i = li * len(shapes) + shapes.index("outlier")  # the bank's index (model.faults)
+        h = H[i]
+        hw = np.convolve(h, cw)[: h.size]
+        omega = snr * sigma_e / float(np.linalg.norm(h))
+        g = next(gg for j, L, gg in stats_ if j == i and L == spec.m + 1)
+        row = {
+            "location": loc,
+            "injected": omega * float(np.linalg.norm(hw)) / s,
+            "normal": float(np.nanmax(np.abs(g))) * float(f_s[i]),
+            "factor": float(f_s[i]),
+        }
+        for label, cfg in configs.items():
+            row[f"level:{label}"] = Diagnoser(cfg).detection_threshold * float(f_s[i])
+        rows.append(row)
+    return rows
+
+
+def residual_spikes(cfg, path: Path, rows=(1200, 1480), width: int = 10, level: float = 5.0):
+    """``[(row, largest |z| / s)]``: the ``width``-row windows of ``rows`` in which the
+    commissioned model's residual (detection off, the whole file) exceeds ``level`` robust
+    scales ``s = [noise] scale`` (the winding's burst, module docstring item 8)."""
+    from arxfdi.tune.calibrate import NO_ALARM, _with_detection
+
+    quiet = Diagnoser(_with_detection(cfg, threshold=NO_ALARM))
+    y, u = _arrays(path, quiet)
+    z = np.abs(quiet.process(y, u, trace=True).trace["z"].to_numpy()) / float(cfg.noise.scale)
+    out = []
+    for a in range(rows[0], rows[1], width):
+        top = float(np.nanmax(z[a : a + width]))
+        if top > level:
+            out.append((a, top))
+    return out
+
+
+def law_null_check(cfg, train: Path, n: int = 1_000_000, seed: int = 7) -> dict:
+    """The derived threshold of ``cfg`` on ``n`` samples drawn from its own model and fitted
+    noise law (module docstring, item 7): first reports by (location, shape)."""
+    from arxfdi.model.simulate import simulate
+    from arxfdi.tune.calibrate import law_residuals
+
+    diag = Diagnoser(cfg)
+    s = diag.structure
+    y0, u0 = cfg.model.offset_vector()
+    _, ut = _arrays(train, diag)
+    u = np.tile(ut - np.asarray(u0), (n // len(ut) + 1, 1))[:n]
+    law = diag.noise_law
+    scale = float(cfg.noise.scale)
+    z = law_residuals(law, scale, n, np.random.default_rng(seed))
+    # z is the equation error of the model: A(q) y = sum_j B_j(q) u_j + z
+    y, _ = simulate(s, np.asarray(cfg.identification.theta), u, noise=z)
+    res = diag.process(y + y0, u + np.asarray(u0), trace=False)
+    first = _first_reports(res.events)
+    return {
+        "n": n,
+        "threshold": float(diag.detection_threshold),
+        "alarms": len(first),
+        "by_type": sorted({f"{e.location}/{e.shape}" for e in first}),
+    }
 
 
 def newuser_skab(root: Path, examples: Path) -> dict:
@@ -207,12 +355,138 @@ def newuser_skab(root: Path, examples: Path) -> dict:
 
 # ----------------------------------------------------------------------------- page
 def _fmt_targets(rec: dict) -> list[str]:
-    return [
-        f"{t:g} per 1e6: threshold {cal.threshold:.3f} ({cal.method}; derived {cal.derived:.3f}, "
-        f"expected {cal.expected_per_million:.3g} per 1e6, 90 % interval "
-        f"{cal.expected_interval[0]:.3g} .. {cal.expected_interval[1]:.3g})"
-        for t, (cal, _) in rec["calibrations"].items()
+    out = []
+    for t, (cal, _) in rec["calibrations"].items():
+        law = ""
+        if np.isfinite(cal.law_threshold):
+            law = (
+                f"; tail fit {cal.tail_threshold:.3f} against {cal.law_threshold:.3f} (90 %: "
+                f"{cal.law_interval[0]:.3f} .. {cal.law_interval[1]:.3f}) on records of the "
+                f"fitted law, inflation k = {cal.inflation:.2f} against {cal.law_inflation:.2f}"
+            )
+        out.append(
+            f"{t:g} per 1e6: threshold {cal.threshold:.3f} ({cal.method}; derived "
+            f"{cal.derived:.3f}{law}; expected {cal.expected_per_million:.3g} per 1e6, 90 % "
+            f"interval {cal.expected_interval[0]:.3g} .. {cal.expected_interval[1]:.3g})"
+        )
+    return out
+
+
+def _by_type(rec: dict) -> list[str]:
+    """Detected / type right per fault type at SNR 10 for each config of the trials."""
+    labels = list(rec["trials"])
+    out = [
+        "| fault type | " + " | ".join(f"{lab}: detected, type right" for lab in labels) + " |",
+        "|---|" + "---|" * len(labels),
     ]
+    frames = {lab: t.groupby("type")[["detected", "type_right"]].mean() for lab, t in
+              rec["trials"].items()}  # fmt: skip
+    for typ in frames[labels[0]].index:
+        cells = [f"{frames[lab].loc[typ, 'detected']:.2f}, {frames[lab].loc[typ, 'type_right']:.2f}"
+                 for lab in labels]  # fmt: skip
+        out.append(f"| {typ} | " + " | ".join(cells) + " |")
+    for shape in SHAPES:
+        cells = []
+        for lab in labels:
+            t = rec["trials"][lab]
+            t = t[t["shape"] == shape]
+            cells.append(f"{t['detected'].mean():.2f}, {t['type_right'].mean():.2f}")
+        out.append(f"| all {shape}s | " + " | ".join(cells) + " |")
+    return out
+
+
+def _winding_section(rec: dict) -> list[str]:
+    """Why the winding's faults at SNR 10 are missed (module docstring, item 7)."""
+    cal = rec["calibrations"][1.0][0]
+    nm = rec["selection"].noise
+    out = [
+        "### Winding at SNR 10: what is missed, and why",
+        "",
+        "Per fault type (12 onsets each; detected, type right):",
+        "",
+        *_by_type(rec),
+        "",
+    ]
+    if "levels" in rec:
+        out += [
+            "Outliers against the fitted law (t with "
+            f"{nm.dof:.3g} degrees of freedom): the statistic an outlier at SNR 10 makes without "
+            "noise (`SNR sigma_e / s`, robust scales of the residual), the level its statistic "
+            "must reach (threshold x its tail factor `f`: the fitted law's quantile at the "
+            "target, docs in `arxfdi.engine.noise`), and the largest the normal noise of the "
+            "training half reached:",
+            "",
+            "| location | outlier at SNR 10 | tail factor f | level, derived threshold | "
+            "level, calibrated | largest normal, training half |",
+            "|---|---|---|---|---|---|",
+        ]
+        for r in rec["levels"]:
+            out.append(
+                f"| {r['location']} | {r['injected']:.1f} | {r['factor']:.2f} | "
+                f"{r['level:derived']:.1f} | {r['level:calibrated']:.1f} | {r['normal']:.1f} |"
+            )
+        out.append("")
+    if "null" in rec:
+        nl = rec["null"]
+        out += [
+            f"The fitted law itself: on {nl['n']:,} samples drawn from the identified model "
+            f"and its noise law (the training half's inputs repeated), the derived threshold "
+            f"{nl['threshold']:.3f} raised {nl['alarms']} alarm(s)"
+            + (f" ({', '.join(nl['by_type'])})" if nl["by_type"] else "")
+            + " (target 1 per 1e6). `arxfdi calibrate` reads its Gumbel extrapolation "
+            "against the same procedure on records of that law as long as the training half "
+            f"(threshold {cal.law_threshold:.3f}, 90 % of them {cal.law_interval[0]:.3f} .. "
+            f"{cal.law_interval[1]:.3f}): the training half's tail fit "
+            f"{cal.tail_threshold:.3f} lies "
+            + ("above" if cal.tail_threshold > cal.law_interval[1] else "within")
+            + f" that range, and its variance inflation k = {cal.inflation:.2f} against the "
+            f"law's {cal.law_inflation:.2f} sets the calibrated threshold {cal.threshold:.3f} "
+            f"(derived {cal.derived:.3f}; `src/arxfdi/tune/calibrate.py`, *Under the fitted "
+            "law*).",
+            "",
+        ]
+    return out
+
+
+def _variance_section(daisy: list[dict]) -> list[str]:
+    """The variance test beside the calibrated config (module docstring, item 8)."""
+    out = [
+        "### Bursts of raised noise: the variance test",
+        "",
+        'The calibrated config (1 per 1e6) with `"variance"` added to `[faults] shapes` '
+        "and `[stochastic] commission` = the training rows less `10 m`; the diagnoser runs from "
+        "the training half on into the second half (the variance test commissions on the first "
+        "samples it sees), alarms counted on the second half (`src/arxfdi/bench/"
+        "realdata_newuser.py`, item 8). *Increases only*: `[stochastic.variance] ratios` = the "
+        "default design ratios above 1.",
+        "",
+        "| data set | config | first reports, second half | reports (detection row of the "
+        "second half (winding: of the file), onset: location/shape, ratio) |",
+        "|---|---|---|---|",
+    ]
+    for rec in daisy:
+        for k, (label, v) in enumerate(rec.get("variance", {}).items()):
+            extra = ""
+            if "outside" in v:
+                extra = f" ({v['outside']} outside rows 1300-1420; {v['inside_ids']} id(s) in)"
+            off = rec["n_test"] if rec["spec"].key == "winding" else 0
+            evs = "; ".join(f"{r + off} (onset {o + off}): {loc}/{sh} {mag:.3g}"
+                            for r, o, loc, sh, mag in v["events"])  # fmt: skip
+            out.append(
+                f"| {rec['spec'].title if k == 0 else ''} | {label} | {v['n']}{extra} | "
+                f"{evs or '-'} |"
+            )
+    for rec in daisy:
+        if rec.get("spikes"):
+            cells = ", ".join(f"{a}-{a + 9}: {top:.1f}" for a, top in rec["spikes"])
+            out += [
+                "",
+                "Where the winding's burst lies: 10-row windows of rows 1200-1479 in which the "
+                "commissioned model's residual exceeds 5 robust scales (largest `|z| / s`): "
+                f"{cells}. An event detected just before row 1300 can belong to the burst; "
+                "the targets below count the marked window 1300-1420 literally.",
+            ]
+    return [*out, ""]
 
 
 def newuser_section(daisy: list[dict], skab: dict | None) -> list[str]:
@@ -272,6 +546,10 @@ def newuser_section(daisy: list[dict], skab: dict | None) -> list[str]:
                 f"{t['detected'].mean():.2f} | {t['type_right'].mean():.2f} | "
                 f"{np.nanmedian(t['delay']):.0f} |"
             )
+    for rec in daisy:
+        if rec["spec"].key == "winding":
+            out += ["", *_winding_section(rec)]
+    out += ["", *_variance_section(daisy)]
     if skab is not None:
         files = skab["files"]
         hours = sum(f["normal_hours"] for f in files)
@@ -310,9 +588,12 @@ def _targets(daisy: list[dict], skab: dict | None) -> list[str]:
         n = rec["fa"]["calibrated, 1000 per 1e6"]["n"]
         rate = 1e6 * n / rec["n_test"]
         ok = 1000 / 3 <= rate <= 3000
+        lo, hi = (1e6 * x for x in poisson_interval(n, rec["n_test"], 0.9))
+        inside = "contains" if lo <= 1000 <= hi else "excludes"
         rows.append(
             f"| {rec['spec'].title}: at 1000 per 1e6 the rate within 3x | {rate:,.0f} per 1e6 "
-            f"({n} alarms) | {'yes' if ok else 'no'} |"
+            f"({n} alarms on {rec['n_test']:,} samples; exact Poisson 90 % interval "
+            f"{lo:,.0f} .. {hi:,.0f}: {inside} the target) | {'yes' if ok else 'no'} |"
         )
     if "winding" in by:
         rec = by["winding"]
@@ -322,6 +603,12 @@ def _targets(daisy: list[dict], skab: dict | None) -> list[str]:
             f"{fa['outside']} outside, {fa['inside_ids']} event(s) inside | "
             f"{'yes' if fa['outside'] <= 1 and fa['inside_ids'] <= 1 else 'no'} |"
         )
+        for label, v in rec.get("variance", {}).items():
+            rows.append(
+                f"| winding, {label}: <= 1 alarm outside rows 1300-1420, the disturbance "
+                f"reported as one event | {v['outside']} outside, {v['inside_ids']} event(s) "
+                f"inside | {'yes' if v['outside'] <= 1 and v['inside_ids'] == 1 else 'no'} |"
+            )
         t = rec["trials"]["calibrated, 1 per 1e6"]
         det, right = float(t["detected"].mean()), float(t["type_right"].mean())
         rows.append(
