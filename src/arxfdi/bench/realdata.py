@@ -863,7 +863,12 @@ def _skab_file(path: Path, df: pd.DataFrame, flags, spans, cfg: dict, variant: s
 
 
 def main(argv: list[str] | None = None) -> int:
-    from arxfdi.bench.realdata_newuser import newuser_daisy, newuser_skab, write_configs
+    from arxfdi.bench.realdata_newuser import (
+        newuser_daisy,
+        newuser_skab,
+        newuser_skab_plant,
+        write_configs,
+    )
 
     ap = argparse.ArgumentParser(prog="arxfdi bench real-data", description=__doc__.split("\n")[0])
     ap.add_argument("--data", type=Path, default=None, help="default: <repo>/../shared/data")
@@ -905,6 +910,7 @@ def main(argv: list[str] | None = None) -> int:
     if not only or "skab" in only:
         skab = skab_study(root, args.examples)
         skab["newuser"] = newuser_skab(root, args.examples)
+        skab["newuser"]["plant"] = newuser_skab_plant(root, args.examples)
         write_configs(skab["newuser"], configs, "skab")
         _write_config(configs / "skab.toml", skab["config"], skab["selection"], "anomaly-free.csv")
         cal = skab["default"].get("default, calibrated (1000 per 1e6)")

@@ -43,6 +43,7 @@ has; the second half is new data, never seen while commissioning:
    ``[model] offsets`` are set to the means of its leading normal part (rows before the first
    ``anomaly = 1``, as the rest of the page centres it); false alarms per hour of normal
    operation, files detected.
+10. SKAB as a plant of MISO subsystems (:func:`newuser_skab_plant`).
 """
 
 from __future__ import annotations
@@ -65,7 +66,7 @@ from arxfdi.tune.calibrate import calibrate_config
 from arxfdi.tune.identify import identify_file
 from arxfdi.tune.tail import poisson_interval
 
-__all__ = ["newuser_daisy", "newuser_section", "newuser_skab"]
+__all__ = ["newuser_daisy", "newuser_section", "newuser_skab", "newuser_skab_plant"]
 
 TARGETS = (1.0, 1000.0)
 SHAPES = ("outlier", "step", "drift")
@@ -353,6 +354,96 @@ def newuser_skab(root: Path, examples: Path) -> dict:
     return {**com, "files": files}
 
 
+SKAB_PLANT_RENAME = {"Accelerometer1RMS": "acc1", "Accelerometer2RMS": "acc2"}
+
+
+def newuser_skab_plant(root: Path, examples: Path) -> dict:
+    """SKAB as a plant of MISO subsystems (module docstring, item 10): ``arxfdi identify`` on
+    the plant config ``examples/real/skab-plant.toml`` with the first half of
+    ``anomaly-free.csv`` (structure by BIC per subsystem, offsets, covariance, noise);
+    ``arxfdi diagnose`` with the plant config as written (fusion threshold derived from
+    ``[fusion] false_alarms_per_million``: ``arxfdi calibrate`` has no plant mode) on the
+    second half and on every labelled file (offsets = the means of its leading normal part, as
+    for the single subsystem).  First reports are the alarms."""
+    import tomllib
+
+    from arxfdi.bench.realdata import SKAB_RENAME, _spans
+    from arxfdi.plant import PlantDiagnoser, load_plant_data
+    from arxfdi.plant.config import load_plant_config
+    from arxfdi.tune.identify import identify_plant_file, plant_toml
+
+    ren = {**SKAB_RENAME, **SKAB_PLANT_RENAME}
+    skab = root / "skab"
+
+    def read(path: Path) -> pd.DataFrame:
+        return pd.read_csv(path, dtype=str, keep_default_na=False).rename(columns=ren)
+
+    with tempfile.TemporaryDirectory() as tmpd:
+        tmp = Path(tmpd)
+        free = read(skab / "anomaly-free" / "anomaly-free.csv")
+        n_est = len(free) // 2
+        free.iloc[:n_est].to_csv(tmp / "train.csv", index=False)
+        free.iloc[n_est:].to_csv(tmp / "test.csv", index=False)
+        d, results, _ = identify_plant_file(tmp / "train.csv", examples / "skab-plant.toml")
+        raw = tomllib.loads(plant_toml(d, results, source="train.csv"))
+
+        def first_reports(path: Path, offsets: dict | None = None):
+            cfg = dict(raw) if offsets is None else {**raw, "offsets": offsets}
+            plant = PlantDiagnoser(load_plant_config(cfg))
+            run = load_plant_data(path, plant)
+            res = plant.process_run(run)
+            return [e for e in res.events if e.revision == 0], run, res.threshold, plant
+
+        ev, run, threshold, plant = first_reports(tmp / "test.csv")
+        free_rec = {"alarms": len(ev), "hours": len(run.y) * run.timebase.period / 3600.0}
+        files = []
+        for folder in ("valve1", "valve2", "other"):
+            for src in sorted((skab / folder).glob("*.csv"), key=lambda q: int(q.stem)):
+                df = read(src)
+                path = tmp / f"{folder}-{src.name}"
+                df.to_csv(path, index=False)
+                flags = pd.to_numeric(df["anomaly"]).to_numpy() > 0.5
+                spans = _spans(flags)
+                lead = df.iloc[: max(spans[0][0] if spans else len(df), 2)]
+                offsets = {k: float(pd.to_numeric(lead[k]).mean()) for k in plant.signals}
+                ev, run, _, _ = first_reports(path, offsets)
+                inside = [e for e in ev if any(a <= e.detected_at <= b for a, b in spans)]
+                files.append(
+                    {
+                        "file": f"{folder}/{src.name}",
+                        "detected": bool(inside),
+                        "false": len(ev) - len(inside),
+                        "normal_hours": (~flags).sum() * run.timebase.period / 3600.0,
+                        "locations": sorted({e.location for e in inside}),
+                    }
+                )
+    subs = [f"{sub['output']}: {res.describe()}" for sub, res in
+            zip(d["subsystems"], results, strict=True)]  # fmt: skip
+    return {"threshold": threshold, "free": free_rec, "files": files, "subsystems": subs}
+
+
+def skab_plant_lines(rec: dict) -> list[str]:
+    """The page's lines for :func:`newuser_skab_plant`."""
+    files = rec["files"]
+    hours = sum(f["normal_hours"] for f in files)
+    n_false = sum(f["false"] for f in files)
+    fr = rec["free"]
+    return [
+        "",
+        "SKAB as a plant of seven MISO subsystems (`examples/real/skab-plant.toml`: every "
+        "measured signal explained by the others, `arxfdi identify` on the plant config with "
+        "the first half of anomaly-free.csv, fusion threshold derived: "
+        f"{rec['threshold']:.3f}; {'; '.join(rec['subsystems'])}): "
+        f"{fr['alarms']} alarms on the second half of anomaly-free.csv ({fr['hours']:.2f} h, "
+        f"{fr['alarms'] / fr['hours']:.1f} per hour); on the labelled files "
+        f"{sum(f['detected'] for f in files)} of {len(files)} detected, {n_false} false "
+        f"alarms in {hours:.2f} hours of normal operation ({n_false / hours:.1f} per hour). "
+        "The fusion's scan is Gaussian (`[fusion]`, Bonferroni over its tests): it has neither "
+        "the noise law (whitening, Student-t tails) of the single-subsystem default mode nor "
+        "a calibration, and these residuals are coloured and heavy-tailed.",
+    ]
+
+
 # ----------------------------------------------------------------------------- page
 def _fmt_targets(rec: dict) -> list[str]:
     out = []
@@ -563,6 +654,8 @@ def newuser_section(daisy: list[dict], skab: dict | None) -> list[str]:
             f"false alarms in {hours:.2f} hours of normal operation "
             f"({n_false / hours:.1f} per hour).",
         ]
+        if "plant" in skab:
+            out += skab_plant_lines(skab["plant"])
     out += ["", *_targets(daisy, skab), ""]
     return out
 
@@ -625,6 +718,14 @@ def _targets(daisy: list[dict], skab: dict | None) -> list[str]:
             f"{per_h:.1f} per hour, {k} of {len(files)} | "
             f"{'yes' if per_h <= 1 and k >= 15 else 'no'} |"
         )
+        if "plant" in skab:
+            files = skab["plant"]["files"]
+            per_h = sum(f["false"] for f in files) / sum(f["normal_hours"] for f in files)
+            k = sum(f["detected"] for f in files)
+            rows.append(
+                f"| SKAB as a plant of 7 subsystems: the same | {per_h:.1f} per hour, {k} of "
+                f"{len(files)} | {'yes' if per_h <= 1 and k >= 15 else 'no'} |"
+            )
     return rows
 
 
