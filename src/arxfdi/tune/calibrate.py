@@ -84,8 +84,9 @@ Under the fitted law (default mode, extrapolated regime)
     tail factor that makes its tail Gaussian *at the derived level* only, and the block maxima
     of a few thousand samples lie far below it.  Measured on the DaISy winding model
     (docs/real-data.md): on residuals drawn from its own fitted law (t, 3.8 degrees of freedom)
-    the derived threshold 5.53 raised no alarm in 10^6 samples, while the Gumbel extrapolation
-    from 1,250 of them gave 6.2 to 8.8 and ``k`` was about 1.4.  So the same procedure is run on
+    the derived threshold 5.53 raised at most one alarm in 10^6 samples (the target), while the
+    Gumbel extrapolation from 1,250 of them gave 6.2 to 8.4 (90 % of 20 records) and ``k`` was
+    about 1.4.  So the same procedure is run on
     records that follow the fitted law exactly (:func:`law_reference`: :data:`LAW_REPLICATES`
     seeded records of the monitored length drawn from ``[noise] ar, dof`` and the scale, the
     statistics of the same engine): its median threshold ``h_law`` and inflation ``k_law`` are
