@@ -263,3 +263,26 @@ def test_calibrate_reads_its_extrapolation_against_the_fitted_law():
                                   _short_run(y, u), 1.0)  # fmt: skip
     assert light.tail_threshold > light.law_interval[1], light
     assert light.threshold > 1.3 * light.derived, light
+
+
+@pytest.mark.parametrize("model", [NoiseLaw(AR, DOF), NoiseLaw((), 6.0), NoiseLaw(AR, None)])
+def test_law_residuals_follow_the_law_the_engine_assumes(model):
+    """``calibrate``'s records of the fitted law (:func:`law_residuals`): the whitened
+    innovation ``w = C(q) z`` is ``rho s T`` (``T`` Student-t with ``dof``, or normal), as
+    :mod:`arxfdi.engine.noise` assumes; for a white law the robust scale of ``z`` (the engine's
+    fixed point ``s^2 = E[min(z^2, 9 s^2)] / E[min(Z^2, 9)]``) is ``s``."""
+    from scipy import stats as st
+
+    from arxfdi.tune.calibrate import law_residuals
+
+    z = law_residuals(model, 0.1, 400_000, np.random.default_rng(4))
+    T = signal.lfilter(model.whitening, [1.0], z)[10:] / (model.rho * 0.1)
+    law = st.t(model.dof) if model.dof is not None else st.norm()
+    for q in (0.75, 0.99, 0.999):
+        assert np.quantile(np.abs(T), q) == pytest.approx(law.ppf(0.5 + q / 2), rel=0.03)
+    kappa = float(st.chi2.cdf(9.0, 3) + 9.0 * 2.0 * st.norm.sf(3.0))
+    zw = law_residuals(NoiseLaw((), model.dof), 0.1, 400_000, np.random.default_rng(5))
+    s2 = float(np.mean(zw**2))
+    for _ in range(100):
+        s2 = float(np.mean(np.minimum(zw**2, 9.0 * s2))) / kappa
+    assert np.sqrt(s2) == pytest.approx(0.1, rel=0.01)
