@@ -360,11 +360,11 @@ SKAB_PLANT_RENAME = {"Accelerometer1RMS": "acc1", "Accelerometer2RMS": "acc2"}
 def newuser_skab_plant(root: Path, examples: Path) -> dict:
     """SKAB as a plant of MISO subsystems (module docstring, item 10): ``arxfdi identify`` on
     the plant config ``examples/real/skab-plant.toml`` with the first half of
-    ``anomaly-free.csv`` (structure by BIC per subsystem, offsets, covariance, noise);
-    ``arxfdi diagnose`` with the plant config as written (fusion threshold derived from
-    ``[fusion] false_alarms_per_million``: ``arxfdi calibrate`` has no plant mode) on the
-    second half and on every labelled file (offsets = the means of its leading normal part, as
-    for the single subsystem).  First reports are the alarms."""
+    ``anomaly-free.csv`` (structure by BIC per subsystem, offsets, covariance, noise),
+    ``arxfdi calibrate`` of the plant on the same half (``[fusion] threshold`` at 1 false alarm
+    per 10^6 samples per subsystem); ``arxfdi diagnose`` on the second half and on every
+    labelled file (offsets = the means of its leading normal part, as for the single
+    subsystem).  First reports are the alarms."""
     import tomllib
 
     from arxfdi.bench.realdata import SKAB_RENAME, _spans
@@ -385,7 +385,10 @@ def newuser_skab_plant(root: Path, examples: Path) -> dict:
         free.iloc[:n_est].to_csv(tmp / "train.csv", index=False)
         free.iloc[n_est:].to_csv(tmp / "test.csv", index=False)
         d, results, _ = identify_plant_file(tmp / "train.csv", examples / "skab-plant.toml")
-        raw = tomllib.loads(plant_toml(d, results, source="train.csv"))
+        (tmp / "plant.toml").write_text(plant_toml(d, results, source="train.csv"))
+        cal, path = calibrate_config(tmp / "train.csv", tmp / "plant.toml", 1.0,
+                                     out=tmp / "plant-cal.toml")  # fmt: skip
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
 
         def first_reports(path: Path, offsets: dict | None = None):
             cfg = dict(raw) if offsets is None else {**raw, "offsets": offsets}
@@ -419,7 +422,8 @@ def newuser_skab_plant(root: Path, examples: Path) -> dict:
                 )
     subs = [f"{sub['output']}: {res.describe()}" for sub, res in
             zip(d["subsystems"], results, strict=True)]  # fmt: skip
-    return {"threshold": threshold, "free": free_rec, "files": files, "subsystems": subs}
+    return {"threshold": threshold, "free": free_rec, "files": files, "subsystems": subs,
+            "calibration": cal}  # fmt: skip
 
 
 def skab_plant_lines(rec: dict) -> list[str]:
@@ -432,15 +436,18 @@ def skab_plant_lines(rec: dict) -> list[str]:
         "",
         "SKAB as a plant of seven MISO subsystems (`examples/real/skab-plant.toml`: every "
         "measured signal explained by the others, `arxfdi identify` on the plant config with "
-        "the first half of anomaly-free.csv, fusion threshold derived: "
-        f"{rec['threshold']:.3f}; {'; '.join(rec['subsystems'])}): "
+        "the first half of anomaly-free.csv, `arxfdi calibrate` of the plant on the same "
+        f"half at 1 per 1e6 per subsystem: fusion threshold {rec['threshold']:.3f}, "
+        f"{rec['calibration'].method}, derived {rec['calibration'].derived:.3f}; "
+        f"{'; '.join(rec['subsystems'])}): "
         f"{fr['alarms']} alarms on the second half of anomaly-free.csv ({fr['hours']:.2f} h, "
         f"{fr['alarms'] / fr['hours']:.1f} per hour); on the labelled files "
         f"{sum(f['detected'] for f in files)} of {len(files)} detected, {n_false} false "
         f"alarms in {hours:.2f} hours of normal operation ({n_false / hours:.1f} per hour). "
-        "The fusion's scan is Gaussian (`[fusion]`, Bonferroni over its tests): it has neither "
-        "the noise law (whitening, Student-t tails) of the single-subsystem default mode nor "
-        "a calibration, and these residuals are coloured and heavy-tailed.",
+        "The fusion's scan has no noise law (whitening, Student-t tails) as the "
+        "single-subsystem default mode has, and these residuals are coloured and heavy-tailed; "
+        "the labelled files' normal parts were recorded on other days at other operating "
+        "points (flow 32 to 128 L/min against 125 in anomaly-free.csv).",
     ]
 
 
