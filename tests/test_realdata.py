@@ -42,6 +42,44 @@ needs_data = pytest.mark.skipif(not DATA.is_dir(), reason="../shared/data is abs
 
 
 # ----------------------------------------------------------------------------- no data needed
+
+
+def test_outlier_levels_put_an_outlier_against_its_level(tmp_path):
+    """The winding analysis of the new user's path: an outlier at SNR 10 makes the noiseless
+    statistic ``SNR sigma_e / s``; without a noise law its level is the threshold (factor 1),
+    with Student-t tails it is the threshold times a factor > 1."""
+    from arxfdi.bench.realdata_newuser import outlier_levels
+    from arxfdi.io.config import load_config
+
+    rng = np.random.default_rng(8)
+    n = 1500
+    u = rng.standard_normal(n)
+    e = 0.1 * rng.standard_normal(n)
+    y = np.zeros(n)
+    for t in range(1, n):
+        y[t] = 0.6 * y[t - 1] + 0.8 * u[t - 1] + e[t]
+    pd.DataFrame({"y": y, "u": u}).to_csv(tmp_path / "train.csv", index=False)
+    base = {
+        "model": {"output": "y", "na": 1, "inputs": [{"name": "u", "nb": 1, "delay": 1}]},
+        "identification": {"theta": [0.6, 0.8], "p0": 1e-6, "sigma1": 0.1},
+        "detection": {"half_window": 5},
+        "noise": {"scale": 0.1, "samples": n},
+    }
+    gauss = load_config(base)
+    rows = outlier_levels({"derived": gauss, "calibrated": gauss}, tmp_path / "train.csv", 0.1)
+    thr = Diagnoser(gauss).detection_threshold
+    assert [r["location"] for r in rows] == ["y", "u"]
+    for r in rows:
+        assert r["factor"] == pytest.approx(1.0)
+        assert r["level:derived"] == pytest.approx(thr)
+        assert r["injected"] == pytest.approx(10.0 * 0.1 / Diagnoser(gauss).noise_scale, rel=0.2)
+        assert 2.0 < r["normal"] < r["level:derived"]  # Gaussian noise: below its level
+    heavy = load_config({**base, "noise": {**base["noise"], "dof": 4.0}})
+    rows_t = outlier_levels({"derived": heavy, "calibrated": heavy}, tmp_path / "train.csv", 0.1)
+    for r in rows_t:
+        assert r["factor"] > 1.5 and r["level:derived"] > 1.5 * thr
+
+
 def test_calibration_segments_split_the_trace_by_centre():
     cfg = annealing_config(sigma1=0.2, threshold=3.0)
     y, u = simulate_annealing(1500, sigma_e=0.2, rng=5)
