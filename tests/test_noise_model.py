@@ -286,3 +286,24 @@ def test_law_residuals_follow_the_law_the_engine_assumes(model):
     for _ in range(100):
         s2 = float(np.mean(np.minimum(zw**2, 9.0 * s2))) / kappa
     assert np.sqrt(s2) == pytest.approx(0.1, rel=0.01)
+
+
+def test_the_commissioning_assessment_reads_against_the_fitted_law_too():
+    """The commissioning report's assessment (:func:`assess_threshold`) reads the data's tail
+    the way ``calibrate`` does: on data that follow the config's law, the rate it expects at
+    the derived threshold is the target's order, and the heavier data of the calibrate test
+    expect more."""
+    from arxfdi.io.config import load_config
+    from arxfdi.tune.calibrate import assess_threshold, calibrate_default_run
+
+    y, u = _plant(1500, seed=33)
+    cfg = load_config(_cfg({"ar": list(AR), "dof": DOF}))
+    a = assess_threshold(cfg, _short_run(y, u))
+    assert np.isfinite(a.law_threshold) and a.law_inflation > 0
+    lo, hi = a.expected_interval
+    assert lo <= 1.0 <= hi, a
+    cal = calibrate_default_run(cfg, _short_run(y, u), 1.0)
+    assert a.law_threshold == pytest.approx(cal.law_threshold)  # the same seeded records
+    y, u = _plant(1500, seed=33, dof=2.5)
+    heavy = assess_threshold(load_config(_cfg({"ar": list(AR), "dof": 30.0})), _short_run(y, u))
+    assert heavy.expected_per_million > 3.0 * a.expected_per_million, (heavy, a)

@@ -237,6 +237,20 @@ def _sections(com) -> list[str]:
                         f"samples (90 % interval {1e6 * olo:.3g} .. {1e6 * ohi:.3g} per 1e6)",
                     ],
                     ["variance inflation of the statistics k", _fmt(a.inflation, ".3f")],
+                    *(
+                        [
+                            [
+                                "the same extrapolation on records of the fitted noise law "
+                                "(threshold, 90 % of the records; k)",
+                                f"{a.law_threshold:.3f} ({a.law_interval[0]:.3f} .. "
+                                f"{a.law_interval[1]:.3f}); k = {a.law_inflation:.3f}: the "
+                                "expected rate reads the data's tail fit at threshold x "
+                                "this / derived",
+                            ]
+                        ]
+                        if math.isfinite(a.law_threshold)
+                        else []
+                    ),
                     [
                         "fault-free samples to count the target",
                         f"{a.samples_needed} (the target then means 5 alarms)",

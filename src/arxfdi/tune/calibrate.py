@@ -833,7 +833,8 @@ def assess_threshold(config, run, threshold: float | None = None) -> Calibration
     explicit or derived from its ``false_alarms_per_million``), the rate the tail fit expects
     with its interval (crossings confirmed as measured, module docstring), and the alarms a
     run counts.  ``method = "assessed"``; ``tail_threshold`` is the tail fit's threshold for the
-    configured target."""
+    configured target.  Where the target lies beyond the data, the tail fit is read against the
+    fitted noise law as in :func:`calibrate_default_run` (*Under the fitted law*)."""
     from arxfdi.diagnoser import Diagnoser
 
     target = float(config.detection.false_alarms_per_million)
@@ -862,9 +863,16 @@ def assess_threshold(config, run, threshold: float | None = None) -> Calibration
         exceedance_per_million=float("nan"),
     )
     floor = derived * float(np.sqrt(max(1.0, k_infl)))
+    law: dict = {}
+    if "_fit" in tail and _regime(target * n_mon / 1e6) == "extrapolated":
+        # read against the fitted law as calibrate does (module docstring)
+        law = law_reference(quiet, n_mon, target, float(tail["confirmed"]))
+        if law:
+            floor = derived * float(np.sqrt(max(1.0, k_infl / law["law_inflation"])))
     return _finish(
-        base, tail, method="assessed", derived=derived, floor=floor, inflation=float(k_infl)
-    )
+        base, tail, method="assessed", derived=derived, floor=floor, inflation=float(k_infl),
+        **law,
+    )  # fmt: skip
 
 
 def calibrate_config(
