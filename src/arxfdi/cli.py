@@ -669,6 +669,11 @@ def monitor(
         "--http",
         help="Serve the operator view (page, REST, /metrics) on HOST:PORT, e.g. 127.0.0.1:8050.",
     ),
+    timings: Optional[Path] = typer.Option(  # noqa: UP045
+        None,
+        "--timings",
+        help="Append a JSON line per stored event: its times from source to durable commit.",
+    ),
 ) -> None:
     """Monitor a running plant: MQTT, OPC UA or a replayed file, into a durable store.
 
@@ -702,6 +707,7 @@ def monitor(
                 print_event=None if quiet else (lambda line: print(line, flush=True)),
                 commits=commits,
                 duration=seconds,
+                timings=timings,
             )
         finally:
             if web is not None:

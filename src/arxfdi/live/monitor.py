@@ -19,11 +19,14 @@ Commits (:meth:`Monitor.commit`, one transaction): the events of the slots, thei
 changes and outbox rows, each unit's last processed slot, the processed samples themselves and
 the trace, the values of slots still open (so a graceful stop loses nothing), and, every
 ``[live] checkpoint_interval`` seconds (``0``: every commit), each diagnoser's checkpoint.  A
-commit happens after any slot that produced an event (low latency: the values already received
-are processed for at most :data:`EVENT_GATHER` seconds more, so that the events of one burst
-share the transaction, and such a commit writes no checkpoint), every
-``[live] commit_interval`` seconds, and on stop.  Only the units that received values since
-the last commit (or are due for a checkpoint) are visited by a commit.
+commit happens right after the queue item whose values produced an event (such a commit writes
+no checkpoint), every ``[live] commit_interval`` seconds, and on stop.  Only the units that
+received values since the last commit (or are due for a checkpoint) are visited by a commit.
+While :meth:`Monitor.run` runs, a commit builds its :class:`~arxfdi.live.store.Batch` and hands
+it to the store writer thread (:mod:`arxfdi.live.writer`: group commit, one transaction for
+whatever was handed over during the previous fsync), and processing goes on at once; outside
+``run`` (and with ``writer=False``) it commits in the calling thread.  Either way the events
+are announced (``on_event``, ``on_commit``) only once their transaction is durable.
 
 Restart (:meth:`Monitor.resume`): each diagnoser is loaded from its checkpoint and the stored
 samples after it are run through it again; the events this re-derives are those already stored
@@ -51,6 +54,7 @@ from arxfdi.errors import ConfigError
 from arxfdi.live.align import Aligner, Slot
 from arxfdi.live.config import MonitorConfig, UnitSpec
 from arxfdi.live.store import Batch, EventRecord, Store
+from arxfdi.live.writer import Job, StoreWriter, write_jobs
 
 __all__ = ["Monitor", "UnitRunner", "checkpoint_bytes", "diagnoser_from_bytes"]
 
@@ -60,11 +64,6 @@ log = logging.getLogger("arxfdi.live")
 LOG_FIRST_BAD = 100
 #: Seconds between two prunings of the trace and samples older than ``[live] retention``.
 PRUNE_INTERVAL = 60.0
-#: After a sample produced an event, the values already received are still processed for up
-#: to this many seconds (or until none is waiting) before the commit: events of one burst of
-#: messages (several units, one instant) share one transaction instead of queueing behind
-#: each other's fsync.
-EVENT_GATHER = 0.01
 
 
 # ---------------------------------------------------------------------- checkpoints
@@ -390,8 +389,15 @@ class UnitRunner:
 class Monitor:
     """Runs the units of a monitor configuration against a store (see the module docstring).
 
-    ``on_event(record)`` is called for each stored event after its commit, ``on_commit(info)``
-    after each commit (``info``: ``samples``, ``last_sample``, ``last_time``, ``events``).
+    ``on_event(record)`` is called for each stored event after its commit is durable,
+    ``on_commit(info)`` after each durable transaction (``info``: ``samples``, ``last_sample``,
+    ``last_time``, ``events``, ``checkpoint``, ``ms`` its duration, ``durable`` its
+    ``time.time()``; with the writer thread one transaction may carry several commits: ``info``
+    then describes their sum and the last of them).  ``writer``: commit from a writer thread
+    while :meth:`run` runs (default); ``timing``: each event gets ``EventRecord.timing``, the
+    ``time.time()`` of its steps (``read``: its sample's last value read from the source,
+    ``taken``: off the queue, ``updated``: the diagnoser's update done, ``handoff``: the commit
+    built, ``started`` / ``durable``: its transaction).
     """
 
     def __init__(
@@ -403,6 +409,8 @@ class Monitor:
         on_event: Callable[[EventRecord], None] | None = None,
         on_commit: Callable[[dict[str, Any]], None] | None = None,
         max_batch: int = 100000,
+        writer: bool = True,
+        timing: bool = False,
     ):
         self.config = config
         self.live = config.live
@@ -410,6 +418,10 @@ class Monitor:
         self.on_event = on_event
         self.on_commit = on_commit
         self.max_batch = max_batch
+        self.use_writer = writer
+        self.timing = timing
+        self._writer: StoreWriter | None = None
+        self._taken: float | None = None  # when the current queue item was taken (timing)
         self.units = [
             UnitRunner(u, lateness=self.live.lateness, engine=engine) for u in config.units
         ]
@@ -485,10 +497,19 @@ class Monitor:
         # close slots at once: what counts as late or duplicate depends only on the order
         if r.aligner.maybe_ready:
             before = len(r.out.samples)
-            self._new_events += r.process_ready()
+            n = r.process_ready()
+            if n:
+                self._new_events += n
+                if self.timing:
+                    self._stamp(r.out.events[-n:], arrival)
             self._pending_samples += len(r.out.samples) - before
         if arrival is not None:
             self.lag = arrival - ts
+
+    def _stamp(self, records: list[EventRecord], arrival: float | None) -> None:
+        now = time.time()
+        for rec in records:
+            rec.timing = {"read": arrival, "taken": self._taken, "updated": now}
 
     def put_bad(self, topic: str, reason: str, payload: str, when: float | None = None) -> None:
         self._n_bad += 1
@@ -516,7 +537,10 @@ class Monitor:
         for r in self.units:
             if r.aligner.maybe_ready:  # (put_value closes slots as values come)
                 before = len(r.out.samples)
-                n_events += r.process_ready()
+                n = r.process_ready()
+                if n and self.timing:
+                    self._stamp(r.out.events[-n:], None)
+                n_events += n
                 self._pending_samples += len(r.out.samples) - before
                 r.touched = True
         if n_events or self._pending_samples >= self.max_batch:
@@ -581,10 +605,7 @@ class Monitor:
         if b.empty() and not b.meta and not b.gaps and not b.checkpoints:
             self._last_commit = now_m
             return
-        t_c = time.perf_counter()
-        self.store.commit(b)
-        commit_ms = (time.perf_counter() - t_c) * 1e3
-        for r in units:
+        for r in units:  # what the store holds once this batch is written
             r.touched = False
             if f"t0:{r.name}" in b.meta:
                 r.written_t0 = r.aligner.t0
@@ -593,8 +614,9 @@ class Monitor:
             if r.name in b.checkpoints:
                 r.checkpointed_k = r.aligner.last_k
             r.out = Produced()
+        prune = None
         if final or (ck_due and now_m - self._last_prune >= PRUNE_INTERVAL):
-            self._prune()
+            prune = self._prune_args()  # after this batch, so after its checkpoints
             self._last_prune = now_m
         self.counters = {}
         self.bad = []
@@ -603,13 +625,33 @@ class Monitor:
         self._dirty = False
         self._last_commit = now_m
         self.total_events += len(b.events)
+        info = {"samples": n_samples, "last_sample": last_k, "last_time": last_t,
+                "checkpoint": bool(b.checkpoints)}  # fmt: skip
+        job = Job(b, info, prune)
+        if self._writer is not None:
+            self._writer.submit(job)  # blocks only while the writer is MAX_PENDING behind
+        else:
+            job.handoff = time.time()
+            write_jobs(self.store, [job], self._done)
+
+    def _done(self, jobs: list[Job], merged: Batch, started: float, durable: float) -> None:
+        """After the transaction of ``jobs`` is durable (the writer's thread, or this one)."""
+        if self.timing:
+            for j in jobs:
+                for rec in j.batch.events:
+                    if rec.timing is not None:
+                        rec.timing.update(handoff=j.handoff, started=started, durable=durable)
         if self.on_event is not None:
-            for rec in b.events:
+            for rec in merged.events:
                 self.on_event(rec)
         if self.on_commit is not None:
+            last = max(jobs, key=lambda j: j.info["last_sample"]).info
             self.on_commit(
-                {"samples": n_samples, "last_sample": last_k, "last_time": last_t,
-                 "events": len(b.events), "checkpoint": bool(b.checkpoints), "ms": commit_ms}
+                {"samples": sum(j.info["samples"] for j in jobs),
+                 "last_sample": last["last_sample"], "last_time": last["last_time"],
+                 "events": len(merged.events),
+                 "checkpoint": any(j.info["checkpoint"] for j in jobs),
+                 "ms": (durable - started) * 1e3, "durable": durable}
             )  # fmt: skip
 
     def _checkpoints_due(self, now_m: float) -> set[str]:
@@ -627,19 +669,37 @@ class Monitor:
         old.sort(key=lambda r: r.checkpointed_at)
         return {r.name for r in old[:share]}
 
-    def _prune(self) -> None:
+    def _prune_args(self) -> tuple[float, dict[str, int]] | None:
+        """What :meth:`Store.prune` deletes: rows older than ``retention`` before the newest
+        sample, except what a restart from each unit's checkpoint needs."""
         times = [r.aligner.time_of(r.aligner.last_k) for r in self.units if r.aligner.last_k >= 0]
         if not times:
-            return
+            return None
         before = max(times) - self.live.retention
-        self.store.prune(before, {r.name: r.checkpointed_k for r in self.units})
+        return before, {r.name: r.checkpointed_k for r in self.units}
 
     # ------------------------------------------------------------------ loop
     def run(self, items: queue.Queue, *, should_stop: Callable[[], bool]) -> None:
-        """Take source items until ``eof`` or ``should_stop()``; commit; return."""
+        """Take source items until ``eof`` or ``should_stop()``; commit; return once every
+        commit is durable.  The commits go through a writer thread (``writer=True``); a failure
+        of the store raises :class:`~arxfdi.live.writer.StoreWriterError`."""
+        if self.use_writer:
+            self._writer = StoreWriter(self.store, on_done=self._done).start()
+        ok = False
+        try:
+            self._loop(items, should_stop)
+            ok = True
+        finally:
+            w, self._writer = self._writer, None
+            if w is not None:
+                w.close(raise_error=ok)  # what was handed over is committed first
+
+    def _loop(self, items: queue.Queue, should_stop: Callable[[], bool]) -> None:
         while True:
             if should_stop():
                 break
+            if self._writer is not None:
+                self._writer.check()
             timeout = max(0.01, self.live.commit_interval - (time.monotonic() - self._last_commit))
             try:
                 item = items.get(timeout=min(timeout, 0.2))
@@ -647,18 +707,13 @@ class Monitor:
                 item = None
             eof = False
             n = 0
-            t_event = None
             while item is not None:
+                if self.timing:
+                    self._taken = time.time()
                 eof = self.handle(item) or eof
                 n += 1
-                if n >= 5000 or eof:
+                if n >= 5000 or eof or self._new_events:  # an event: commit it at once
                     break
-                if self._new_events:  # commit soon, with what arrived together with it
-                    now = time.monotonic()
-                    if t_event is None:
-                        t_event = now
-                    elif now - t_event >= EVENT_GATHER:
-                        break
                 try:
                     item = items.get_nowait()
                 except queue.Empty:

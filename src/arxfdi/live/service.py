@@ -6,6 +6,7 @@ processed, everything is committed (with a checkpoint), and the process exits wi
 
 from __future__ import annotations
 
+import json
 import logging
 import queue
 import signal
@@ -90,11 +91,17 @@ def run_monitor(
     install_signals: bool = True,
     stop_event: threading.Event | None = None,
     drain: float = 10.0,
+    timings: str | Path | None = None,
 ) -> dict[str, Any]:
     """Run until SIGINT/SIGTERM (or ``duration`` seconds, or the end of a replayed file).
 
-    ``commits`` prints ``commit sample=K time=T events=N checkpoint=0|1 ms=D`` on stdout after
-    each commit (the handshake scripts and tests use; ``D`` the transaction's duration).
+    ``commits`` prints ``commit sample=K time=T events=N checkpoint=0|1 ms=D durable=W`` on
+    stdout after each transaction, once it is durable (the handshake scripts and tests use:
+    sample ``K`` and everything before it survive a crash from then on; ``D`` the
+    transaction's duration in ms, ``W`` the ``time.time()`` it became durable).  ``timings``:
+    a file that gets a JSON line per stored event with the times along its path
+    (``Monitor(timing=True)``: read from the source, taken off the queue, diagnosed, handed to
+    the writer, transaction started, durable; ``arxfdi bench live`` reads it).
     ``stop_event`` stops it from another thread.  At the end of a replayed file the webhooks get
     up to ``drain`` seconds to deliver what is pending (a monitor that is stopped leaves it in
     the outbox for its next start).  Returns a summary (events, metrics).
@@ -111,22 +118,37 @@ def run_monitor(
             sys.stdout.write(
                 f"commit sample={info['last_sample']} time={info['last_time']!r} "
                 f"events={info['events']} checkpoint={int(info['checkpoint'])} "
-                f"ms={info['ms']:.2f}\n"
+                f"ms={info['ms']:.2f} durable={info['durable']:.6f}\n"
             )
             sys.stdout.flush()
         if deliverer is not None:
             deliverer.wake()
 
+    timing_file = None if timings is None else open(timings, "a", encoding="utf-8")
+
     def on_event(rec: EventRecord) -> None:
         if print_event is not None:
             print_event(format_event(rec))
+        if timing_file is not None and rec.timing is not None:
+            d = rec.data
+            row = {"subsystem": rec.subsystem, "id": d.get("id"), "revision": d.get("revision"),
+                   "sample": rec.sample, **rec.timing}  # fmt: skip
+            timing_file.write(json.dumps(row) + "\n")
+            timing_file.flush()
 
     old_handlers = {}
     if install_signals and threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             old_handlers[sig] = signal.signal(sig, lambda *_: stop.set())
     try:
-        monitor = Monitor(cfg, store, engine=engine, on_event=on_event, on_commit=on_commit)
+        monitor = Monitor(
+            cfg,
+            store,
+            engine=engine,
+            on_event=on_event,
+            on_commit=on_commit,
+            timing=timing_file is not None,
+        )
         info = monitor.resume()
         if info["rerun_samples"]:
             log.info(
@@ -183,5 +205,7 @@ def run_monitor(
         if deliverer is not None:
             deliverer.stop()
         store.close()
+        if timing_file is not None:
+            timing_file.close()
         for sig, h in old_handlers.items():
             signal.signal(sig, h)

@@ -42,7 +42,7 @@ from typing import Any
 from arxfdi.errors import ConfigError
 from arxfdi.live import alarms as isa
 
-__all__ = ["Batch", "EventRecord", "Store", "json_safe"]
+__all__ = ["Batch", "EventRecord", "Store", "json_safe", "merge_batches"]
 
 SCHEMA_VERSION = 1
 
@@ -136,6 +136,8 @@ class EventRecord:
     sample_time: float | None
     data: dict[str, Any]
     paper_mode: bool = False  # paper-mode events are momentary alarms (alarms.condition_active)
+    #: times along the monitor's path (``arxfdi monitor --timings``; not stored)
+    timing: dict[str, float | None] | None = None
 
 
 @dataclass
@@ -143,7 +145,8 @@ class Batch:
     """What one commit writes (all of it or nothing).
 
     ``units`` maps a unit name to ``(last_sample, last_sample_time)``; ``checkpoints`` maps a
-    unit to its checkpoint bytes at that sample.  ``samples`` rows are
+    unit to its checkpoint bytes at that sample (at ``checkpoint_samples[unit]`` when given: a
+    merged batch, :func:`merge_batches`).  ``samples`` rows are
     ``(unit, sample, time, segment, values)``; ``trace`` rows are
     ``(subsystem, sample, time, residual, sigma, statistic, threshold)``; ``subsystems`` maps a
     subsystem name to the fields of :meth:`Store.subsystems` that changed.
@@ -151,6 +154,7 @@ class Batch:
 
     units: dict[str, tuple[int, float | None]] = field(default_factory=dict)
     checkpoints: dict[str, bytes] = field(default_factory=dict)
+    checkpoint_samples: dict[str, int] = field(default_factory=dict)
     samples: list[tuple] = field(default_factory=list)
     trace: list[tuple] = field(default_factory=list)
     events: list[EventRecord] = field(default_factory=list)
@@ -163,6 +167,36 @@ class Batch:
 
     def empty(self) -> bool:
         return not (self.units or self.events or self.samples or self.counters or self.bad_inputs)
+
+
+def merge_batches(batches: Sequence[Batch]) -> Batch:
+    """One batch whose commit leaves the store as committing ``batches`` in order would.
+
+    Rows (events, samples, trace, gaps, bad inputs) are concatenated in order, so events meet
+    their alarms and get their row ids in the same order; counters are increments and add up;
+    what is set (unit and subsystem states, gauges, meta, checkpoints) takes the latest value,
+    field by field; each checkpoint keeps the sample of the batch it came with.
+    """
+    if len(batches) == 1:
+        return batches[0]
+    out = Batch()
+    for b in batches:
+        for unit, blob in b.checkpoints.items():
+            out.checkpoints[unit] = blob
+            out.checkpoint_samples[unit] = b.checkpoint_samples.get(unit, b.units[unit][0])
+        out.units.update(b.units)
+        out.samples += b.samples
+        out.trace += b.trace
+        out.events += b.events
+        for name, fields in b.subsystems.items():
+            out.subsystems.setdefault(name, {}).update(fields)
+        for name, inc in b.counters.items():
+            out.counters[name] = out.counters.get(name, 0) + inc
+        out.gauges.update(b.gauges)
+        out.gaps += b.gaps
+        out.bad_inputs += b.bad_inputs
+        out.meta.update(b.meta)
+    return out
 
 
 class _Dialect:
@@ -418,7 +452,7 @@ class Store:
                     [(int(k), _num(t), now, u) for u, (k, t) in batch.units.items()],
                 )
             for unit, blob in batch.checkpoints.items():
-                sample = batch.units[unit][0]
+                sample = batch.checkpoint_samples.get(unit, batch.units[unit][0])
                 cur.execute(
                     "UPDATE units SET checkpoint = ?, checkpoint_sample = ? WHERE name = ?",
                     (blob, int(sample), unit),
