@@ -8,9 +8,11 @@ period apart) brings every diagnoser past its warm-up; then samples are publishe
 at ``rate`` Hz for the measured window, with one outlier injected at a random sample in each
 of the first 100 units (all of them when there are no more).
 
-* **latency** of an event: ``committed_at`` of the stored event minus the wall-clock time at which
-  the sample that completed it (its ``reported_at``; the last of its unit's 5 messages) was
-  published: the time beyond the detection delay itself;
+* **latency** of an event: the wall-clock time at which its transaction was durable (the
+  monitor's ``--timings`` file) minus the time at which the sample that completed it (its
+  ``reported_at``; the last of its unit's 5 messages) was published: the time beyond the
+  detection delay itself; also to ``committed_at`` (the transaction's start, what an older
+  monitor without ``--timings`` can be measured by), and the stages in between (:data:`STAGES`);
 * **CPU** of the monitor process: user + system time (``/proc/PID/stat``) over the window,
   divided by the window, per 1,000 subsystem samples per second;
 * **highest sustained rate**: samples of 100 units published as fast as the publisher can; the
@@ -27,6 +29,7 @@ import sys
 import tempfile
 import threading
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -45,6 +48,16 @@ SIGNALS = (S.output, *S.input_names)
 WARMUP = 30  # [detection] warmup of the benchmark's subsystems
 BURST = 90  # warm-up samples published as a burst before the measured window
 MAX_FAULTY = 100  # units with an outlier in the window (the others stay healthy)
+#: The stages of an event's latency: (name, from, to) over the ``--timings`` fields, ``pub``
+#: being the publisher's clock after the sample's last packet was written to the broker.
+STAGES = (
+    ("broker + socket", "pub", "read"),
+    ("source queue", "read", "taken"),
+    ("processing", "taken", "updated"),
+    ("to the commit", "updated", "handoff"),
+    ("writer queue", "handoff", "started"),
+    ("transaction", "started", "durable"),
+)
 
 
 @dataclass
@@ -59,9 +72,12 @@ class Result:
     scenario: Scenario
     samples: int  # subsystem samples processed in the window
     events: int
-    p50_ms: float
+    p50_ms: float  # to the transaction's start (committed_at)
     p99_ms: float
     max_ms: float
+    durable_p50_ms: float  # to the transaction durable (--timings; NaN for a baseline)
+    durable_p99_ms: float
+    durable_max_ms: float
     commit_p50_ms: float  # duration of the transactions that stored events
     commit_p99_ms: float
     cpu_cores: float  # monitor process CPU over the window
@@ -70,6 +86,8 @@ class Result:
     offered_rate: float
     kept_up: bool
     load: float = float("nan")  # 1-minute load average at the end of the window
+    #: per stage (STAGES): (median ms, mean ms over the 5 % slowest events to durable)
+    stages: dict[str, tuple[float, float]] | None = None
 
 
 def _cpu_seconds(pid: int) -> float:
@@ -240,9 +258,11 @@ def run_scenario(
         env = dict(os.environ)
         if monitor_src is not None:
             env["PYTHONPATH"] = str(Path(monitor_src).resolve())
+        timings = folder / "timings.jsonl"
+        extra = [] if monitor_src is not None else ["--timings", str(timings)]
         proc = subprocess.Popen(
             [sys.executable, "-m", "arxfdi", "monitor", str(cfg), "--store", str(store_path),
-             "--quiet", "--commits"],
+             "--quiet", "--commits", *extra],
             stdout=commits,
             stderr=log,
             env=env,
@@ -290,15 +310,41 @@ def run_scenario(
         elapsed = t_end - t_start
         with Store.open(store_path, readonly=True) as s:
             events = [e for e in s.events(limit=10**7) if e["sample"] >= burst]
-        lat = []
+        timing = {}
+        if timings.is_file():
+            for line in timings.read_text().splitlines():
+                t = json.loads(line)
+                timing[(t["subsystem"], t["id"], t["revision"])] = t
+        lat, dur, stage_rows = [], [], []
         for e in events:
             i = int(e["subsystem"][1:])
             t_pub_k = pub_time[e["sample"], i]
             if np.isfinite(t_pub_k):
                 lat.append(e["committed_at"] - t_pub_k)
+                t = timing.get((e["subsystem"], e["id"], e["revision"]))
+                if t is not None:
+                    t = {**t, "pub": t_pub_k}
+                    dur.append(t["durable"] - t_pub_k)
+                    stage_rows.append(
+                        [
+                            np.nan if t.get(a) is None or t.get(b) is None else t[b] - t[a]
+                            for _name, a, b in STAGES
+                        ]
+                    )
         lat_ms = np.array(lat) * 1e3 if lat else np.array([np.nan])
+        dur_ms = np.array(dur) * 1e3 if dur else np.array([np.nan])
+        stages = None
+        if stage_rows:
+            m = np.array(stage_rows) * 1e3
+            slow = m[dur_ms >= np.percentile(dur_ms, 95)]
+            with warnings.catch_warnings():  # a stage without times (slots closed by time)
+                warnings.simplefilter("ignore", RuntimeWarning)
+                stages = {
+                    name: (float(np.nanmedian(m[:, j])), float(np.nanmean(slow[:, j])))
+                    for j, (name, _a, _b) in enumerate(STAGES)
+                }
         commit_ms = [
-            float(line.rsplit("ms=", 1)[1])
+            float(line.split(" ms=", 1)[1].split()[0])
             for line in (folder / "commits.log").read_text().splitlines()
             if line.startswith("commit ") and " events=0 " not in line and "ms=" in line
         ] or [float("nan")]
@@ -313,6 +359,10 @@ def run_scenario(
             p50_ms=float(np.percentile(lat_ms, 50)),
             p99_ms=float(np.percentile(lat_ms, 99)),
             max_ms=float(np.max(lat_ms)),
+            durable_p50_ms=float(np.percentile(dur_ms, 50)),
+            durable_p99_ms=float(np.percentile(dur_ms, 99)),
+            durable_max_ms=float(np.max(dur_ms)),
+            stages=stages,
             commit_p50_ms=float(np.percentile(commit_ms, 50)),
             commit_p99_ms=float(np.percentile(commit_ms, 99)),
             cpu_cores=cores,
@@ -391,7 +441,7 @@ def bench_live(
             r = run_scenario(sc, Path(tmp), progress=progress, monitor_src=src)
         progress(
             f"  {r.samples} samples, {r.events} events, p50 {r.p50_ms:.1f} ms, p99 "
-            f"{r.p99_ms:.1f} ms, CPU {r.cpu_cores:.3f} cores ({r.cpu_per_1000:.3f} per 1000/s), "
+            f"{r.p99_ms:.1f} ms (durable {r.durable_p50_ms:.1f} / {r.durable_p99_ms:.1f}), CPU {r.cpu_cores:.3f} cores ({r.cpu_per_1000:.3f} per 1000/s), "
             f"{r.achieved_rate:.0f} samples/s; load {os.getloadavg()[0]:.2f}"
         )
         return r
