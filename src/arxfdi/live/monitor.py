@@ -18,10 +18,12 @@ column.
 Commits (:meth:`Monitor.commit`, one transaction): the events of the slots, their alarm
 changes and outbox rows, each unit's last processed slot, the processed samples themselves and
 the trace, the values of slots still open (so a graceful stop loses nothing), and, every
-``[live] checkpoint_interval`` seconds (``0``: every commit), each diagnoser's checkpoint.  A
-commit happens right after the queue item whose values produced an event (such a commit writes
-no checkpoint), every ``[live] commit_interval`` seconds, and on stop.  Only the units that
-received values since the last commit (or are due for a checkpoint) are visited by a commit.
+``[live] checkpoint_interval`` seconds, each diagnoser's checkpoint (taken between queue items
+while none is waiting, :meth:`Monitor.take_checkpoints`; ``0``: in every regular commit).  A
+commit happens right after the queue item whose values produced an event (it carries only the
+units with events, no new checkpoint), every ``[live] commit_interval`` seconds, and on stop.
+Only the units that received values since the last commit (or took a checkpoint) are visited
+by a commit.
 While :meth:`Monitor.run` runs, a commit builds its :class:`~arxfdi.live.store.Batch` and hands
 it to the store writer thread (:mod:`arxfdi.live.writer`: group commit, one transaction for
 whatever was handed over during the previous fsync), and processing goes on at once; outside
@@ -64,6 +66,9 @@ log = logging.getLogger("arxfdi.live")
 LOG_FIRST_BAD = 100
 #: Seconds between two prunings of the trace and samples older than ``[live] retention``.
 PRUNE_INTERVAL = 60.0
+#: A burst of messages is over when the source has been quiet this long (seconds): only then
+#: does the monitor spend time on a regular commit or a checkpoint (an event commits at once).
+QUIET = 0.01
 
 
 # ---------------------------------------------------------------------- checkpoints
@@ -133,6 +138,7 @@ class UnitRunner:
         self.written_t0: float | None = None  # what the store holds of the aligner's state
         self.written_pending = True
         self.touched = False  # values arrived since the last commit
+        self.ck: tuple[int, bytes] | None = None  # a checkpoint taken, not yet in a commit
         self.out = Produced()
 
     # ------------------------------------------------------------------ info
@@ -227,10 +233,13 @@ class UnitRunner:
         return out
 
     def warm_up(self, n: int = 400, seed: int = 0) -> None:
-        """Run a throwaway diagnoser of the same configuration on ``n`` random samples, so the
-        compiled kernels are loaded (numba's cache) before the first live sample arrives."""
+        """Run a throwaway diagnoser of the same configuration on ``n`` random samples with a
+        step on the first signal halfway, so the compiled kernels are loaded (numba's cache)
+        and the code of a detection and its isolation has run once before the first live
+        sample arrives (the first event of a process took 10-40 ms more without it)."""
         d = _new_diagnoser(self.spec, self.engine)
         x = np.random.default_rng(seed).normal(size=(n, len(self.spec.signals)))
+        x[n // 2 :, 0] += 8.0
         for row in x:
             if self.spec.kind == "subsystem":
                 d.update(row[0], row[1:])
@@ -331,7 +340,8 @@ class UnitRunner:
                     )
                 )
         if store:  # the values as received (repr of a float round-trips); not finite: null
-            text = json.dumps([v if v - v == 0.0 else None for v in vals], separators=(",", ":"))
+            # = json.dumps(..., separators=(",", ":")), which writes floats with repr
+            text = "[" + ",".join([repr(v) if v - v == 0.0 else "null" for v in vals]) + "]"
             self.out.samples.append((self.name, k, t, segment, text))
 
     # ------------------------------------------------------------------ restart
@@ -559,12 +569,19 @@ class Monitor:
         regular commit, so that the event's transaction starts at once."""
         b = Batch()
         now_m = time.monotonic()
-        due = self._checkpoints_due(now_m) if not urgent or final else set()
-        ck_due = final or bool(due)
+        # checkpoints are taken between queue items (take_checkpoints); in the commit itself
+        # only on stop, or in every regular commit with checkpoint_interval = 0
+        in_commit = final or (self.live.checkpoint_interval <= 0 and not urgent)
         n_samples = 0
         last_k, last_t = -1, None
-        # only the units that received values or are due for a checkpoint have anything new
-        units = self.units if final else [r for r in self.units if r.touched or r.name in due]
+        # only the units that received values or took a checkpoint have anything new; an
+        # event's commit carries only the units with events (the others follow in the next)
+        if final:
+            units = self.units
+        elif urgent:
+            units = [r for r in self.units if r.out.events]
+        else:
+            units = [r for r in self.units if r.touched or r.ck is not None]
         for r in units:
             a = r.aligner
             if a.t0 is not None:
@@ -582,10 +599,14 @@ class Monitor:
                 b.units[r.name] = (a.last_k, a.time_of(a.last_k))
                 b.subsystems.update(r.subsystem_state())
                 last_k, last_t = max(last_k, a.last_k), a.time_of(a.last_k)
-            if a.last_k > r.checkpointed_k and (final or r.name in due):
-                b.units.setdefault(r.name, (a.last_k, a.time_of(a.last_k)))
-                b.checkpoints[r.name] = checkpoint_bytes(r.diag)
+            ck, r.ck = r.ck, None
+            if in_commit and a.last_k > max(r.checkpointed_k, -1 if ck is None else ck[0]):
+                ck = (a.last_k, checkpoint_bytes(r.diag))
                 r.checkpointed_at = now_m
+            if ck is not None and ck[0] > r.checkpointed_k:
+                b.units.setdefault(r.name, (a.last_k, a.time_of(a.last_k)))
+                b.checkpoints[r.name] = ck[1]
+                b.checkpoint_samples[r.name] = ck[0]
             seen = self._counts_seen.setdefault(r.name, {})
             for key, v in a.counts.items():
                 if key == "values":
@@ -612,18 +633,19 @@ class Monitor:
             if f"pending:{r.name}" in b.meta:
                 r.written_pending = bool(b.meta[f"pending:{r.name}"]["slots"])
             if r.name in b.checkpoints:
-                r.checkpointed_k = r.aligner.last_k
+                r.checkpointed_k = b.checkpoint_samples[r.name]
             r.out = Produced()
         prune = None
-        if final or (ck_due and now_m - self._last_prune >= PRUNE_INTERVAL):
+        if final or (not urgent and now_m - self._last_prune >= PRUNE_INTERVAL):
             prune = self._prune_args()  # after this batch, so after its checkpoints
             self._last_prune = now_m
         self.counters = {}
         self.bad = []
         self.gaps = []
-        self._pending_samples = 0
+        self._pending_samples -= n_samples
         self._dirty = False
-        self._last_commit = now_m
+        if not urgent:
+            self._last_commit = now_m
         self.total_events += len(b.events)
         info = {"samples": n_samples, "last_sample": last_k, "last_time": last_t,
                 "checkpoint": bool(b.checkpoints)}  # fmt: skip
@@ -654,20 +676,33 @@ class Monitor:
                  "ms": (durable - started) * 1e3, "durable": durable}
             )  # fmt: skip
 
-    def _checkpoints_due(self, now_m: float) -> set[str]:
-        """Units to checkpoint in this commit: those whose checkpoint is older than
-        ``[live] checkpoint_interval``, oldest first, at most a share of the units per commit
-        (``n * commit_interval / checkpoint_interval``, at least 1), so the cost is spread over
-        the commits instead of one long commit (a unit's checkpoint costs milliseconds)."""
+    def take_checkpoints(self, items: queue.Queue) -> int:
+        """Checkpoint the units whose checkpoint is older than ``[live] checkpoint_interval``,
+        oldest first, while no source item is waiting; with items waiting, only one that is
+        overdue by another interval.  A checkpoint costs milliseconds (3 ms for the annealing
+        subsystem): taken in the idle time between bursts, none delays a sample; the next
+        commit stores it (at its own sample, ``Batch.checkpoint_samples``).  Returns how many."""
         ivl = self.live.checkpoint_interval
         if ivl <= 0:
-            return {r.name for r in self.units}
-        old = [r for r in self.units if now_m - r.checkpointed_at >= ivl]
-        if not old:
-            return set()
-        share = math.ceil(len(self.units) * max(self.live.commit_interval, 0.05) / ivl) + 1
-        old.sort(key=lambda r: r.checkpointed_at)
-        return {r.name for r in old[:share]}
+            return 0  # every commit has them
+        now_m = time.monotonic()
+        due = [
+            r
+            for r in self.units
+            if now_m - r.checkpointed_at >= ivl
+            and r.aligner.last_k > max(r.checkpointed_k, -1 if r.ck is None else r.ck[0])
+        ]
+        due.sort(key=lambda r: r.checkpointed_at)
+        n = 0
+        for r in due:
+            if not items.empty() and (n or now_m - r.checkpointed_at < 2 * ivl):
+                break
+            r.ck = (r.aligner.last_k, checkpoint_bytes(r.diag))
+            r.checkpointed_at = now_m
+            n += 1
+        if n:
+            self._dirty = True  # the next regular commit stores them
+        return n
 
     def _prune_args(self) -> tuple[float, dict[str, int]] | None:
         """What :meth:`Store.prune` deletes: rows older than ``retention`` before the newest
@@ -717,15 +752,27 @@ class Monitor:
                 try:
                     item = items.get_nowait()
                 except queue.Empty:
-                    item = None
+                    item = self._quiet_get(items)
             self.process()
             if eof:
                 self.ended = True
                 break
             if self.commit_due():
                 self.commit()
+            self.take_checkpoints(items)
         self.process()
         self.commit(final=True)
+
+    def _quiet_get(self, items: queue.Queue) -> tuple | None:
+        """The next item if one comes within :data:`QUIET` seconds: the rest of a burst is
+        processed before a regular commit or a checkpoint (milliseconds of work at a hundred
+        units) delays it; at most until the commit is one ``commit_interval`` overdue."""
+        if time.monotonic() - self._last_commit >= 2 * self.live.commit_interval:
+            return None
+        try:
+            return items.get(timeout=QUIET)
+        except queue.Empty:
+            return None
 
     def handle(self, item: tuple) -> bool:
         """Apply one source item; True for end of data."""

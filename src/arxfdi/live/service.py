@@ -29,6 +29,13 @@ log = logging.getLogger("arxfdi.live")
 #: ``sources.BATCH`` values counting as one); a full queue blocks the source (back-pressure:
 #: an MQTT broker then queues for the persistent session).
 QUEUE_SIZE = 8192
+#: The GIL switch interval while a monitor runs (seconds; CPython's default is 0.005).  The
+#: source, store-writer and webhook threads wait on I/O, and every SQLite statement or socket
+#: call gives the GIL up; taking it back from the busy processing thread waits a switch
+#: interval (CPython's convoy effect).  A transaction of the writer is about 25 statements,
+#: so at 5 ms it could take 125 ms while a burst is being processed; at 0.5 ms about 12 ms.
+#: Forced switches cost microseconds each, at most 2,000 a second.
+SWITCH_INTERVAL = 0.0005
 
 
 def build_source(cfg: MonitorConfig, resume_after: float | None):
@@ -107,6 +114,7 @@ def run_monitor(
     the outbox for its next start).  Returns a summary (events, metrics).
     """
     cfg = load_monitor_config(config)
+    old_switch = sys.getswitchinterval()
     store = Store.open(store_path)
     stop = stop_event if stop_event is not None else threading.Event()
     source_done = threading.Event()
@@ -140,6 +148,7 @@ def run_monitor(
     if install_signals and threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             old_handlers[sig] = signal.signal(sig, lambda *_: stop.set())
+    sys.setswitchinterval(min(old_switch, SWITCH_INTERVAL))  # restored on return
     try:
         monitor = Monitor(
             cfg,
@@ -207,5 +216,6 @@ def run_monitor(
         store.close()
         if timing_file is not None:
             timing_file.close()
+        sys.setswitchinterval(old_switch)
         for sig, h in old_handlers.items():
             signal.signal(sig, h)

@@ -331,8 +331,11 @@ class MqttSource:
         for topic, payload in pairs:
             name = topic.decode("utf-8", errors="replace")
             _message_items(items, name, topics.get(topic), payload, now)
-        for i in range(0, len(items), BATCH):
-            self._put(("many", items[i : i + BATCH]))
+            if len(items) >= BATCH - 1:  # (a message adds at most 2) on its way at once
+                self._put(("many", items))
+                items = []
+        if items:
+            self._put(("many", items))
 
     def stop(self) -> None:
         self.client.stop()
