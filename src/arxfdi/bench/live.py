@@ -441,7 +441,8 @@ def bench_live(
             r = run_scenario(sc, Path(tmp), progress=progress, monitor_src=src)
         progress(
             f"  {r.samples} samples, {r.events} events, p50 {r.p50_ms:.1f} ms, p99 "
-            f"{r.p99_ms:.1f} ms (durable {r.durable_p50_ms:.1f} / {r.durable_p99_ms:.1f}), CPU {r.cpu_cores:.3f} cores ({r.cpu_per_1000:.3f} per 1000/s), "
+            f"{r.p99_ms:.1f} ms (durable {r.durable_p50_ms:.1f} / {r.durable_p99_ms:.1f}), "
+            f"CPU {r.cpu_cores:.3f} cores ({r.cpu_per_1000:.3f} per 1000/s), "
             f"{r.achieved_rate:.0f} samples/s; load {os.getloadavg()[0]:.2f}"
         )
         return r
@@ -477,23 +478,37 @@ def _section(results: list[Result], before: str, after: str, runtime: float, qui
     for r in results:
         sc = r.scenario
         rate = "as fast as published" if not np.isfinite(sc.rate) else f"{sc.rate:g} Hz"
-        lat = "" if r.events == 0 else f"{r.p50_ms:.1f} / {r.p99_ms:.1f} / {r.max_ms:.1f}"
+        dur = (
+            ""
+            if r.events == 0
+            else (f"{r.durable_p50_ms:.1f} / {r.durable_p99_ms:.1f} / {r.durable_max_ms:.1f}")
+        )
+        lat = "" if r.events == 0 else f"{r.p50_ms:.1f} / {r.p99_ms:.1f}"
         com = "" if r.events == 0 else f"{r.commit_p50_ms:.1f} / {r.commit_p99_ms:.1f}"
         rows.append(
             f"| {sc.units} | {rate} | {r.offered_rate:,.0f} | {r.achieved_rate:,.0f} | "
-            f"{'yes' if r.kept_up else 'no'} | {r.events} | {lat} | {com} | {r.cpu_cores:.3f} | "
-            f"{r.cpu_per_1000:.3f} | {r.load:.1f} |"
+            f"{'yes' if r.kept_up else 'no'} | {r.events} | {dur} | {lat} | {com} | "
+            f"{r.cpu_cores:.3f} | {r.cpu_per_1000:.3f} | {r.load:.1f} |"
         )
+    stage_rows = []
+    for r in results:
+        if r.stages is None or r.events == 0:
+            continue
+        sc = r.scenario
+        rate = "as fast as published" if not np.isfinite(sc.rate) else f"{sc.rate:g} Hz"
+        cells = " | ".join(f"{a:.1f} / {b:.1f}" for a, b in r.stages.values())
+        stage_rows.append(f"| {sc.units} | {rate} | {cells} |")
     by = {(r.scenario.units, r.scenario.rate): r for r in results}
     verdict = []
     real = [r for r in results if r.events and np.isfinite(r.scenario.rate)]
-    p99 = max((r.p99_ms for r in real), default=float("nan"))
-    p99c = max((r.p99_ms + r.commit_p99_ms for r in real), default=float("nan"))
-    verdict.append(
-        f"- p99 latency beyond the detection delay, worst real-time scenario: {p99:.1f} ms to "
-        f"the storing transaction, {p99c:.1f} ms with that transaction's own p99 duration added "
-        f"(target <= 50 ms: {'met' if p99c <= 50 else 'NOT met'})"
-    )
+    for r in real:
+        sc = r.scenario
+        ok = r.durable_p99_ms <= 50
+        verdict.append(
+            f"- p99 latency beyond the detection delay at {sc.units} subsystem(s) x "
+            f"{sc.rate:g} Hz: {r.durable_p99_ms:.1f} ms to the event's transaction durable "
+            f"({r.p99_ms:.1f} ms to its start); target <= 50 ms: {'met' if ok else 'NOT met'}"
+        )
     big = by.get((1000, 1.0))
     if big is not None:
         met = big.kept_up and big.cpu_cores < 0.5
@@ -531,10 +546,12 @@ def _section(results: list[Result], before: str, after: str, runtime: float, qui
             "MQTT message per signal and sample) on a Mosquitto broker of this machine; the "
             "monitor is its own process (`arxfdi monitor`, SQLite store, `commit_interval` "
             f"0.5 s, `mqtt_client = '{MQTT_CLIENT}'`), the publisher another. "
-            "Latency: the event's `committed_at` (taken when "
-            "its transaction starts writing) minus the publication time of the sample that "
-            "completed it (p50 / p99 / max, ms); *transaction*: how long those transactions "
-            "took until durable (`synchronous=FULL`, p50 / p99 ms, from `--commits`). CPU: the "
+            "Latency: the time at which the event's transaction was durable (committed with "
+            "`synchronous=FULL`; the monitor's `--timings` file) minus the publication time of "
+            "the sample that completed it (p50 / p99 / max, ms): what the target is about; "
+            "*to its start*: the event's `committed_at` (taken when its transaction starts "
+            "writing) instead, p50 / p99; *transaction*: how long the transactions that "
+            "stored events took (p50 / p99 ms, from `--commits`). CPU: the "
             "monitor process only (user + system), cores over the window. *Offered*: the rate "
             "at which the publisher wrote the samples' QoS 1 packets to the broker (one unit's "
             "five packets per write, at most the broker's Receive Maximum unacknowledged). "
@@ -542,12 +559,26 @@ def _section(results: list[Result], before: str, after: str, runtime: float, qui
             "(2 cores; above 2, other work competed for them).",
             "",
             "| subsystems | rate | offered samples/s | processed samples/s | kept up | events "
-            "| latency ms p50 / p99 / max | transaction ms p50 / p99 | monitor CPU (cores) "
+            "| latency to durable ms p50 / p99 / max | to its start ms p50 / p99 "
+            "| transaction ms p50 / p99 | monitor CPU (cores) "
             "| cores per 1,000 samples/s | load average |",
-            "|---:|---|---:|---:|---|---:|---|---|---:|---:|---:|",
+            "|---:|---|---:|---:|---|---:|---|---|---|---:|---:|---:|",
             *rows,
             "",
             *verdict,
+            "",
+            "Where the latency goes, stage by stage (`--timings`): the median over the "
+            "scenario's events / the mean over its 5 % slowest to durable, ms. *broker + "
+            "socket*: publication to the monitor's read of the socket; *source queue*: read "
+            "(and parsed) to taken by the processing thread (it was busy with the units before "
+            "it in the burst); *processing*: taken to the diagnoser's update done (the other "
+            "values of the same queue item, the event's own update: an isolation costs "
+            "milliseconds); *to the commit*: to the batch handed to the writer; *writer "
+            "queue*: waiting for the transaction in flight; *transaction*: until durable.",
+            "",
+            "| subsystems | rate | " + " | ".join(name for name, _a, _b in STAGES) + " |",
+            "|---:|---|" + "---|" * len(STAGES),
+            *stage_rows,
             "",
             f"Machine load before the run: `{before}`; after: `{after}`. The machine has 2 "
             "cores shared with other work; a load average above 2 means the numbers above are "
@@ -565,10 +596,11 @@ def _baseline_section(base: list[Result], now: list[Result], src: Path) -> str:
         rate = "as fast as published" if not np.isfinite(sc.rate) else f"{sc.rate:g} Hz"
         ratio = b.cpu_per_1000 / r.cpu_per_1000 if r.cpu_per_1000 > 0 else float("nan")
         p99 = ["" if x.events == 0 else f"{x.p99_ms:.1f}" for x in (b, r)]
+        dur = "" if r.events == 0 else f"{r.durable_p99_ms:.1f}"
         rows.append(
             f"| {sc.units} | {rate} | {b.achieved_rate:,.0f} / {r.achieved_rate:,.0f} | "
             f"{b.cpu_per_1000:.3f} / {r.cpu_per_1000:.3f} | {ratio:.1f} | "
-            f"{p99[0]} / {p99[1]} |"
+            f"{p99[0]} / {p99[1]} | {dur} |"
         )
     return "\n".join(
         [
@@ -579,8 +611,9 @@ def _baseline_section(base: list[Result], now: list[Result], src: Path) -> str:
             "`arxfdi bench live --baseline SRC` (so under the same machine load).",
             "",
             "| subsystems | rate | processed samples/s before / after | cores per 1,000 "
-            "samples/s before / after | ratio | latency p99 ms before / after |",
-            "|---:|---|---|---|---:|---|",
+            "samples/s before / after | ratio | p99 to the transaction's start ms before / "
+            "after | p99 to durable after |",
+            "|---:|---|---|---|---:|---|---:|",
             *rows,
             "",
         ]

@@ -598,7 +598,6 @@ class Monitor:
             if a.last_k >= 0 and (r.out.samples or r.out.events):
                 b.units[r.name] = (a.last_k, a.time_of(a.last_k))
                 b.subsystems.update(r.subsystem_state())
-                last_k, last_t = max(last_k, a.last_k), a.time_of(a.last_k)
             ck, r.ck = r.ck, None
             if in_commit and a.last_k > max(r.checkpointed_k, -1 if ck is None else ck[0]):
                 ck = (a.last_k, checkpoint_bytes(r.diag))
@@ -615,6 +614,8 @@ class Monitor:
                 if d:
                     b.counters[key] = b.counters.get(key, 0) + d
             self._counts_seen[r.name] = dict(a.counts)
+        if b.units:  # the newest sample this commit makes durable (also by a checkpoint)
+            last_k, last_t = max(b.units.values(), key=lambda kt: kt[0])
         if n_samples:
             b.counters["samples"] = b.counters.get("samples", 0) + n_samples
         for k, v in self.counters.items():
