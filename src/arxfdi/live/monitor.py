@@ -432,6 +432,7 @@ class Monitor:
         self.timing = timing
         self._writer: StoreWriter | None = None
         self._taken: float | None = None  # when the current queue item was taken (timing)
+        self._ck_scan_at = -math.inf  # take_checkpoints looks for due units from then on
         self.units = [
             UnitRunner(u, lateness=self.live.lateness, engine=engine) for u in config.units
         ]
@@ -684,15 +685,18 @@ class Monitor:
         subsystem): taken in the idle time between bursts, none delays a sample; the next
         commit stores it (at its own sample, ``Batch.checkpoint_samples``).  Returns how many."""
         ivl = self.live.checkpoint_interval
-        if ivl <= 0:
-            return 0  # every commit has them
         now_m = time.monotonic()
+        if ivl <= 0 or now_m < self._ck_scan_at:
+            return 0  # every commit has them / none was due a moment ago
         due = [
             r
             for r in self.units
             if now_m - r.checkpointed_at >= ivl
             and r.aligner.last_k > max(r.checkpointed_k, -1 if r.ck is None else r.ck[0])
         ]
+        if not due:  # look again in a tenth of the interval (at most 1 s)
+            self._ck_scan_at = now_m + min(ivl / 10, 1.0)
+            return 0
         due.sort(key=lambda r: r.checkpointed_at)
         n = 0
         for r in due:
