@@ -252,8 +252,9 @@ def run_scenario(
     proc = None
     pub = None
     try:
-        # a baseline (an older version) has its only client and no mqtt_client key
-        client = None if monitor_src is not None else MQTT_CLIENT
+        # a baseline (an older version) without the lean client has no mqtt_client key
+        lean = monitor_src is None or (Path(monitor_src) / "arxfdi/live/mqtt.py").is_file()
+        client = MQTT_CLIENT if lean else None
         cfg = _config(folder, sc.units, period, broker.port, client)
         env = dict(os.environ)
         if monitor_src is not None:
