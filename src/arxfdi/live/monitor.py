@@ -566,8 +566,10 @@ class Monitor:
     def commit(self, *, final: bool = False, urgent: bool = False) -> None:
         """Write everything produced since the last commit in one transaction.
 
-        ``urgent`` (a commit for an event): no checkpoint in it, they wait for the next
-        regular commit, so that the event's transaction starts at once."""
+        ``urgent`` (a commit for an event): only the units with new events and no new
+        checkpoint, so that it is built at once; the other units go with the next regular
+        commit.  With the writer thread running, the batch is handed over (the transaction
+        follows, :mod:`arxfdi.live.writer`), otherwise committed here."""
         b = Batch()
         now_m = time.monotonic()
         # checkpoints are taken between queue items (take_checkpoints); in the commit itself
