@@ -148,7 +148,7 @@ def test_back_pressure_and_group_commit_while_the_store_is_busy(tmp_path):
     lock = _locker(tmp_path / "s.db")
     try:
         w.submit(Job(batches[0], {"n": 0}))
-        _wait(lambda: w.pending() == 0, "the writer to take the first batch")
+        _wait(lambda: w.in_flight == 1, "the writer to start writing the first batch alone")
         w.submit(Job(batches[1], {"n": 1}))
         w.submit(Job(batches[2], {"n": 2}))  # the queue is full now
         blocked = threading.Event()

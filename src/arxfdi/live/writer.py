@@ -98,6 +98,7 @@ class StoreWriter:
         self._failed = threading.Event()
         self._thread = threading.Thread(target=self._run, name="arxfdi-store-writer", daemon=True)
         self.transactions = 0  # committed so far
+        self.in_flight = 0  # jobs in the transaction being written (0: none)
         self.started = False
 
     def start(self) -> StoreWriter:
@@ -161,6 +162,7 @@ class StoreWriter:
                     stop = True
                     break
                 jobs.append(nxt)
+            self.in_flight = len(jobs)
             try:
                 write_jobs(self.store, jobs, self.on_done)
             except BaseException as exc:  # reported to the monitor by check()
@@ -169,6 +171,7 @@ class StoreWriter:
                 self._failed.set()
                 self._drain()
                 return
+            self.in_flight = 0
             self.transactions += 1
 
     def _drain(self) -> None:
