@@ -146,3 +146,30 @@ def test_the_compiled_engines_do_not_run_the_kalman_filter():
     bad["model"]["inputs"][0]["nb"] = 2  # three parameters, two random-walk variances
     with pytest.raises(ConfigError, match="process_noise has 2 values, expected 1 or 3"):
         Diagnoser.from_config(bad)
+
+
+def test_kalman_identification_inside_a_plant(tmp_path):
+    """``[identification] method = "kalman"`` in a plant configuration: every subsystem runs
+    the filter; faults are isolated, a loop of ``update`` equals ``process`` and a checkpoint
+    continues exactly."""
+    from arxfdi import PlantDiagnoser
+    from arxfdi.diagnoser import isolated
+    from arxfdi.model.line import LineFault, line_config, simulate_line
+
+    cfg = line_config(3, warmup=100, fusion={"warmup": 300, "noise_window": 500})
+    cfg["identification"] = {**cfg.get("identification", {}), "method": "kalman"}
+    cfg["identification"]["kalman"] = {"process_noise": 1e-7}
+    data, _ = simulate_line(1600, n_zones=3, sigma_e=0.2, rng=11,
+                            faults=[LineFault("T2", "step", 900, 1.2)])  # fmt: skip
+    whole = PlantDiagnoser.from_config(cfg, engine="reference")
+    assert all(d.config.identification.method == "kalman" for d in whole.subsystems)
+    res = whole.process(data)
+    firsts = isolated(res.events)
+    assert any(e.location == "T2" and e.shape == "step" and abs(e.occurred_at - 900) <= 3
+               for e in firsts)  # fmt: skip
+    first = PlantDiagnoser.from_config(cfg, engine="reference")
+    a = first.process(data.iloc[:950])
+    first.save(tmp_path / "plant.npz")
+    again = PlantDiagnoser.load(tmp_path / "plant.npz", engine="reference")
+    b = again.process(data.iloc[950:])
+    assert a.events + b.events == res.events

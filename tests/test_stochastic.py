@@ -291,3 +291,29 @@ def test_a_plant_refuses_stochastic_shapes_with_a_one_line_error():
     msg = r"subsystem .*stochastic shapes \['variance'\].*Diagnoser"
     with pytest.raises(ConfigError, match=msg):
         PlantDiagnoser.from_config(cfg)
+
+
+def test_a_pending_alarm_is_replaced_by_its_isolation_and_a_withdrawn_one_removed():
+    """The monitor corrects its samples for the default mode's pending alarm, replaces that by
+    the isolation (same id) and removes it when the alarm is withdrawn."""
+    from dataclasses import replace
+
+    from arxfdi.diagnoser import FaultEvent
+
+    diag = Diagnoser.from_config(_cfg(("outlier", "step", "drift", "variance")))
+    y, u = _plant(400, 3)
+    diag.process(y, u, trace=False)
+    side = diag._side
+    held = side.raw_y.copy()
+    t = side.t
+    ev = FaultEvent(id=7, output="y", detected_at=t - 5, occurred_at=t - 20, location="y",
+                    shape="step", magnitude=2.0, t_statistic=9.0, reported_at=t,
+                    isolation="pending")  # fmt: skip
+    idx = [k % side.W for k in range(t - 20, t)]
+    side.note_additive(ev)
+    np.testing.assert_allclose(side.raw_y[idx], held[idx] - 2.0)
+    side.note_additive(replace(ev, revision=1, magnitude=3.0, isolation="final"))
+    np.testing.assert_allclose(side.raw_y[idx], held[idx] - 3.0)
+    side.note_additive(replace(ev, revision=2, isolation="withdrawn"))
+    np.testing.assert_allclose(side.raw_y[idx], held[idx])
+    assert 7 not in side.additive

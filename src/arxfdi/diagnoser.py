@@ -256,7 +256,7 @@ class Diagnoser:
             warmup=self.warmup,
             method=ic.method,
             forgetting=ic.forgetting,
-            ident0=_with_kalman(ic, ident0),
+            ident0=_with_kalman(ic, ident0, self.structure.na),
             fixed_h=(
                 self.bank.matrix(self.structure, theta0, self.m + 1)
                 if ic.method == "fixed"
@@ -606,7 +606,9 @@ class Diagnoser:
         if self.config.identification.method == "kalman" and ident is not None:
             from arxfdi.engine.kalman import KalmanState
 
-            self._engine.ident = KalmanState.wrap(ident, self.spec.ident0.options)
+            self._engine.ident = KalmanState.wrap(
+                ident, self.spec.ident0.options, st.get("kalman_recent")
+            )
         if self._side is None or "side_ints" not in st:
             return  # no monitor, or a checkpoint written before it existed
         self._side.load_state_dict({k[5:]: v for k, v in st.items() if k.startswith("side_")})
@@ -638,6 +640,9 @@ class Diagnoser:
         )
         if self._side is not None:
             state.update(self._side_state())
+        recent = getattr(getattr(self._engine, "ident", None), "recent", None)
+        if recent is not None:  # method = "kalman": the regressor cleaning's last outputs
+            state["kalman_recent"] = np.asarray(recent, float)
         return state
 
     @classmethod
@@ -748,9 +753,10 @@ def _additive_shapes(config: Config, custom: dict) -> list[str]:
     return names
 
 
-def _with_kalman(ic, state):
+def _with_kalman(ic, state, na: int):
     """The identification's initial state: ``state``, or for ``method = "kalman"`` the Kalman
-    state built from it (:func:`arxfdi.engine.kalman.init_kalman`)."""
+    state built from it (:func:`arxfdi.engine.kalman.init_kalman`; ``na`` output lags lead the
+    regressor, cleaned of flagged outputs)."""
     if ic.method != "kalman":
         return state
     from arxfdi.engine.kalman import KalmanOptions, init_kalman
@@ -767,7 +773,7 @@ def _with_kalman(ic, state):
         kc = KalmanConfig()
     q = kc.process_noise if isinstance(kc.process_noise, list) else [kc.process_noise]
     opts = KalmanOptions(tuple(float(x) for x in q), kc.dof, kc.robust, kc.noise_forgetting,
-                         kc.prior_strength, kc.iterations)  # fmt: skip
+                         kc.prior_strength, kc.iterations, int(na))  # fmt: skip
     return init_kalman(state, opts)
 
 

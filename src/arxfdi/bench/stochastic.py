@@ -567,36 +567,49 @@ def _plant_cfg(plant):
     return cfg
 
 
+def fa_plants(s: Settings) -> list:
+    """The plants of the false-alarm study: the annealing plant and ``random_plants`` random."""
+    return [annealing_plant()] + [random_plant(i) for i in range(s.random_plants)]
+
+
 def false_alarm_study(s: Settings, log) -> pd.DataFrame:
-    rows = []
-    plants = [annealing_plant()] + [random_plant(i) for i in range(s.random_plants)]
-    for plant in plants:
-        diag = Diagnoser.from_config(_plant_cfg(plant))
-        rng = np.random.default_rng([23, plant.plant_id])
-        total = {"variance": 0, "parameter": 0, "stuck": 0}
-        start = s.commission + LAG + 200
-        n_done, state = 0, None
-        while n_done < s.fa_samples + start:
-            n = min(100_000, s.fa_samples + start - n_done)
-            y, u = plant.simulate(n, rng) if n_done == 0 else _continue(plant, n, rng, state)
-            state = (y, u)
-            c = _count(diag.process(y, u, trace=False).events, lo=start)
-            for key in total:
-                total[key] += c[key]
-            n_done += n
-        tested = n_done - start
-        stuck_tested = sum(d is not None and d.tested for d in diag._side.st_design)
-        rows.append(
-            {
-                "plant": plant.name,
-                "samples": tested,
-                **total,
-                "stuck_signals_tested": f"{stuck_tested}/{len(diag._side.st_design)}",
-                "parameter_cusums": diag._side.pbank.size,
-            }
-        )
-        log(f"false alarms {plant.name}: {total}")
-    return pd.DataFrame(rows)
+    return pd.DataFrame([false_alarm_row(plant, s, log) for plant in fa_plants(s)])
+
+
+def false_alarm_row(plant, s: Settings, log) -> dict:
+    """Fault-free samples of one plant through a diagnoser with every shape; the counts."""
+    diag = Diagnoser.from_config(_plant_cfg(plant))
+    rng = np.random.default_rng([23, plant.plant_id])
+    total = {"variance": 0, "parameter": 0, "stuck": 0}
+    times: list[str] = []  # "shape@detected_at" of every counted alarm
+    start = s.commission + LAG + 200
+    n_done, state = 0, None
+    while n_done < s.fa_samples + start:
+        n = min(100_000, s.fa_samples + start - n_done)
+        y, u = plant.simulate(n, rng) if n_done == 0 else _continue(plant, n, rng, state)
+        state = (y, u)
+        events = diag.process(y, u, trace=False).events
+        c = _count(events, lo=start)
+        times += [
+            f"{e.shape}@{e.detected_at}"
+            for e in events
+            if e.revision == 0 and e.detected_at >= start and e.shape in STOCHASTIC_SHAPES
+        ]
+        for key in total:
+            total[key] += c[key]
+        n_done += n
+    tested = n_done - start
+    stuck_tested = sum(d is not None and d.tested for d in diag._side.st_design)
+    row = {
+        "plant": plant.name,
+        "samples": tested,
+        **total,
+        "stuck_signals_tested": f"{stuck_tested}/{len(diag._side.st_design)}",
+        "parameter_cusums": diag._side.pbank.size,
+        "alarm_times": " ".join(times),
+    }
+    log(f"false alarms {plant.name}: {total}")
+    return row
 
 
 def _continue(plant, n, rng, state):
@@ -686,7 +699,7 @@ def _filter_run(
     if kind == "rls":
         st = st0
     else:
-        opts = kalman.KalmanOptions(tuple(q), 4.0, kind, 0.999, 1.0, 5)
+        opts = kalman.KalmanOptions(tuple(q), 4.0, kind, 0.999, 1.0, 5, output_lags=1)  # na of P1
         st = kalman.init_kalman(st0, opts)
     err = np.empty((n - 1, 2))
     for t in range(1, n):

@@ -203,13 +203,21 @@ def siegmund_arl(h: float, mu: float, sd: float) -> float:
     return float((np.expm1(-c * hp) + c * hp) / (c * mu))
 
 
-def gauss_hermite(nodes: int, dim: int) -> tuple[np.ndarray, np.ndarray]:
-    """Points ``(K, dim)`` and weights ``(K,)`` of the ``nodes``-point Gauss-Hermite rule for
-    ``E[g(eps)]``, ``eps ~ N(0, I_dim)`` (tensor product)."""
-    x, w = special.roots_hermitenorm(nodes)
-    w = w / w.sum()
-    grids = np.meshgrid(*([x] * dim), indexing="ij")
-    wg = np.meshgrid(*([w] * dim), indexing="ij")
+def gauss_hermite(nodes: int | Sequence[int], dim: int) -> tuple[np.ndarray, np.ndarray]:
+    """Points ``(K, dim)`` and weights ``(K,)`` of the Gauss-Hermite rule for ``E[g(eps)]``,
+    ``eps ~ N(0, I_dim)`` (tensor product); ``nodes`` per dimension (one number for all, or one
+    per dimension).  An ``n``-point rule is exact for polynomials of degree ``2n - 1``; a rate
+    ``1 / ARL0(h | eps)`` grows like ``exp(c eps)`` with ``c`` up to about ``h se / I`` (module
+    :mod:`~arxfdi.engine.parameter`), which needs more points the larger ``c`` is."""
+    sizes = [int(nodes)] * dim if np.ndim(nodes) == 0 else [int(n) for n in nodes]
+    if len(sizes) != dim:
+        raise ValueError(f"gauss_hermite: {len(sizes)} node counts for {dim} dimensions")
+    rules = []
+    for n in sizes:
+        x, w = special.roots_hermitenorm(n)
+        rules.append((x, w / w.sum()))
+    grids = np.meshgrid(*[x for x, _ in rules], indexing="ij")
+    wg = np.meshgrid(*[w for _, w in rules], indexing="ij")
     pts = np.column_stack([g.ravel() for g in grids])
     return pts, np.prod(np.column_stack([g.ravel() for g in wg]), axis=1)
 

@@ -21,6 +21,27 @@ as in Agamennoni, Nieto and Nebot 2012 and Roth, Ozkan and Gustafsson 2013).  Pe
         beta   = beta^- + lambda_bar r2 / 2
         lambda_bar = (nu + 1) / (nu + r2 alpha / beta)            (robust = "student")
 
+**Outliers in the regressor** (``output_lags = na``, set by the diagnoser).  An outlier on the
+output *sensor* is a large ``y_t``; the robust weight takes care of it as the regressand, but the
+same measured value is also ``y(t-1) .. y(t-na)`` of the next ``na`` regressors, where it is a
+leverage point outside the filter's model (``phi' theta`` then carries ``a_i o``: the error and
+the gain are both large).  As in robust identification of AR/ARX models with additive outliers,
+the measurement is *cleaned* before it enters later regressors: a sample whose final weight is
+below ``CLEAN_WEIGHT = 1/2`` (the filter's own outlier count ``tau``) is replaced, in the
+regressors of the next ``na`` updates, by its a-priori prediction ``phi_t' theta_{t-1}`` (the
+robust filter-cleaner of Martin 1981 and Masreliez and Martin 1977, with a hard-rejection psi;
+Maronna, Martin and Yohai 2006, ch. 8).  The prediction does not depend on ``e_t``, so a clean
+sample replaced by mistake (``|e| > 2.45 sigma`` with ``dof = 4``: 1.4 % of Gaussian samples)
+adds noise to one later error, no bias.  The filter keeps the last ``na`` regressands it saw and
+their cleaned values; a regressor entry is replaced only when the ``na`` output entries of the
+regressor are exactly those regressands, one update later each (so skipped updates, gaps and an
+engine's own corrections of diagnosed faults never misalign it).  A large ``y_t`` may also be a
+true output (an outlier of the equation noise ``v_t``, an *innovation* outlier: it propagates
+through the dynamics and belongs in the regressor); the two are told apart at the next update,
+as in Fox (1972): the regressor (as measured, or cleaned) whose a-priori error
+``|y_{t+1} - phi' theta_t|`` is smaller is used, and a measurement judged a true output is not
+cleaned from the later regressors either.
+
 ``rho`` (``noise_forgetting``) lets ``R`` follow slow changes (Sarkka and Nummenmaa's heuristic
 dynamics; memory about ``1 / (1 - rho)``); ``rho = 1`` accumulates.  With ``robust = "huber"``
 the weight is Huber's ``lambda_bar = min(1, c / |e / sqrt(phi' P^- phi + R)|)``, ``c = 1.345``
@@ -42,6 +63,13 @@ not finite is refused and the state is left unchanged.
 
 References
 ----------
+A. J. Fox (1972), Outliers in time series, *J. Royal Statistical Society B* 34, 350-363.
+R. D. Martin (1981), Robust methods for time series, in *Applied Time Series Analysis II*
+(D. F. Findley, ed.), Academic Press, 683-759.
+C. J. Masreliez and R. D. Martin (1977), Robust Bayesian estimation for the linear model and
+robustifying the Kalman filter, *IEEE Trans. Automatic Control* 22(3), 361-371.
+R. A. Maronna, R. D. Martin and V. J. Yohai (2006), *Robust Statistics: Theory and Methods*,
+Wiley, ch. 8 (time series: additive outliers, robust filters).
 S. Sarkka and A. Nummenmaa (2009), Recursive noise adaptive Kalman filtering by variational
 Bayesian approximations, *IEEE Trans. Automatic Control* 54(3), 596-600.
 G. Agamennoni, J. I. Nieto and E. M. Nebot (2012), Approximate inference in state-space models
@@ -63,6 +91,8 @@ from arxfdi.errors import ConfigError
 __all__ = ["KalmanOptions", "KalmanState", "alpha_at", "init_kalman", "update"]
 
 HUBER_C = 1.345
+#: a sample weighted below this is an outlier: counted in ``tau``, cleaned from later regressors
+CLEAN_WEIGHT = 0.5
 ROBUST = ("student", "huber", "none")
 
 
@@ -76,6 +106,7 @@ class KalmanOptions:
     noise_forgetting: float = 0.999
     prior_strength: float = 1.0
     iterations: int = 5
+    output_lags: int = 0  # na: phi[:na] are y(t-1) .. y(t-na) (regressor cleaning)
 
     def __post_init__(self) -> None:
         if self.robust not in ROBUST:
@@ -89,16 +120,25 @@ class KalmanState(IdentificationState):
     """An identification state with the filter's constants (see the module docstring)."""
 
     options: KalmanOptions | None = None
+    #: rows (regressand seen, its cleaned value) of the last ``output_lags`` updates, newest
+    #: first (NaN where none yet); see "Outliers in the regressor"
+    recent: np.ndarray | None = None
 
     def copy(self) -> KalmanState:
+        recent = None if self.recent is None else self.recent.copy()
         return KalmanState(self.theta.copy(), self.P.copy(), self.s1, self.s2, self.tau, self.t,
-                           self.n_rejected, options=self.options)  # fmt: skip
+                           self.n_rejected, options=self.options, recent=recent)  # fmt: skip
 
     @classmethod
-    def wrap(cls, state: IdentificationState, options: KalmanOptions) -> KalmanState:
-        """The same numbers with the constants attached (after a checkpoint is read)."""
+    def wrap(
+        cls, state: IdentificationState, options: KalmanOptions, recent: np.ndarray | None = None
+    ) -> KalmanState:
+        """The same numbers with the constants attached (after a checkpoint is read);
+        ``recent`` as checkpointed (:attr:`recent`), or none."""
+        if recent is not None:
+            recent = np.array(recent, float).reshape(2, -1)
         return cls(state.theta, state.P, state.s1, state.s2, state.tau, state.t,
-                   state.n_rejected, options=options)  # fmt: skip
+                   state.n_rejected, options=options, recent=recent)  # fmt: skip
 
 
 def alpha_at(t: int, options: KalmanOptions) -> float:
@@ -119,24 +159,61 @@ def init_kalman(state: IdentificationState, options: KalmanOptions) -> KalmanSta
     if len(q) == 1 and n != 1:
         options = KalmanOptions(tuple(q) * n, options.dof, options.robust,
                                 options.noise_forgetting, options.prior_strength,
-                                options.iterations)  # fmt: skip
+                                options.iterations, options.output_lags)  # fmt: skip
     elif len(q) != n:
         raise ConfigError(f"kalman process_noise has {len(q)} values, expected 1 or {n}")
     r0 = float(state.s1)
+    recent = np.full((2, options.output_lags), np.nan) if options.output_lags else None
     return KalmanState(state.theta.copy(), state.P.copy(), options.prior_strength * r0, r0,
-                       0, 0, 0, options=options)  # fmt: skip
+                       0, 0, 0, options=options, recent=recent)  # fmt: skip
+
+
+def _cleaned(state: KalmanState, phi: np.ndarray, y: float) -> tuple[np.ndarray, np.ndarray | None]:
+    """``(phi, recent)``: ``phi`` with flagged past outputs replaced by their predictions when
+    that explains ``y`` better (module docstring, additive or innovation outlier)."""
+    rec = state.recent
+    if rec is None or rec.shape[1] == 0 or phi.size < rec.shape[1]:
+        return phi, rec
+    na = rec.shape[1]
+    if not np.array_equal(phi[:na], rec[0]):  # not the regressands of the last na updates
+        return phi, rec
+    swap = rec[1] != rec[0]
+    if not np.any(swap):
+        return phi, rec
+    out = phi.copy()
+    out[:na][swap] = rec[1][swap]
+    with np.errstate(invalid="ignore", over="ignore"):
+        e_clean, e_raw = abs(y - out @ state.theta), abs(y - phi @ state.theta)
+    if e_clean < e_raw:
+        return out, rec  # an outlier of the measurement: it stays out of the regressors
+    kept = rec.copy()  # an outlier of the process (a true output): the measurement stays
+    kept[1] = kept[0]
+    return phi, kept
+
+
+def _remember(rec: np.ndarray | None, y: float, clean: float) -> np.ndarray | None:
+    if rec is None or rec.shape[1] == 0:
+        return rec
+    return np.column_stack(([y, clean], rec[:, :-1]))
 
 
 def update(state: KalmanState, phi: np.ndarray, y: float) -> tuple[KalmanState, float, bool]:
-    """One filter step; returns ``(new_state, e, accepted)`` with ``e = y - phi' theta(t-1)``."""
+    """One filter step; returns ``(new_state, e, accepted)`` with ``e = y - phi' theta(t-1)``
+    (``phi`` as given: the cleaning of "Outliers in the regressor" is internal to the update)."""
     opts = state.options
     if opts is None:
         raise ConfigError("method = 'kalman' needs a KalmanState (see arxfdi.engine.kalman)")
+    phi_raw = np.asarray(phi, float)
+    phi, rec = _cleaned(state, phi_raw, float(y))
     e = float(y - phi @ state.theta) if np.all(np.isfinite(phi)) and np.isfinite(y) else np.nan
+    # the engines' residual is the a-priori error of the regressor as measured (its signatures
+    # are those of the measured signals); the filter itself updates on the cleaned one
+    e_raw = e if phi is phi_raw else float(y - phi_raw @ state.theta)
     if not np.isfinite(e):
         new = state.copy()
         new.n_rejected += 1
-        return new, e, False
+        new.recent = _remember(rec, float(y), float(y))
+        return new, e_raw, False
     rho = opts.noise_forgetting
     a_prev = alpha_at(state.t, opts)
     alpha = rho * a_prev + 0.5
@@ -174,8 +251,11 @@ def update(state: KalmanState, phi: np.ndarray, y: float) -> tuple[KalmanState, 
     if not ok:
         new = state.copy()
         new.n_rejected += 1
-        return new, e, False
-    tau = state.tau + (1 if lam < 0.5 else 0)
+        new.recent = _remember(rec, float(y), float(y))
+        return new, e_raw, False
+    outlier = opts.robust != "none" and lam < CLEAN_WEIGHT
+    tau = state.tau + (1 if outlier else 0)
+    recent = _remember(rec, float(y), float(y - e) if outlier else float(y))
     return (
         KalmanState(
             np.array(theta, float),
@@ -186,7 +266,8 @@ def update(state: KalmanState, phi: np.ndarray, y: float) -> tuple[KalmanState, 
             state.t + 1,
             state.n_rejected,
             options=opts,
+            recent=recent,
         ),
-        e,
+        e_raw,
         True,
     )

@@ -411,8 +411,24 @@ class StochasticMonitor:
         return float(np.sqrt(max(rss, 1e-300) / (self.cn - self.spec.structure.n_params)))
 
     def note_additive(self, event) -> None:
-        """An additive event (or revision) of the engine: correct the measurements for it."""
+        """An additive event (or revision) of the engine: correct the measurements for it.
+
+        The default mode's alarm (revision 0, ``isolation = "pending"``) is used as a
+        provisional correction and its isolation (the next revision) replaces it; a
+        ``"withdrawn"`` revision removes it (the alarm was not a fault).  The pending alarm is
+        used rather than waited for because it comes at the detection and the isolation up to
+        ``3m`` samples later: the lagged tests (``D = 5m + 1`` behind) read those samples after
+        the isolation in either case, while the provisional correction already keeps the held
+        samples that a report's magnitude reads (:meth:`_recent_eps`) closer to the truth.  The
+        samples a withdrawn alarm excluded stay excluded (a few samples, at the rate of chance
+        alarms).
+        """
         spec, s = self.spec, self.spec.structure
+        if getattr(event, "isolation", "final") == "withdrawn":
+            old = self.additive.pop(int(event.id), None)
+            if old is not None:
+                self._apply(old, -1.0, old.onset)
+            return
         d = int(event.occurred_at)
         shape = self.shape_by_name.get(event.shape)
         if d >= 0 and shape is not None and not _lasts(shape):

@@ -38,8 +38,18 @@ threshold solves ``ARL0(h) = J / r`` for ``N(-I, 2I)`` increments (product integ
 ``Delta theta ~ N(0, sigma^2 Sigma^-1 / N)``, which adds ``N(0, 2 I / N)`` to the increments'
 mean, and a scale estimated from ``N`` samples multiplies their variance by
 ``v = sigma^2 / sigma_0^2``, ``v^-1 ~ 1 + N(0, 2 / N)``: the rate is averaged over both errors
-(Gauss-Hermite, 3 x 3 nodes).  The first term grows like ``1 / (N I)``: a design whose change is
+(Gauss-Hermite, 20 x 3 nodes).  The first term grows like ``1 / (N I)``: a design whose change is
 not large against the reference's own uncertainty gets a high threshold (docs/stochastic.md).
+
+*How many nodes.*  In information time the CUSUM is a random walk of drift ``mu = -I + se eps``
+and variance ``2 I``: its rate is about ``exp(-h |mu| / I) = exp(-h) exp(h se eps / I)``, so
+the average over ``eps`` is that of ``exp(c eps)`` with ``c = h se / I = h sqrt(2 / (N I))``:
+``c`` is about 2.6 at the first commissioning (``N = 5000``, ``I = 0.01``, ``h = 13``) and 6 to 9
+after a re-commissioning from 1000 samples.  A 3-point rule gives ``2/3 + cosh(sqrt(3) c) / 3``
+for ``exp(c^2 / 2)``: 14 % low at ``c = 2.6`` and 5 to 9 times low at ``c = 6..9``, so those
+thresholds were too low and the false alarms above the rate (docs/stochastic.md, the measured
+counts).  The reference dimension uses 20 points (within 1.2 % of a fine quadrature for
+``c <= 9``), the scale dimension (``c = h sqrt(2 / N) < 1``) 3.
 
 **Isolation** (:func:`fit_directions`).  On the samples since the reference was frozen (at most
 ``memory``), for every direction, every onset ``o`` and both shapes, least squares of the
@@ -78,7 +88,8 @@ __all__ = [
 ]
 
 DEFAULT_INFORMATION = (0.01, 0.04)
-_GH_NODES = 3
+_GH_NODES = 3  # per dimension when only the scale is estimated
+_GH_NODES_REF = (20, 3)  # (reference error, scale error): see "How many nodes"
 
 
 def location_names(structure: ARXStructure) -> list[str]:
@@ -150,7 +161,23 @@ def _threshold(info: float, arl0: float, n_ref: float, n_scale: float) -> float:
         v = 1.0 / max(1.0 + se_scale * eps[1], 0.2)
         return cusum.gaussian_arl(h, mu, np.sqrt(2.0 * info * v))
 
-    if se_ref > 0 or se_scale > 0:
+    if se_ref > 0:
+        exact: dict[tuple[float, float], float] = {}
+
+        def arl_ref(h: float, eps: np.ndarray) -> float:
+            # Siegmund's closed form at every node, times its error at eps = 0 from the exact
+            # law (product integration, once per h and scale node): the 60 nodes then cost
+            # 3 exact evaluations, not 60 (the error ratio varies slowly with the drift)
+            v = 1.0 / max(1.0 + se_scale * eps[1], 0.2)
+            sd = np.sqrt(2.0 * info * v)
+            key = (h, v)
+            if key not in exact:
+                exact[key] = cusum.gaussian_arl(h, -info, sd) / cusum.siegmund_arl(h, -info, sd)
+            return cusum.siegmund_arl(h, -info + se_ref * eps[0], sd) * exact[key]
+
+        pts, wts = cusum.gauss_hermite(_GH_NODES_REF, 2)
+        return cusum.threshold(1.0 / arl0, arl_ref, points=pts, weights=wts)
+    if se_scale > 0:
         pts, wts = cusum.gauss_hermite(_GH_NODES, 2)
         return cusum.threshold(1.0 / arl0, arl_of, points=pts, weights=wts)
     return cusum.threshold(1.0 / arl0, arl_of, points=np.zeros((1, 2)), weights=np.ones(1))
