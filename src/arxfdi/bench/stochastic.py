@@ -718,6 +718,26 @@ def _first_below(x: np.ndarray, level: float) -> float:
     return int(hit[0]) if hit.size else float("inf")
 
 
+def student_efficiency(dof: float) -> float:
+    """Gaussian efficiency ``E[psi']^2 / E[psi^2]`` of the Student-t score
+    ``psi(e) = (dof + 1) e / (dof + e^2)`` at ``e ~ N(0, 1)`` (Huber 1964): a filter weighting
+    its errors so keeps, at the Gaussian, the fraction ``eta`` of the information of each
+    sample, so at equal steady-state error its memory is ``1 / eta`` times longer."""
+    from scipy import integrate, stats
+
+    nu = float(dof)
+
+    def psi(e):
+        return (nu + 1.0) * e / (nu + e * e)
+
+    def dpsi(e):
+        return (nu + 1.0) * (nu - e * e) / (nu + e * e) ** 2
+
+    a = integrate.quad(lambda e: dpsi(e) * stats.norm.pdf(e), -40, 40)[0]
+    b = integrate.quad(lambda e: psi(e) ** 2 * stats.norm.pdf(e), -40, 40)[0]
+    return float(a * a / b)
+
+
 def kalman_noise_outliers(s: Settings) -> dict:
     """RMSE with 5 % equation-noise outliers (the filter's measurement noise), 5000 samples."""
     out = {}
@@ -763,21 +783,25 @@ def kalman_study(s: Settings, log) -> dict:
         return float(np.sqrt(np.mean(e * e)))
 
     target = steady("rls")
-    lo, hi = 1e-7, 1e-2
-    for _ in range(14):  # bisection on the scale, in log
-        mid = np.sqrt(lo * hi)
-        if steady("student", tuple(mid * shape)) < target:
-            lo = mid
-        else:
-            hi = mid
-    qbest = tuple(np.sqrt(lo * hi) * shape)
     res["rls_steady"] = target
-    res["kalman_steady"] = steady("student", qbest)
-    res["process_noise"] = qbest
+    qbest = {}
+    for kind in ("student", "none"):  # the robust default and the plain filter
+        lo, hi = 1e-7, 1e-2
+        for _ in range(14):  # bisection on the scale, in log
+            mid = np.sqrt(lo * hi)
+            if steady(kind, tuple(mid * shape)) < target:
+                lo = mid
+            else:
+                hi = mid
+        qbest[kind] = tuple(np.sqrt(lo * hi) * shape)
+        key = "" if kind == "student" else "plain_"
+        res[f"{key}kalman_steady"] = steady(kind, qbest[kind])
+        res[f"{key}process_noise"] = qbest[kind]
+    res["student_efficiency"] = student_efficiency(4.0)
     for name, delta in (("a1 +0.1", (0.1, 0.0)), ("b -0.2", (0.0, -0.2))):
         j = 0 if delta[0] else 1
         size = abs(delta[j])
-        for kind, q in (("rls", None), ("student", qbest)):
+        for kind, q in (("rls", None), ("student", qbest["student"]), ("none", qbest["none"])):
             errs = np.mean(
                 [
                     np.abs(_filter_run(kind, 4000, 900 + r, step=(2000, delta), q=q)[:, j])
@@ -1251,13 +1275,37 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
     ]
     rows = []
     for name in ("a1 +0.1", "b -0.2"):
-        r50, k50 = k[f"{name} rls t50"], k[f"{name} student t50"]
-        r90, k90 = k[f"{name} rls t90"], k[f"{name} student t90"]
-        ok = np.isfinite(k90) and k50 <= r50 and k90 <= r90
-        rows.append([name, f"{r50} / {r90}", f"{k50} / {k90}", _verdict(ok)])
+        r50, r90 = k[f"{name} rls t50"], k[f"{name} rls t90"]
+        for label, kind in (("robust, Student-t (default)", "student"), ("plain", "none")):
+            if f"{name} {kind} t50" not in k:
+                continue
+            k50, k90 = k[f"{name} {kind} t50"], k[f"{name} {kind} t90"]
+            # inf = inf: both never reach the level; compare the 50 % times then
+            ok = k50 <= r50 and (k90 <= r90 or not (np.isfinite(k90) or np.isfinite(r90)))
+            rows.append([name, label, f"{r50} / {r90}", f"{k50} / {k90}", _verdict(ok)])
     L += _table(
-        ["step", "RLS 0.99 (50 % / 10 %)", "Kalman (50 % / 10 %)", "at least as fast"], rows
-    )
+        ["step", "Kalman filter", "RLS 0.99 (50 % / 10 %)", "Kalman (50 % / 10 %)",
+         "at least as fast"], rows,
+    )  # fmt: skip
+    if "student_efficiency" in k:
+        eta = k["student_efficiency"]
+        L += [
+            "",
+            "Why the robust filter is slower: at equal steady-state error a filter cannot "
+            "track faster than the information it keeps per sample allows. RLS with "
+            "forgetting and the Kalman filter of a random walk are both exponential memories "
+            "(the step's error decays at the rate at which the noise is averaged); a robust "
+            "weight keeps, at the Gaussian, the fraction eta = E[psi']^2 / E[psi^2] of each "
+            f"sample's information: eta = {eta:.3f} for the Student-t with dof 4 (Huber "
+            "1964), so at RLS's steady-state error its memory is 1 / eta times longer: "
+            f"{k['a1 +0.1 rls t50'] / eta:.0f} and {k['b -0.2 rls t50'] / eta:.0f} samples "
+            "to 50 % predicted from RLS's times. The plain filter (eta = 1; "
+            f"steady-state RMSE {k['plain_kalman_steady']:.4f}, process noise "
+            f"{k['plain_process_noise'][0]:.3g}, {k['plain_process_noise'][1]:.3g}) keeps "
+            "pace with RLS; the robust one pays 1 / eta for its protection against outliers "
+            "(section above). A robust filter at least as fast as RLS at equal steady-state "
+            "error would need eta = 1, which no bounded-influence weight has.",
+        ]
     c = res["cost"]
     L += [
         "",

@@ -77,6 +77,7 @@ raises at most ``(1 + F) r`` false alarms per sample, fewer where the statistics
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -520,7 +521,7 @@ class StochasticMonitor:
         s = self.spec.structure
         self.t = t + 1
         # push the sample, corrected for the additive faults known now
-        yc, uc, ec = y, u.copy(), 0.0
+        yc, uc, ec = y, (u.copy() if self.additive else u), 0.0
         for f in self.additive.values():
             c = self._correction_at(f, t)
             if c == 0.0:
@@ -564,7 +565,17 @@ class StochasticMonitor:
                     self.st_values[k] = []
                     self.st_state[k] = stk.StuckState(x, 0, -1, -1)
                 continue
-            state, what = stk.stuck_step(self.st_state[k], x, t, design)
+            cur = self.st_state[k]
+            if (
+                cur.run == 0
+                and cur.open_id < 0
+                and math.isfinite(x)
+                and math.isfinite(cur.last)
+                and abs(x - cur.last) > 0.5 * design.step
+            ):  # the common case, as stuck_step computes it (no run, no open fault, a move)
+                cur.last = x
+                continue
+            state, what = stk.stuck_step(cur, x, t, design)
             loc = self.spec.stuck_locations[k]
             if what == "stuck":
                 key = self.next_key
