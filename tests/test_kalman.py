@@ -173,3 +173,43 @@ def test_kalman_identification_inside_a_plant(tmp_path):
     again = PlantDiagnoser.load(tmp_path / "plant.npz", engine="reference")
     b = again.process(data.iloc[950:])
     assert a.events + b.events == res.events
+
+
+def _sensor_rmse(robust: str, seed: int, *, lags: int, where: str, n: int = 3000) -> float:
+    """RMSE of theta (samples 500..n) on P1 with 5 % of 10-sigma outliers on the output sensor
+    (``where = "sensor"``: the measured y, which is also the next regressor), in the equation
+    noise (``"noise"``: a true output, through 1 / A(q)) or none (``"clean"``)."""
+    rng = np.random.default_rng([41, seed])
+    u = rng.standard_normal(n)
+    e = 0.5 * rng.standard_normal(n)
+    hit = rng.random(n) < 0.05
+    o = np.where(hit, 5.0 * rng.choice([-1.0, 1.0], n), 0.0) if where != "clean" else 0.0 * u
+    if where == "noise":
+        e = e + o
+    y = np.zeros(n)
+    for t in range(1, n):
+        y[t] = 0.8 * y[t - 1] + u[t - 1] + e[t]
+    ym = y + o if where == "sensor" else y
+    opts = K.KalmanOptions((1e-6,), 4.0, robust, 0.999, 1.0, 5, output_lags=lags)
+    st = K.init_kalman(ident.init_state(2, p0=100.0, sigma1=0.5), opts)
+    err = []
+    for t in range(1, n):
+        st, _, _ = K.update(st, np.array([ym[t - 1], u[t - 1]]), ym[t])
+        if t >= 500:
+            err.append(st.theta - [0.8, 1.0])
+    return float(np.sqrt(np.mean(np.square(err))))
+
+
+def test_flagged_outputs_are_kept_out_of_later_regressors():
+    """A sensor outlier is also the next regressor's y(t-1): cleaned from it (replaced by its
+    prediction) the robust filter is as good as on clean data; without the cleaning it is
+    several times worse.  An equation-noise outlier is a true output and stays in the
+    regressor (the next error tells the two apart)."""
+    clean = np.mean([_sensor_rmse("none", s, lags=0, where="clean") for s in range(2)])
+    cleaned = np.mean([_sensor_rmse("student", s, lags=1, where="sensor") for s in range(2)])
+    kept = np.mean([_sensor_rmse("student", s, lags=0, where="sensor") for s in range(2)])
+    assert cleaned < 1.3 * clean
+    assert kept > 2.0 * cleaned
+    innov = np.mean([_sensor_rmse("student", s, lags=1, where="noise") for s in range(2)])
+    innov0 = np.mean([_sensor_rmse("student", s, lags=0, where="noise") for s in range(2)])
+    assert innov < 1.2 * innov0

@@ -1389,6 +1389,28 @@ def _study(name: str, s: Settings, root: Path, log):
     return fn(s, log)
 
 
+def code_revision() -> str:
+    """``git describe``-like name of the code a study runs (``+changes`` when the work tree
+    differs from the commit), or ``unknown`` outside a git checkout."""
+    import subprocess
+
+    try:
+        rev = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            cwd=repo_root(),
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "src"],
+                               cwd=repo_root(), capture_output=True, text=True, timeout=10,
+                               check=True).stdout  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return rev.strip() + ("+changes" if dirty.strip() else "")
+
+
 def run(
     s: Settings, root: Path, log=print, *, only=None, cache: Path | None = None
 ) -> tuple[dict, dict]:
@@ -1405,10 +1427,15 @@ def run(
             if path is not None and path.is_file():
                 with open(path, "rb") as fh:
                     res[name], cost[name] = pickle.load(fh)
+                if len(cost[name]) == 3:  # written before the provenance was kept
+                    when = time.strftime("%Y-%m-%d %H:%M", time.gmtime(path.stat().st_mtime))
+                    cost[name] = (*cost[name], when, "not recorded")
             continue
         load0, t0 = os.getloadavg()[0], time.time()
+        rev = code_revision()
         res[name] = _study(name, s, root, log)
-        cost[name] = (time.time() - t0, load0, os.getloadavg()[0])
+        when = time.strftime("%Y-%m-%d %H:%M", time.gmtime())
+        cost[name] = (time.time() - t0, load0, os.getloadavg()[0], when, rev)
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
             tmp = path.with_suffix(f".tmp-{os.getpid()}")
