@@ -176,6 +176,48 @@ def _first(events, onset, shapes):
     return ev, last, early
 
 
+# ------------------------------------------------------------------- theoretical bounds
+def outlier_threshold(s: Settings) -> float:
+    """The additive engine's threshold ``c`` on P1 after commissioning (the readable engine
+    commissioned as the trials' first base: the window statistic an outlier must exceed)."""
+    cfg = p1_config(("variance",))
+    rng = np.random.default_rng([19, 0])
+    y, u = p1(s.commission + LAG + 400, rng)
+    diag = Diagnoser.from_config(cfg, engine="reference")
+    diag.process(y, u, trace=False)
+    return float(diag._engine.threshold())
+
+
+def outlier_detection_bound(size: float, location: str, c: float) -> float:
+    """The probability that an outlier of ``size`` sigma reaches the threshold ``c``: its
+    statistic is ``t ~ N(size ||h||, 1)`` with ``h`` its signature in the residual (``[1,
+    -a1]`` for the output sensor of P1, ``[1]`` for the equation noise), so ``P(|t| > c)``.
+    No test of that sample at the same false-alarm rate does better (Neyman-Pearson)."""
+    from scipy import stats
+
+    norm = np.sqrt(1.0 + 0.8**2) if location == "y" else 1.0
+    m = size * norm
+    return float(stats.norm.sf(c - m) + stats.norm.cdf(-c - m))
+
+
+def drift_oracle_bound(rate: float = 1.0 / ARL0, slope: float = 0.1 / 5000, reach=0.06) -> dict:
+    """An upper bound on the share of a1 drifts detected before they reach ``reach``: the
+    Neyman-Pearson test that knows the onset and the slope, at the time ``T = reach / slope``,
+    with the false-alarm probability ``alpha = T rate`` that a test of ``rate`` per sample has
+    over ``T`` samples.  Its log-likelihood ratio is ``N(+-J/2, J)`` with
+    ``J = sum_t (slope t)^2 E[y(t-1)^2]``, ``E[y^2] = 2 / (1 - a1(t)^2)`` on P1; power
+    ``Phi(sqrt(J) - z_alpha)``."""
+    from scipy import stats
+
+    T = round(reach / slope)
+    t = np.arange(1, T + 1)
+    a = 0.8 + slope * t
+    J = float(np.sum((slope * t) ** 2 * 2.0 / (1.0 - a * a)))
+    alpha = T * rate
+    return {"T": T, "J": J, "alpha": alpha,
+            "power": float(stats.norm.cdf(np.sqrt(J) - stats.norm.isf(alpha)))}  # fmt: skip
+
+
 # ---------------------------------------------------------------------- variance study
 def variance_bounds(k: float) -> dict:
     a, b = var.design(k)
@@ -862,7 +904,19 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         f"D = 5m + 1 = {LAG} samples later (*latency*), once the additive engine has had the "
         "chance to claim those samples.",
         "",
+        "When and on which code each study ran (`--only` reruns one study; a study keeps "
+        "its result until it is rerun):",
+        "",
     ]
+    L += _table(
+        ["study", "computed (UTC)", "code", "minutes", "1-minute load"],
+        [
+            [name, c[3] if len(c) > 3 else "", c[4] if len(c) > 4 else "",
+             f"{c[0] / 60:.1f}", f"{c[1]:.1f} to {c[2]:.1f}"]
+            for name, c in cost.items()
+        ],
+    )  # fmt: skip
+    L += [""]
     v = res["variance"]
     L += ["## Variance changes of the equation noise", ""]
     L += [
@@ -921,6 +975,7 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         "",
     ]
     o = res["outliers"]
+    c_out = outlier_threshold(s)
     L += [
         "## Isolated outliers",
         "",
@@ -932,7 +987,11 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         "noise outlier at t and an outlier of `u` at t - 1 have the same signature in P1, "
         "`B(q) = q^-1`). The additive diagnosis is the same with and without the stochastic "
         "shapes (section *All shapes together*): a 5-sigma outlier is below the additive "
-        "engine's threshold in part of the cases whatever the monitor does.",
+        "engine's threshold in part of the cases whatever the monitor does. *bound*: the "
+        "probability that the outlier's own statistic, `t ~ N(size ||h||, 1)` (`||h||` = "
+        "1.28 on the output sensor of P1, 1 at the equation noise), exceeds the engine's "
+        f"threshold c = {c_out:.2f} at 1 per 10^6: no test of that sample at this rate does "
+        "better.",
         "",
     ]
     rows = [
@@ -944,6 +1003,7 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
             _verdict(r["no_variance_alarm"] >= 0.99),
             f"{100 * r['outlier_diagnosed']:.1f} %",
             f"{100 * r['outlier_in_candidates']:.1f} %",
+            f"{100 * outlier_detection_bound(r['sigma'], r['location'], c_out):.1f} %",
             _verdict(r["outlier_in_candidates"] >= 0.99),
         ]
         for _, r in o.iterrows()
@@ -957,10 +1017,35 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
             "target >= 99 %",
             "named as an outlier",
             "in the candidate set",
+            "bound",
             "target >= 99 %",
         ],
         rows,
     )
+    vb = var.VarianceBank.build(var.default_ratios(), 1.0 / ARL0, var.DEFAULT_CLIP, s.commission)
+    jump = vb.a * vb.clip**2 - vb.b
+    ville = float(np.sum(np.exp(np.minimum(jump - vb.h, 0.0))))
+    small = [r for _, r in o.iterrows() if r["sigma"] <= 5]
+    L += [
+        "",
+        "What a 5-sigma outlier can be at this rate: below the threshold c in "
+        + " and ".join(
+            f"{100 * (1 - outlier_detection_bound(r['sigma'], r['location'], c_out)):.0f} % "
+            f"({r['location']})"
+            for r in small
+        )
+        + " of the cases, so no test at 1 per 10^6 diagnoses it in 99 %: the target can hold "
+        "only for outliers that reach the threshold with 99 % probability (c + 2.33 = "
+        f"{c_out + 2.33:.1f} sigma of signature norm: {(c_out + 2.33) / 1.28:.1f} sigma on "
+        f"the output sensor, {c_out + 2.33:.1f} sigma at the equation noise), which the 10- "
+        "and 20-sigma rows are. An outlier the additive engine does not report enters the "
+        "variance test as one clipped sample: a CUSUM that jumps by `a c^2 - b` then reaches "
+        "its threshold h before it returns to 0 with probability at most "
+        "`exp(a c^2 - b - h)` (Ville's inequality for the likelihood-ratio martingale), "
+        f"{100 * ville:.1f} % summed over the bank for a sample at the clip (5 sigma), which is "
+        "what the 5-sigma rows lose (the 10- and 20-sigma outliers are reported, and a "
+        "reported outlier takes a CUSUM at most 40 % of its threshold).",
+    ]
     p = res["parameter"]
     L += ["", "## Parameter changes on P1", ""]
     L += [
@@ -1015,10 +1100,18 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         ],
         rows,
     )
+    ob = drift_oracle_bound()
+    opt_a1 = next(r["optimum"] for r in p["steps"] if r["change"] == "a1 +0.1")
+    i_a1 = 0.01 * 2.0 / (1 - 0.9**2) / 2  # delta^2 E[y^2] / 2 after the change, sigma = 1
     L += [
         "",
         "Linear drift of `a1` reaching +0.1 over 5000 samples; target: detected before "
-        "it reaches +0.06.",
+        "it reaches +0.06 (read here as: in >= 95 % of the trials). *oracle bound*: the "
+        "share no test at this rate can exceed: the Neyman-Pearson test that knows the "
+        f"onset and the slope, at the sample T = {ob['T']} where the drift reaches +0.06, "
+        f"with the false-alarm probability T r = {ob['alpha']:.1e} that 1 per 10^6 per "
+        f"sample allows over T samples; information J = {ob['J']:.1f}, power "
+        f"Phi(sqrt(J) - z_alpha) = {100 * ob['power']:.1f} %.",
         "",
     ]
     rows = [
@@ -1027,7 +1120,8 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
             _fmt(r["mean_reach"], 4),
             _fmt(r["median_reach"], 4),
             f"{100 * r['before_006']:.0f} %",
-            _verdict(r["mean_reach"] < 0.06),
+            f"{100 * ob['power']:.1f} %",
+            _verdict(r["before_006"] >= 0.95),
             f"{100 * r['direction_right']:.0f} %",
             f"{100 * r['first_drift']:.0f} %",
             f"{100 * r['final_drift']:.0f} %",
@@ -1041,7 +1135,8 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
             "a1 change at detection (mean)",
             "median",
             "detected before +0.06",
-            "target (mean)",
+            "oracle bound",
+            "target >= 95 %",
             "direction right",
             "first report `parameter_drift`",
             "last revision `parameter_drift`",
@@ -1058,11 +1153,22 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         "step from a late onset still explains most of the ramp.",
         "",
         "Where the step delays miss their bound, three costs add up (each measurable from the "
-        "table): the bank splits the rate among its CUSUMs (8, or 4 with the known changes: "
-        "log 8 = 2.1 nats more threshold than the optimum's, about 40 samples at a1 +0.1), "
-        "the designs are a grid (information 0.01 and 0.04 per sample against the change's "
-        "own), and with a `robust` reference the thresholds also carry the commissioning's "
-        "estimation error. With the additive shapes configured (as here), the additive "
+        "table): the bank splits the rate among its J CUSUMs (Bonferroni; the union's rate "
+        "is the sum here, since CUSUMs of opposite signs cannot alarm together and those of "
+        "a1 and b see uncorrelated regressors, so no smaller threshold keeps the rate): log J "
+        "nats more threshold than the optimum's, which costs log J / I samples with I the "
+        "information per sample after the change ("
+        + "; ".join(
+            f"{nm}: I = {ip:.4f}, log 8 / I = {np.log(8) / ip:.0f}, log 4 / I = "
+            f"{np.log(4) / ip:.0f} samples"
+            for nm, ip in (("a1 +0.1", 0.01 * 2.0 / (1 - 0.9**2) / 2), ("b -0.2", 0.04 / 2))
+        )
+        + "), the designs are a grid (information 0.01 and 0.04 per sample against the "
+        "change's own), and with a `robust` reference the thresholds also carry the "
+        "commissioning's estimation error. At a1 +0.1 the split alone takes the optimum "
+        f"({opt_a1:.0f}) to {opt_a1 + np.log(4) / i_a1:.0f} (4 CUSUMs) and "
+        f"{opt_a1 + np.log(8) / i_a1:.0f} (8): the bound 240 leaves almost no room for the "
+        "rest. With the additive shapes configured (as here), the additive "
         "engine sometimes explains part of the changed residual as an additive fault first; "
         "the monitor then corrects that and the parameter test loses those samples' evidence "
         "(a bias stays a bias, at this price).",
@@ -1155,7 +1261,15 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         "samples is *met*). The thresholds give the rate *averaged* over the estimation "
         "error of the commissioned reference (module `arxfdi.engine.parameter`); one "
         "commissioning's reference is one draw of that error, so one stream's count can be "
-        "above the average (a Poisson count of mean 1 is 2 or more in 26 % of streams).",
+        "above the average (a Poisson count of mean 1 is 2 or more in 26 % of streams). "
+        "That average is an integral over the reference's error, in information time that "
+        "of `exp(c eps)` with `c = h sqrt(2 / (N I))` (module `arxfdi.engine.parameter`, "
+        "*How many nodes*); with the 3-point rule used before, the thresholds of a reference "
+        "re-commissioned from ~1000 samples after an event were 5 to 9 times too permissive, "
+        "and the false alarms came in pairs (one, then another within a few thousand "
+        "samples: annealing at 136,661 and 138,794, random-0 at 874,737 and 882,590); the "
+        "20-point rule is within 1.2 %. *alarm times*: shape and sample of every alarm "
+        "counted.",
         "",
     ]
     rows = []
@@ -1168,7 +1282,7 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
                 for k in ("variance", "parameter", "stuck")
             ]
             + [r["stuck_signals_tested"], str(r["parameter_cusums"])]
-            + [_verdict(ok and r["samples"] >= 1e6)]
+            + [_verdict(ok and r["samples"] >= 1e6), r.get("alarm_times", "") or "none"]
         )
     L += _table(
         [
@@ -1180,6 +1294,7 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
             "stuck signals tested",
             "parameter CUSUMs",
             "<= 1 per 10^6 each",
+            "alarm times",
         ],
         rows,
     )
@@ -1236,8 +1351,10 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         "contamination: 5 % of the samples carry a 10-sigma outlier, either in the equation "
         "noise (the filter's measurement noise `v_t`, what its Student-t model describes) or "
         "on the output sensor (the outlier also enters the next regressor `y(t-1)`: a "
-        "leverage point, outside the filter's model). Target: RMSE <= 1.1x the plain "
-        "filter's on clean data.",
+        "leverage point, outside the filter's model; the robust filters clean a flagged "
+        "output from the later regressors, replacing it by its prediction, unless the next "
+        "error says it was a true output: module `arxfdi.engine.kalman`, *Outliers in the "
+        "regressor*). Target: RMSE <= 1.1x the plain filter's on clean data.",
         "",
     ]
     c0 = k["plain_clean"]

@@ -57,15 +57,23 @@ instead of the ``n`` of the detection (``n`` is about 20 for ``k = 4``: the rati
 error there is 30 %).  Which explanation is reported is decided on the lagged samples only.
 
 **Accommodation.**  After an event the monitor *re-commissions*: until ``recommission``
-samples since the event's onset have been seen, no new variance or parameter event is raised;
+samples after the detection have been seen, no new variance or parameter event is raised;
 when the number of samples since the onset doubles, every explanation is fitted again on the
 history (*re-isolation*: another explanation replaces the reported one when it is better by the
 candidate margin, so a slow drift first reported as a step becomes a drift), and a revision
 (same id) is emitted when the explanation changed or its magnitude moved by more than 3 standard
-errors.  Then the new reference is frozen from the samples since the onset -- the variance into
-``sigma_0^2``, a step into ``theta_0``, a drift as a continuing slope of ``theta_0(t)`` -- and the
-tests restart, with the thresholds of a reference estimated from ``recommission`` samples (the
-history keeps ``max(memory, 2 commission)`` samples).
+errors.  Then the new reference is frozen from the samples *after the detection* (and after
+the onset) -- the variance into ``sigma_0^2``, a step into ``theta_0``, a drift as a continuing
+slope of ``theta_0(t)`` -- and the tests restart, with the thresholds of a reference estimated
+from ``recommission`` samples (the history keeps ``max(memory, 2 commission)`` samples).  Not
+from the onset: the samples from the onset to the detection are the excursion that took a CUSUM
+over its threshold, selected for being large; after a false alarm they bias the new reference
+by about one design change (a step's ``delta`` fitted on ``n`` samples is off by about
+``delta_d (h / (2 n I) + L / (2 n))`` for a CUSUM of design ``delta_d``, information ``I`` and
+excursion ``L``: 0.75 to 1.25 ``delta_d`` at ``n = 1000``, ``I = 0.01``), so that the CUSUM of
+the opposite sign alarmed soon after (false alarms came in pairs).  The samples after the
+detection are not selected: for a true change they are the new behaviour, for a false alarm the
+old one.
 
 **False-alarm rates.**  Each family (variance, parameter, stuck) is given the rate ``r =
 false_alarms_per_million * 1e-6`` per sample ([stochastic] or, by default, [detection]) and
@@ -266,7 +274,7 @@ class _Active:
     detected_at: int
     reported: float  # the magnitude last reported
     checkpoint: int  # next re-isolation when the age (samples since the onset) reaches it
-    count: int  # samples since the onset in the history
+    count: int  # samples after the detection (and the onset) in the history
     d: np.ndarray  # direction (parameter events), zeros otherwise
     extra: dict = field(default_factory=dict)
 
@@ -795,7 +803,7 @@ class StochasticMonitor:
         ev = SideEvent(key, 0, sample, int(best.onset), best.location, best.shape,
                        float(best.magnitude), best.statistic, sample + self.spec.lag,
                        self._candidates(rows, best), dict(best.extra))  # fmt: skip
-        count = int(np.sum(self._history()[0] >= best.onset))
+        count = 0  # samples after the detection
         self.active = _Active(key, 0, best.location, best.shape, int(best.onset), sample,
                               float(best.magnitude), 2 * (sample - best.onset + 1), count,
                               np.array(best.d, float), dict(best.extra))  # fmt: skip
@@ -823,7 +831,7 @@ class StochasticMonitor:
             if row is not None:
                 if switch or row.onset != a.onset:
                     a.onset = int(row.onset)
-                    a.count = int(np.sum(self._history()[0] >= a.onset))
+                    a.count = int(np.sum(self._history()[0] >= self._first_frozen(a)))
                 a.location, a.shape, a.d, a.extra = row.location, row.shape, row.d, row.extra
                 if switch or abs(row.magnitude - a.reported) > 3.0 * row.se:
                     a.revision += 1
@@ -839,10 +847,16 @@ class StochasticMonitor:
             self._freeze_recommissioning(a, sample)
         return out
 
+    @staticmethod
+    def _first_frozen(a: _Active) -> int:
+        """The first sample the new reference is estimated from: after the detection and the
+        onset (module docstring, *Accommodation*)."""
+        return max(a.detected_at + 1, a.onset)
+
     def _freeze_recommissioning(self, a: _Active, sample: int) -> None:
-        """The new reference from the samples since the onset (module docstring)."""
+        """The new reference from the samples after the detection (module docstring)."""
         samples, eps, Phi = self._history()
-        keep = samples >= a.onset
+        keep = samples >= self._first_frozen(a)
         samples, eps, Phi = samples[keep], eps[keep], Phi[keep]
         n = max(samples.size, 1)
         v = Phi @ a.d
