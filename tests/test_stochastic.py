@@ -317,3 +317,23 @@ def test_a_pending_alarm_is_replaced_by_its_isolation_and_a_withdrawn_one_remove
     side.note_additive(replace(ev, revision=2, isolation="withdrawn"))
     np.testing.assert_allclose(side.raw_y[idx], held[idx])
     assert 7 not in side.additive
+
+
+def test_the_new_reference_is_learnt_after_the_detection():
+    """After a parameter event the reference is re-estimated from the ``recommission``
+    samples that follow the detection (not from the onset: the excursion that crossed the
+    threshold is selected for being large), then the tests restart on it."""
+    n = 6000
+    b = np.where(np.arange(n) >= 2000, 0.5, 1.0)
+    y, u = _plant(n, 2, b=b)
+    diag = Diagnoser.from_config(_cfg(("outlier", "step", "parameter")))
+    lag = 5 * diag.config.detection.half_window + 1
+    side = diag._side
+    ev = _side(diag.process(y[:2600], u[:2600], trace=False).events)
+    first = ev[0]
+    assert side.phase == "recommission"
+    assert side.active.count == 2600 - lag - 1 - first.detected_at  # samples after it
+    diag.process(y[2600:], u[2600:], trace=False)
+    assert side.phase == "test"
+    np.testing.assert_allclose(side.base, [0.8, 0.5], atol=0.04)
+    assert side.n_ref == N_C  # the thresholds of a reference learnt from those samples
