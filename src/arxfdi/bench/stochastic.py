@@ -30,7 +30,7 @@ import os
 import pickle
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -601,12 +601,27 @@ def _count(events, lo: int = 0) -> dict:
     return out
 
 
-def _plant_cfg(plant):
+def _plant_cfg(plant, rate_per_million: float | None = None):
     cfg = plant.config("robust")
     cfg["detection"] = {"mode": "default", "half_window": M}
     cfg["faults"]["shapes"] = [*ADDITIVE, *STOCHASTIC_SHAPES]
     cfg["stochastic"] = {}
+    if rate_per_million is not None:  # the stochastic families only; additive tests at 1
+        cfg["stochastic"]["false_alarms_per_million"] = rate_per_million
     return cfg
+
+
+#: the stochastic families' rate of the calibration check (false_alarm_rate_study)
+CHECK_RATE = 100.0
+
+
+def false_alarm_rate_study(s: Settings, log) -> pd.DataFrame:
+    """The rate check: the stochastic families at ``CHECK_RATE`` per 10^6 on the annealing
+    plant and the first random plant, half the samples of the main study: enough alarms
+    (about 50 per family) that the count measures the rate the thresholds give, which at 1
+    per 10^6 a count of 0..3 cannot."""
+    half = replace(s, fa_samples=s.fa_samples // 2)
+    return pd.DataFrame([false_alarm_row(p, half, log, CHECK_RATE) for p in fa_plants(s)[:2]])
 
 
 def fa_plants(s: Settings) -> list:
@@ -618,9 +633,9 @@ def false_alarm_study(s: Settings, log) -> pd.DataFrame:
     return pd.DataFrame([false_alarm_row(plant, s, log) for plant in fa_plants(s)])
 
 
-def false_alarm_row(plant, s: Settings, log) -> dict:
+def false_alarm_row(plant, s: Settings, log, rate_per_million: float | None = None) -> dict:
     """Fault-free samples of one plant through a diagnoser with every shape; the counts."""
-    diag = Diagnoser.from_config(_plant_cfg(plant))
+    diag = Diagnoser.from_config(_plant_cfg(plant, rate_per_million))
     rng = np.random.default_rng([23, plant.plant_id])
     total = {"variance": 0, "parameter": 0, "stuck": 0}
     times: list[str] = []  # "shape@detected_at" of every counted alarm
@@ -1298,6 +1313,31 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         ],
         rows,
     )
+    fh = res.get("false_alarms_100")
+    if fh is not None and len(fh):
+        L += [
+            "",
+            f"The rate itself, checked where counts are large: the stochastic families at "
+            f"{CHECK_RATE:g} per 10^6 (the additive tests at 1), on half as many samples. "
+            "Each event is followed by a re-commissioning during which its family raises "
+            "nothing, so the samples tested are fewer than those run; the bound is the rate "
+            "times the samples run (an upper bound of the expected count).",
+            "",
+        ]
+        rows = []
+        for _, r in fh.iterrows():
+            bound = CHECK_RATE * 1e-6 * r["samples"]
+            rows.append(
+                [r["plant"], f"{r['samples']:,}", f"{bound:.0f}"]
+                + [str(r[k]) for k in ("variance", "parameter")]
+                + [_verdict(all(r[k] <= bound + 2.33 * np.sqrt(bound)
+                                for k in ("variance", "parameter")))]
+            )  # fmt: skip
+        L += _table(
+            ["plant", "samples", "bound per family", "variance", "parameter",
+             "within the bound (+ 2.33 SD of a Poisson count)"],
+            rows,
+        )  # fmt: skip
     dz = res["daisy"]
     if len(dz):
         L += [
@@ -1487,7 +1527,7 @@ def cost_study(s: Settings, log) -> dict:
 
 #: The studies of the page, in the order they run (``--only`` names them).
 STUDIES = ("cost", "variance", "outliers", "parameter", "stuck", "together", "false_alarms",
-           "daisy", "kalman")  # fmt: skip
+           "false_alarms_100", "daisy", "kalman")  # fmt: skip
 
 
 def _study(name: str, s: Settings, root: Path, log):
@@ -1501,6 +1541,7 @@ def _study(name: str, s: Settings, root: Path, log):
         "stuck": stuck_study,
         "together": together_study,
         "false_alarms": false_alarm_study,
+        "false_alarms_100": false_alarm_rate_study,
         "kalman": kalman_study,
     }[name]
     return fn(s, log)
