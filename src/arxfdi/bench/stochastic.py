@@ -1251,10 +1251,12 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         "reporting additive faults for the residual the change leaves (with on-line "
         "identification it adapts). A variance increase makes it report some large noise "
         "samples as outliers before the variance test decides. After the large drift on `y` "
-        "(1.44 per sample), the stochastic reports are `a1` parameter changes (three of four "
-        "trials examined one by one, 78 to 942 samples after the onset): the monitor's "
-        "correction of a long ramp, with a magnitude re-estimated sample by sample, leaves a "
-        "residual the parameter test reads as a change of the dynamics.",
+        "(1.44 per sample), the stochastic reports seen in the previous run of this study were "
+        "`a1` parameter changes (three of four trials examined one by one, 78 to 942 samples "
+        "after the onset): the monitor's correction of a long ramp, with a magnitude "
+        "re-estimated sample by sample, leaves a residual the parameter test reads as a "
+        "change of the dynamics (the monitor does not re-apply an improved magnitude to the "
+        "samples already in its buffer).",
         "",
         "Not configured, the new shapes change nothing: `tests/test_additive_unchanged.py` runs "
         "72 seeded fault scenarios (three plants, two faults, both detection modes, the three "
@@ -1497,6 +1499,10 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         "* **Rates**: each family gets `false_alarms_per_million` and shares it among its "
         "statistics; the families and the additive tests add (at most (1 + F) times the "
         "rate with F families).",
+        "* **Re-commissioning**: after an event the new regime (variance, theta, a drift's "
+        "slope) is learnt from the samples after the detection, not from the onset (the "
+        "excursion that crossed the threshold would bias it), and the tests restart with "
+        "thresholds for a reference learnt from that many samples.",
         "* **Additive faults first**: the variance and parameter tests run "
         f"{LAG} samples behind on measurements corrected for every additive fault the "
         "engine reported; so a bias stays a bias.",
