@@ -831,6 +831,13 @@ def kalman_study(s: Settings, log) -> dict:
         **kalman_noise_outliers(s),
     }
     log(f"kalman RMSE: {res}")
+    return res
+
+
+def kalman_tracking_study(s: Settings, log) -> dict:
+    """Tracking a step of theta against RLS with forgetting 0.99 at equal steady-state error."""
+    runs = s.kalman_runs
+    res: dict = {}
     # tracking: process noise proportional to 1 / E[phi_j^2] (equal memory in every
     # direction), scaled so that the steady-state error equals that of RLS with lambda 0.99
     shape = np.array([1.0 / (2.0 / (1 - 0.64)), 1.0])
@@ -898,7 +905,7 @@ def _table(header, rows) -> list[str]:
 def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
     """The page from the studies' results; ``cost`` is ``{study: (seconds, load0, load1)}``."""
     seconds = sum(c[0] for c in cost.values())
-    loads = [x for c in cost.values() for x in c[1:]]
+    loads = [x for c in cost.values() for x in c[1:3]]
     L = ["# Stochastic and parametric faults", ""]
     L += [
         "Variance changes, plant-parameter changes and stuck signals, tested beside the additive "
@@ -1385,7 +1392,7 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
             "few thousand rows the target allows none.",
             "",
         ]
-    k = res["kalman"]
+    k = {**res["kalman"], **res["kalman_tracking"]}
     L += ["## The Kalman identifier", ""]
     L += [
         '`method = "kalman"` on P1 (static theta, random walk `process_noise` 1e-6), '
@@ -1533,7 +1540,7 @@ def cost_study(s: Settings, log) -> dict:
 
 #: The studies of the page, in the order they run (``--only`` names them).
 STUDIES = ("cost", "variance", "outliers", "parameter", "stuck", "together", "false_alarms",
-           "false_alarms_100", "daisy", "kalman")  # fmt: skip
+           "false_alarms_100", "daisy", "kalman", "kalman_tracking")  # fmt: skip
 
 
 def _study(name: str, s: Settings, root: Path, log):
@@ -1549,6 +1556,7 @@ def _study(name: str, s: Settings, root: Path, log):
         "false_alarms": false_alarm_study,
         "false_alarms_100": false_alarm_rate_study,
         "kalman": kalman_study,
+        "kalman_tracking": kalman_tracking_study,
     }[name]
     return fn(s, log)
 

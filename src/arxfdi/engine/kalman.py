@@ -28,7 +28,10 @@ leverage point outside the filter's model (``phi' theta`` then carries ``a_i o``
 the gain are both large).  As in robust identification of AR/ARX models with additive outliers,
 the measurement is *cleaned* before it enters later regressors: a sample whose final weight is
 below ``CLEAN_WEIGHT = 1/2`` (the filter's own outlier count ``tau``) is replaced, in the
-regressors of the next ``na`` updates, by its a-priori prediction ``phi_t' theta_{t-1}`` (the
+regressors of the next ``na`` updates, by its a-priori prediction ``phi_t' theta_{t-1}``, provided
+that prediction is the better of the two (its variance ``phi' P^- phi`` below the noise variance
+``R``: not while theta is still far from learnt, when a prediction is worse than a measurement and
+cleaning with it would feed the filter its own error) (the
 robust filter-cleaner of Martin 1981 and Masreliez and Martin 1977, with a hard-rejection psi;
 Maronna, Martin and Yohai 2006, ch. 8).  The prediction does not depend on ``e_t``, so a clean
 sample replaced by mistake (``|e| > 2.45 sigma`` with ``dof = 4``: 1.4 % of Gaussian samples)
@@ -255,7 +258,10 @@ def update(state: KalmanState, phi: np.ndarray, y: float) -> tuple[KalmanState, 
         return new, e_raw, False
     outlier = opts.robust != "none" and lam < CLEAN_WEIGHT
     tau = state.tau + (1 if outlier else 0)
-    recent = _remember(rec, float(y), float(y - e) if outlier else float(y))
+    # a prediction replaces a measurement only when it is the better of the two: its
+    # variance phi' P^- phi below the noise variance (not while theta is still being learnt)
+    clean = outlier and ppp <= r_hat
+    recent = _remember(rec, float(y), float(y - e) if clean else float(y))
     return (
         KalmanState(
             np.array(theta, float),
