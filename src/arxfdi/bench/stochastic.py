@@ -38,7 +38,7 @@ import pandas as pd
 
 from arxfdi.bench import docs_dir, repo_root
 from arxfdi.bench.scenarios import annealing_plant, random_plant
-from arxfdi.diagnoser import Diagnoser
+from arxfdi.diagnoser import Diagnoser, isolated
 from arxfdi.engine import cusum, identification, kalman
 from arxfdi.engine import parameter as par
 from arxfdi.engine import variance as var
@@ -271,6 +271,18 @@ def variance_study(s: Settings, log) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def _isolations(events, onset: int) -> list:
+    """The first isolated report of every fault reported at or after ``onset``: in the default
+    mode an additive fault's first report is its alarm (``isolation = "pending"``, the
+    explanation so far); what it is diagnosed as is its isolation (the next revision,
+    ``"final"``); withdrawn alarms diagnose nothing."""
+    return [
+        e
+        for e in isolated(events)
+        if e.reported_at >= onset and getattr(e, "isolation", "final") != "withdrawn"
+    ]
+
+
 def _names(e, loc: str, shape: str, onset: int | None = None, *, candidates=False) -> bool:
     """Whether event ``e`` names ``(loc, shape)`` (and the onset, if given) -- or, with
     ``candidates``, has it among its candidates (explanations it cannot tell apart)."""
@@ -305,7 +317,7 @@ def outlier_study(s: Settings, log) -> pd.DataFrame:
                 var_alarm += any(
                     e.shape == "variance" and e.detected_at >= onset - LAG for e in events
                 )
-                firsts = [e for e in events if e.revision == 0 and e.reported_at >= onset]
+                firsts = _isolations(events, onset)
                 outlier_right += any(_names(e, loc, "outlier", onset) for e in firsts)
                 in_set += any(_names(e, loc, "outlier", onset, candidates=True) for e in firsts)
             n = s.outlier_trials
@@ -570,7 +582,7 @@ def together_study(s: Settings, log) -> pd.DataFrame:
         for i in range(s.together_trials):
             events, onset = _trial(bases[i % 4], 60000 + i + 100 * len(rows), 1500, **kw)
             # reports after the onset (an additive event's detected_at is its window's start)
-            firsts = [e for e in events if e.revision == 0 and e.reported_at >= onset]
+            firsts = _isolations(events, onset)
             first_right += bool(firsts) and _names(firsts[0], loc, shape, candidates=True)
             mine = [e for e in firsts if e.shape in own]
             own_right += bool(mine) and _names(mine[0], loc, shape, candidates=True)
