@@ -1302,10 +1302,13 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         "of `exp(c eps)` with `c = h sqrt(2 / (N I))` (module `arxfdi.engine.parameter`, "
         "*How many nodes*); with the 3-point rule used before, the thresholds of a reference "
         "re-commissioned from ~1000 samples after an event were 5 to 9 times too permissive, "
-        "and the false alarms came in pairs (one, then another within a few thousand "
-        "samples: annealing at 136,661 and 138,794, random-0 at 874,737 and 882,590); the "
-        "20-point rule is within 1.2 %. *alarm times*: shape and sample of every alarm "
-        "counted.",
+        "and the re-commissioned reference was learnt from the samples since the onset, "
+        "the excursion that had crossed the threshold, which biased it by about one design "
+        "change (module `arxfdi.engine.monitor`, *Accommodation*): the false alarms came in "
+        "pairs (one, then another within a few thousand samples: annealing at 136,661 and "
+        "138,794, random-0 at 874,737 and 882,590, in the run before both fixes). The "
+        "20-point rule is within 1.2 %, and the new reference is learnt from the samples "
+        "after the detection. *alarm times*: shape and sample of every alarm counted.",
         "",
     ]
     rows = []
@@ -1359,6 +1362,28 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
              "within the bound (+ 2.33 SD of a Poisson count)"],
             rows,
         )  # fmt: skip
+        over = [
+            f"{r['plant']} ({k} {r[k]} against {CHECK_RATE * 1e-6 * r['samples']:.0f})"
+            for _, r in fh.iterrows()
+            for k in ("variance", "parameter")
+            if r[k] > CHECK_RATE * 1e-6 * r["samples"] + 2.33 * np.sqrt(CHECK_RATE * 1e-6
+                                                                          * r["samples"])
+        ]  # fmt: skip
+        L += [
+            "",
+            "Where a count is below its bound the thresholds are conservative (Bonferroni "
+            "over correlated CUSUMs, the re-commissioning's dead time). "
+            + (
+                "Above it: " + ", ".join(over) + ". There the thresholds' law is not the "
+                "statistic's. A likely cause, not verified: the thresholds treat the "
+                "commissioned reference's error as a constant shift of the increments' mean "
+                "(module `arxfdi.engine.parameter`), while with slowly varying regressors "
+                "(PRBS inputs held up to 10 samples) that shift varies with the regressors and "
+                "adds variance over an excursion. Not resolved."
+                if over
+                else "No count is above its bound."
+            ),
+        ]
     dz = res["daisy"]
     if len(dz):
         L += [
