@@ -28,12 +28,13 @@ leverage point outside the filter's model (``phi' theta`` then carries ``a_i o``
 the gain are both large).  As in robust identification of AR/ARX models with additive outliers,
 the measurement is *cleaned* before it enters later regressors: a sample whose final weight is
 below ``CLEAN_WEIGHT = 1/2`` (the filter's own outlier count ``tau``) is replaced, in the
-regressors of the next ``na`` updates, by its a-priori prediction ``phi_t' theta_{t-1}``, provided
-that prediction is the better of the two (its variance ``phi' P^- phi`` below the noise variance
-``R``: not while theta is still far from learnt, when a prediction is worse than a measurement and
-cleaning with it would feed the filter its own error) (the
+regressors of the next ``na`` updates, by its a-priori prediction ``phi_t' theta_{t-1}`` (the
 robust filter-cleaner of Martin 1981 and Masreliez and Martin 1977, with a hard-rejection psi;
-Maronna, Martin and Yohai 2006, ch. 8).  The prediction does not depend on ``e_t``, so a clean
+Maronna, Martin and Yohai 2006, ch. 8), provided that prediction is the better of the two: its
+variance ``phi' P^- phi`` below the noise variance ``R`` (not while theta is still far from
+learnt, when a prediction is worse than a measurement and cleaning with it would feed the filter
+its own error: in 2 of 40 runs of docs/stochastic.md the start-up then took thousands of
+samples).  The prediction does not depend on ``e_t``, so a clean
 sample replaced by mistake (``|e| > 2.45 sigma`` with ``dof = 4``: 1.4 % of Gaussian samples)
 adds noise to one later error, no bias.  The filter keeps the last ``na`` regressands it saw and
 their cleaned values; a regressor entry is replaced only when the ``na`` output entries of the
