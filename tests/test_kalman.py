@@ -146,3 +146,70 @@ def test_the_compiled_engines_do_not_run_the_kalman_filter():
     bad["model"]["inputs"][0]["nb"] = 2  # three parameters, two random-walk variances
     with pytest.raises(ConfigError, match="process_noise has 2 values, expected 1 or 3"):
         Diagnoser.from_config(bad)
+
+
+def test_kalman_identification_inside_a_plant(tmp_path):
+    """``[identification] method = "kalman"`` in a plant configuration: every subsystem runs
+    the filter; faults are isolated, a loop of ``update`` equals ``process`` and a checkpoint
+    continues exactly."""
+    from arxfdi import PlantDiagnoser
+    from arxfdi.diagnoser import isolated
+    from arxfdi.model.line import LineFault, line_config, simulate_line
+
+    cfg = line_config(3, warmup=100, fusion={"warmup": 300, "noise_window": 500})
+    cfg["identification"] = {**cfg.get("identification", {}), "method": "kalman"}
+    cfg["identification"]["kalman"] = {"process_noise": 1e-7}
+    data, _ = simulate_line(1600, n_zones=3, sigma_e=0.2, rng=11,
+                            faults=[LineFault("T2", "step", 900, 1.2)])  # fmt: skip
+    whole = PlantDiagnoser.from_config(cfg, engine="reference")
+    assert all(d.config.identification.method == "kalman" for d in whole.subsystems)
+    res = whole.process(data)
+    firsts = isolated(res.events)
+    assert any(e.location == "T2" and e.shape == "step" and abs(e.occurred_at - 900) <= 3
+               for e in firsts)  # fmt: skip
+    first = PlantDiagnoser.from_config(cfg, engine="reference")
+    a = first.process(data.iloc[:950])
+    first.save(tmp_path / "plant.npz")
+    again = PlantDiagnoser.load(tmp_path / "plant.npz", engine="reference")
+    b = again.process(data.iloc[950:])
+    assert a.events + b.events == res.events
+
+
+def _sensor_rmse(robust: str, seed: int, *, lags: int, where: str, n: int = 3000) -> float:
+    """RMSE of theta (samples 500..n) on P1 with 5 % of 10-sigma outliers on the output sensor
+    (``where = "sensor"``: the measured y, which is also the next regressor), in the equation
+    noise (``"noise"``: a true output, through 1 / A(q)) or none (``"clean"``)."""
+    rng = np.random.default_rng([41, seed])
+    u = rng.standard_normal(n)
+    e = 0.5 * rng.standard_normal(n)
+    hit = rng.random(n) < 0.05
+    o = np.where(hit, 5.0 * rng.choice([-1.0, 1.0], n), 0.0) if where != "clean" else 0.0 * u
+    if where == "noise":
+        e = e + o
+    y = np.zeros(n)
+    for t in range(1, n):
+        y[t] = 0.8 * y[t - 1] + u[t - 1] + e[t]
+    ym = y + o if where == "sensor" else y
+    opts = K.KalmanOptions((1e-6,), 4.0, robust, 0.999, 1.0, 5, output_lags=lags)
+    st = K.init_kalman(ident.init_state(2, p0=100.0, sigma1=0.5), opts)
+    err = []
+    for t in range(1, n):
+        st, _, _ = K.update(st, np.array([ym[t - 1], u[t - 1]]), ym[t])
+        if t >= 500:
+            err.append(st.theta - [0.8, 1.0])
+    return float(np.sqrt(np.mean(np.square(err))))
+
+
+def test_flagged_outputs_are_kept_out_of_later_regressors():
+    """A sensor outlier is also the next regressor's y(t-1): cleaned from it (replaced by its
+    prediction) the robust filter is as good as on clean data; without the cleaning it is
+    several times worse.  An equation-noise outlier is a true output and stays in the
+    regressor (the next error tells the two apart)."""
+    clean = np.mean([_sensor_rmse("none", s, lags=0, where="clean") for s in range(2)])
+    cleaned = np.mean([_sensor_rmse("student", s, lags=1, where="sensor") for s in range(2)])
+    kept = np.mean([_sensor_rmse("student", s, lags=0, where="sensor") for s in range(2)])
+    assert cleaned < 1.3 * clean
+    assert kept > 2.0 * cleaned
+    innov = np.mean([_sensor_rmse("student", s, lags=1, where="noise") for s in range(2)])
+    innov0 = np.mean([_sensor_rmse("student", s, lags=0, where="noise") for s in range(2)])
+    assert innov < 1.2 * innov0

@@ -291,3 +291,49 @@ def test_a_plant_refuses_stochastic_shapes_with_a_one_line_error():
     msg = r"subsystem .*stochastic shapes \['variance'\].*Diagnoser"
     with pytest.raises(ConfigError, match=msg):
         PlantDiagnoser.from_config(cfg)
+
+
+def test_a_pending_alarm_is_replaced_by_its_isolation_and_a_withdrawn_one_removed():
+    """The monitor corrects its samples for the default mode's pending alarm, replaces that by
+    the isolation (same id) and removes it when the alarm is withdrawn."""
+    from dataclasses import replace
+
+    from arxfdi.diagnoser import FaultEvent
+
+    diag = Diagnoser.from_config(_cfg(("outlier", "step", "drift", "variance")))
+    y, u = _plant(400, 3)
+    diag.process(y, u, trace=False)
+    side = diag._side
+    held = side.raw_y.copy()
+    t = side.t
+    ev = FaultEvent(id=7, output="y", detected_at=t - 5, occurred_at=t - 20, location="y",
+                    shape="step", magnitude=2.0, t_statistic=9.0, reported_at=t,
+                    isolation="pending")  # fmt: skip
+    idx = [k % side.W for k in range(t - 20, t)]
+    side.note_additive(ev)
+    np.testing.assert_allclose(side.raw_y[idx], held[idx] - 2.0)
+    side.note_additive(replace(ev, revision=1, magnitude=3.0, isolation="final"))
+    np.testing.assert_allclose(side.raw_y[idx], held[idx] - 3.0)
+    side.note_additive(replace(ev, revision=2, isolation="withdrawn"))
+    np.testing.assert_allclose(side.raw_y[idx], held[idx])
+    assert 7 not in side.additive
+
+
+def test_the_new_reference_is_learnt_after_the_detection():
+    """After a parameter event the reference is re-estimated from the ``recommission``
+    samples that follow the detection (not from the onset: the excursion that crossed the
+    threshold is selected for being large), then the tests restart on it."""
+    n = 6000
+    b = np.where(np.arange(n) >= 2000, 0.5, 1.0)
+    y, u = _plant(n, 2, b=b)
+    diag = Diagnoser.from_config(_cfg(("outlier", "step", "parameter")))
+    lag = 5 * diag.config.detection.half_window + 1
+    side = diag._side
+    ev = _side(diag.process(y[:2600], u[:2600], trace=False).events)
+    first = ev[0]
+    assert side.phase == "recommission"
+    assert side.active.count == 2600 - lag - 1 - first.detected_at  # samples after it
+    diag.process(y[2600:], u[2600:], trace=False)
+    assert side.phase == "test"
+    np.testing.assert_allclose(side.base, [0.8, 0.5], atol=0.04)
+    assert side.n_ref == N_C  # the thresholds of a reference learnt from those samples

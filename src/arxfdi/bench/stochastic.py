@@ -30,7 +30,7 @@ import os
 import pickle
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -38,7 +38,7 @@ import pandas as pd
 
 from arxfdi.bench import docs_dir, repo_root
 from arxfdi.bench.scenarios import annealing_plant, random_plant
-from arxfdi.diagnoser import Diagnoser
+from arxfdi.diagnoser import Diagnoser, isolated
 from arxfdi.engine import cusum, identification, kalman
 from arxfdi.engine import parameter as par
 from arxfdi.engine import variance as var
@@ -176,6 +176,48 @@ def _first(events, onset, shapes):
     return ev, last, early
 
 
+# ------------------------------------------------------------------- theoretical bounds
+def outlier_threshold(s: Settings) -> float:
+    """The additive engine's threshold ``c`` on P1 after commissioning (the readable engine
+    commissioned as the trials' first base: the window statistic an outlier must exceed)."""
+    cfg = p1_config(("variance",))
+    rng = np.random.default_rng([19, 0])
+    y, u = p1(s.commission + LAG + 400, rng)
+    diag = Diagnoser.from_config(cfg, engine="reference")
+    diag.process(y, u, trace=False)
+    return float(diag._engine.threshold())
+
+
+def outlier_detection_bound(size: float, location: str, c: float) -> float:
+    """The probability that an outlier of ``size`` sigma reaches the threshold ``c``: its
+    statistic is ``t ~ N(size ||h||, 1)`` with ``h`` its signature in the residual (``[1,
+    -a1]`` for the output sensor of P1, ``[1]`` for the equation noise), so ``P(|t| > c)``.
+    No test of that sample at the same false-alarm rate does better (Neyman-Pearson)."""
+    from scipy import stats
+
+    norm = np.sqrt(1.0 + 0.8**2) if location == "y" else 1.0
+    m = size * norm
+    return float(stats.norm.sf(c - m) + stats.norm.cdf(-c - m))
+
+
+def drift_oracle_bound(rate: float = 1.0 / ARL0, slope: float = 0.1 / 5000, reach=0.06) -> dict:
+    """An upper bound on the share of a1 drifts detected before they reach ``reach``: the
+    Neyman-Pearson test that knows the onset and the slope, at the time ``T = reach / slope``,
+    with the false-alarm probability ``alpha = T rate`` that a test of ``rate`` per sample has
+    over ``T`` samples.  Its log-likelihood ratio is ``N(+-J/2, J)`` with
+    ``J = sum_t (slope t)^2 E[y(t-1)^2]``, ``E[y^2] = 2 / (1 - a1(t)^2)`` on P1; power
+    ``Phi(sqrt(J) - z_alpha)``."""
+    from scipy import stats
+
+    T = round(reach / slope)
+    t = np.arange(1, T + 1)
+    a = 0.8 + slope * t
+    J = float(np.sum((slope * t) ** 2 * 2.0 / (1.0 - a * a)))
+    alpha = T * rate
+    return {"T": T, "J": J, "alpha": alpha,
+            "power": float(stats.norm.cdf(np.sqrt(J) - stats.norm.isf(alpha)))}  # fmt: skip
+
+
 # ---------------------------------------------------------------------- variance study
 def variance_bounds(k: float) -> dict:
     a, b = var.design(k)
@@ -229,6 +271,18 @@ def variance_study(s: Settings, log) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def _isolations(events, onset: int) -> list:
+    """The first isolated report of every fault reported at or after ``onset``: in the default
+    mode an additive fault's first report is its alarm (``isolation = "pending"``, the
+    explanation so far); what it is diagnosed as is its isolation (the next revision,
+    ``"final"``); withdrawn alarms diagnose nothing."""
+    return [
+        e
+        for e in isolated(events)
+        if e.reported_at >= onset and getattr(e, "isolation", "final") != "withdrawn"
+    ]
+
+
 def _names(e, loc: str, shape: str, onset: int | None = None, *, candidates=False) -> bool:
     """Whether event ``e`` names ``(loc, shape)`` (and the onset, if given) -- or, with
     ``candidates``, has it among its candidates (explanations it cannot tell apart)."""
@@ -263,7 +317,7 @@ def outlier_study(s: Settings, log) -> pd.DataFrame:
                 var_alarm += any(
                     e.shape == "variance" and e.detected_at >= onset - LAG for e in events
                 )
-                firsts = [e for e in events if e.revision == 0 and e.reported_at >= onset]
+                firsts = _isolations(events, onset)
                 outlier_right += any(_names(e, loc, "outlier", onset) for e in firsts)
                 in_set += any(_names(e, loc, "outlier", onset, candidates=True) for e in firsts)
             n = s.outlier_trials
@@ -528,7 +582,7 @@ def together_study(s: Settings, log) -> pd.DataFrame:
         for i in range(s.together_trials):
             events, onset = _trial(bases[i % 4], 60000 + i + 100 * len(rows), 1500, **kw)
             # reports after the onset (an additive event's detected_at is its window's start)
-            firsts = [e for e in events if e.revision == 0 and e.reported_at >= onset]
+            firsts = _isolations(events, onset)
             first_right += bool(firsts) and _names(firsts[0], loc, shape, candidates=True)
             mine = [e for e in firsts if e.shape in own]
             own_right += bool(mine) and _names(mine[0], loc, shape, candidates=True)
@@ -559,44 +613,72 @@ def _count(events, lo: int = 0) -> dict:
     return out
 
 
-def _plant_cfg(plant):
+def _plant_cfg(plant, rate_per_million: float | None = None):
     cfg = plant.config("robust")
     cfg["detection"] = {"mode": "default", "half_window": M}
     cfg["faults"]["shapes"] = [*ADDITIVE, *STOCHASTIC_SHAPES]
     cfg["stochastic"] = {}
+    if rate_per_million is not None:  # the stochastic families only; additive tests at 1
+        cfg["stochastic"]["false_alarms_per_million"] = rate_per_million
     return cfg
 
 
+#: the stochastic families' rate of the calibration check (false_alarm_rate_study)
+CHECK_RATE = 100.0
+
+
+def false_alarm_rate_study(s: Settings, log) -> pd.DataFrame:
+    """The rate check: the stochastic families at ``CHECK_RATE`` per 10^6 on the annealing
+    plant and the first random plant, half the samples of the main study: enough alarms
+    (about 50 per family) that the count measures the rate the thresholds give, which at 1
+    per 10^6 a count of 0..3 cannot."""
+    half = replace(s, fa_samples=s.fa_samples // 2)
+    return pd.DataFrame([false_alarm_row(p, half, log, CHECK_RATE) for p in fa_plants(s)[:2]])
+
+
+def fa_plants(s: Settings) -> list:
+    """The plants of the false-alarm study: the annealing plant and ``random_plants`` random."""
+    return [annealing_plant()] + [random_plant(i) for i in range(s.random_plants)]
+
+
 def false_alarm_study(s: Settings, log) -> pd.DataFrame:
-    rows = []
-    plants = [annealing_plant()] + [random_plant(i) for i in range(s.random_plants)]
-    for plant in plants:
-        diag = Diagnoser.from_config(_plant_cfg(plant))
-        rng = np.random.default_rng([23, plant.plant_id])
-        total = {"variance": 0, "parameter": 0, "stuck": 0}
-        start = s.commission + LAG + 200
-        n_done, state = 0, None
-        while n_done < s.fa_samples + start:
-            n = min(100_000, s.fa_samples + start - n_done)
-            y, u = plant.simulate(n, rng) if n_done == 0 else _continue(plant, n, rng, state)
-            state = (y, u)
-            c = _count(diag.process(y, u, trace=False).events, lo=start)
-            for key in total:
-                total[key] += c[key]
-            n_done += n
-        tested = n_done - start
-        stuck_tested = sum(d is not None and d.tested for d in diag._side.st_design)
-        rows.append(
-            {
-                "plant": plant.name,
-                "samples": tested,
-                **total,
-                "stuck_signals_tested": f"{stuck_tested}/{len(diag._side.st_design)}",
-                "parameter_cusums": diag._side.pbank.size,
-            }
-        )
-        log(f"false alarms {plant.name}: {total}")
-    return pd.DataFrame(rows)
+    return pd.DataFrame([false_alarm_row(plant, s, log) for plant in fa_plants(s)])
+
+
+def false_alarm_row(plant, s: Settings, log, rate_per_million: float | None = None) -> dict:
+    """Fault-free samples of one plant through a diagnoser with every shape; the counts."""
+    diag = Diagnoser.from_config(_plant_cfg(plant, rate_per_million))
+    rng = np.random.default_rng([23, plant.plant_id])
+    total = {"variance": 0, "parameter": 0, "stuck": 0}
+    times: list[str] = []  # "shape@detected_at" of every counted alarm
+    start = s.commission + LAG + 200
+    n_done, state = 0, None
+    while n_done < s.fa_samples + start:
+        n = min(100_000, s.fa_samples + start - n_done)
+        y, u = plant.simulate(n, rng) if n_done == 0 else _continue(plant, n, rng, state)
+        state = (y, u)
+        events = diag.process(y, u, trace=False).events
+        c = _count(events, lo=start)
+        times += [
+            f"{e.shape}@{e.detected_at}"
+            for e in events
+            if e.revision == 0 and e.detected_at >= start and e.shape in STOCHASTIC_SHAPES
+        ]
+        for key in total:
+            total[key] += c[key]
+        n_done += n
+    tested = n_done - start
+    stuck_tested = sum(d is not None and d.tested for d in diag._side.st_design)
+    row = {
+        "plant": plant.name,
+        "samples": tested,
+        **total,
+        "stuck_signals_tested": f"{stuck_tested}/{len(diag._side.st_design)}",
+        "parameter_cusums": diag._side.pbank.size,
+        "alarm_times": " ".join(times),
+    }
+    log(f"false alarms {plant.name}: {total}")
+    return row
 
 
 def _continue(plant, n, rng, state):
@@ -686,7 +768,7 @@ def _filter_run(
     if kind == "rls":
         st = st0
     else:
-        opts = kalman.KalmanOptions(tuple(q), 4.0, kind, 0.999, 1.0, 5)
+        opts = kalman.KalmanOptions(tuple(q), 4.0, kind, 0.999, 1.0, 5, output_lags=1)  # na of P1
         st = kalman.init_kalman(st0, opts)
     err = np.empty((n - 1, 2))
     for t in range(1, n):
@@ -703,6 +785,26 @@ def _first_below(x: np.ndarray, level: float) -> float:
     """The first index where ``x < level`` (``inf`` if it never is)."""
     hit = np.flatnonzero(x < level)
     return int(hit[0]) if hit.size else float("inf")
+
+
+def student_efficiency(dof: float) -> float:
+    """Gaussian efficiency ``E[psi']^2 / E[psi^2]`` of the Student-t score
+    ``psi(e) = (dof + 1) e / (dof + e^2)`` at ``e ~ N(0, 1)`` (Huber 1964): a filter weighting
+    its errors so keeps, at the Gaussian, the fraction ``eta`` of the information of each
+    sample, so at equal steady-state error its memory is ``1 / eta`` times longer."""
+    from scipy import integrate, stats
+
+    nu = float(dof)
+
+    def psi(e):
+        return (nu + 1.0) * e / (nu + e * e)
+
+    def dpsi(e):
+        return (nu + 1.0) * (nu - e * e) / (nu + e * e) ** 2
+
+    a = integrate.quad(lambda e: dpsi(e) * stats.norm.pdf(e), -40, 40)[0]
+    b = integrate.quad(lambda e: psi(e) ** 2 * stats.norm.pdf(e), -40, 40)[0]
+    return float(a * a / b)
 
 
 def kalman_noise_outliers(s: Settings) -> dict:
@@ -741,6 +843,13 @@ def kalman_study(s: Settings, log) -> dict:
         **kalman_noise_outliers(s),
     }
     log(f"kalman RMSE: {res}")
+    return res
+
+
+def kalman_tracking_study(s: Settings, log) -> dict:
+    """Tracking a step of theta against RLS with forgetting 0.99 at equal steady-state error."""
+    runs = s.kalman_runs
+    res: dict = {}
     # tracking: process noise proportional to 1 / E[phi_j^2] (equal memory in every
     # direction), scaled so that the steady-state error equals that of RLS with lambda 0.99
     shape = np.array([1.0 / (2.0 / (1 - 0.64)), 1.0])
@@ -750,21 +859,25 @@ def kalman_study(s: Settings, log) -> dict:
         return float(np.sqrt(np.mean(e * e)))
 
     target = steady("rls")
-    lo, hi = 1e-7, 1e-2
-    for _ in range(14):  # bisection on the scale, in log
-        mid = np.sqrt(lo * hi)
-        if steady("student", tuple(mid * shape)) < target:
-            lo = mid
-        else:
-            hi = mid
-    qbest = tuple(np.sqrt(lo * hi) * shape)
     res["rls_steady"] = target
-    res["kalman_steady"] = steady("student", qbest)
-    res["process_noise"] = qbest
+    qbest = {}
+    for kind in ("student", "none"):  # the robust default and the plain filter
+        lo, hi = 1e-7, 1e-2
+        for _ in range(14):  # bisection on the scale, in log
+            mid = np.sqrt(lo * hi)
+            if steady(kind, tuple(mid * shape)) < target:
+                lo = mid
+            else:
+                hi = mid
+        qbest[kind] = tuple(np.sqrt(lo * hi) * shape)
+        key = "" if kind == "student" else "plain_"
+        res[f"{key}kalman_steady"] = steady(kind, qbest[kind])
+        res[f"{key}process_noise"] = qbest[kind]
+    res["student_efficiency"] = student_efficiency(4.0)
     for name, delta in (("a1 +0.1", (0.1, 0.0)), ("b -0.2", (0.0, -0.2))):
         j = 0 if delta[0] else 1
         size = abs(delta[j])
-        for kind, q in (("rls", None), ("student", qbest)):
+        for kind, q in (("rls", None), ("student", qbest["student"]), ("none", qbest["none"])):
             errs = np.mean(
                 [
                     np.abs(_filter_run(kind, 4000, 900 + r, step=(2000, delta), q=q)[:, j])
@@ -804,7 +917,7 @@ def _table(header, rows) -> list[str]:
 def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
     """The page from the studies' results; ``cost`` is ``{study: (seconds, load0, load1)}``."""
     seconds = sum(c[0] for c in cost.values())
-    loads = [x for c in cost.values() for x in c[1:]]
+    loads = [x for c in cost.values() for x in c[1:3]]
     L = ["# Stochastic and parametric faults", ""]
     L += [
         "Variance changes, plant-parameter changes and stuck signals, tested beside the additive "
@@ -825,7 +938,19 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         f"D = 5m + 1 = {LAG} samples later (*latency*), once the additive engine has had the "
         "chance to claim those samples.",
         "",
+        "When and on which code each study ran (`--only` reruns one study; a study keeps "
+        "its result until it is rerun):",
+        "",
     ]
+    L += _table(
+        ["study", "computed (UTC)", "code", "minutes", "1-minute load"],
+        [
+            [name, c[3] if len(c) > 3 else "", c[4] if len(c) > 4 else "",
+             f"{c[0] / 60:.1f}", f"{c[1]:.1f} to {c[2]:.1f}"]
+            for name, c in cost.items()
+        ],
+    )  # fmt: skip
+    L += [""]
     v = res["variance"]
     L += ["## Variance changes of the equation noise", ""]
     L += [
@@ -884,6 +1009,7 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         "",
     ]
     o = res["outliers"]
+    c_out = outlier_threshold(s)
     L += [
         "## Isolated outliers",
         "",
@@ -895,7 +1021,11 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         "noise outlier at t and an outlier of `u` at t - 1 have the same signature in P1, "
         "`B(q) = q^-1`). The additive diagnosis is the same with and without the stochastic "
         "shapes (section *All shapes together*): a 5-sigma outlier is below the additive "
-        "engine's threshold in part of the cases whatever the monitor does.",
+        "engine's threshold in part of the cases whatever the monitor does. *bound*: the "
+        "probability that the outlier's own statistic, `t ~ N(size ||h||, 1)` (`||h||` = "
+        "1.28 on the output sensor of P1, 1 at the equation noise), exceeds the engine's "
+        f"threshold c = {c_out:.2f} at 1 per 10^6: no test of that sample at this rate does "
+        "better.",
         "",
     ]
     rows = [
@@ -907,6 +1037,7 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
             _verdict(r["no_variance_alarm"] >= 0.99),
             f"{100 * r['outlier_diagnosed']:.1f} %",
             f"{100 * r['outlier_in_candidates']:.1f} %",
+            f"{100 * outlier_detection_bound(r['sigma'], r['location'], c_out):.1f} %",
             _verdict(r["outlier_in_candidates"] >= 0.99),
         ]
         for _, r in o.iterrows()
@@ -920,10 +1051,35 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
             "target >= 99 %",
             "named as an outlier",
             "in the candidate set",
+            "bound",
             "target >= 99 %",
         ],
         rows,
     )
+    vb = var.VarianceBank.build(var.default_ratios(), 1.0 / ARL0, var.DEFAULT_CLIP, s.commission)
+    jump = vb.a * vb.clip**2 - vb.b
+    ville = float(np.sum(np.exp(np.minimum(jump - vb.h, 0.0))))
+    small = [r for _, r in o.iterrows() if r["sigma"] <= 5]
+    L += [
+        "",
+        "What a 5-sigma outlier can be at this rate: below the threshold c in "
+        + " and ".join(
+            f"{100 * (1 - outlier_detection_bound(r['sigma'], r['location'], c_out)):.0f} % "
+            f"({r['location']})"
+            for r in small
+        )
+        + " of the cases, so no test at 1 per 10^6 diagnoses it in 99 %: the target can hold "
+        "only for outliers that reach the threshold with 99 % probability (c + 2.33 = "
+        f"{c_out + 2.33:.1f} sigma of signature norm: {(c_out + 2.33) / 1.28:.1f} sigma on "
+        f"the output sensor, {c_out + 2.33:.1f} sigma at the equation noise), which the 10- "
+        "and 20-sigma rows are. An outlier the additive engine does not report enters the "
+        "variance test as one clipped sample: a CUSUM that jumps by `a c^2 - b` then reaches "
+        "its threshold h before it returns to 0 with probability at most "
+        "`exp(a c^2 - b - h)` (Ville's inequality for the likelihood-ratio martingale), "
+        f"{100 * ville:.1f} % summed over the bank for a sample at the clip (5 sigma), which is "
+        "what the 5-sigma rows lose (the 10- and 20-sigma outliers are reported, and a "
+        "reported outlier takes a CUSUM at most 40 % of its threshold).",
+    ]
     p = res["parameter"]
     L += ["", "## Parameter changes on P1", ""]
     L += [
@@ -978,10 +1134,18 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         ],
         rows,
     )
+    ob = drift_oracle_bound()
+    opt_a1 = next(r["optimum"] for r in p["steps"] if r["change"] == "a1 +0.1")
+    i_a1 = 0.01 * 2.0 / (1 - 0.9**2) / 2  # delta^2 E[y^2] / 2 after the change, sigma = 1
     L += [
         "",
         "Linear drift of `a1` reaching +0.1 over 5000 samples; target: detected before "
-        "it reaches +0.06.",
+        "it reaches +0.06 (read here as: in >= 95 % of the trials). *oracle bound*: the "
+        "share no test at this rate can exceed: the Neyman-Pearson test that knows the "
+        f"onset and the slope, at the sample T = {ob['T']} where the drift reaches +0.06, "
+        f"with the false-alarm probability T r = {ob['alpha']:.1e} that 1 per 10^6 per "
+        f"sample allows over T samples; information J = {ob['J']:.1f}, power "
+        f"Phi(sqrt(J) - z_alpha) = {100 * ob['power']:.1f} %.",
         "",
     ]
     rows = [
@@ -990,7 +1154,8 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
             _fmt(r["mean_reach"], 4),
             _fmt(r["median_reach"], 4),
             f"{100 * r['before_006']:.0f} %",
-            _verdict(r["mean_reach"] < 0.06),
+            f"{100 * ob['power']:.1f} %",
+            _verdict(r["before_006"] >= 0.95),
             f"{100 * r['direction_right']:.0f} %",
             f"{100 * r['first_drift']:.0f} %",
             f"{100 * r['final_drift']:.0f} %",
@@ -1004,7 +1169,8 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
             "a1 change at detection (mean)",
             "median",
             "detected before +0.06",
-            "target (mean)",
+            "oracle bound",
+            "target >= 95 %",
             "direction right",
             "first report `parameter_drift`",
             "last revision `parameter_drift`",
@@ -1021,11 +1187,22 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         "step from a late onset still explains most of the ramp.",
         "",
         "Where the step delays miss their bound, three costs add up (each measurable from the "
-        "table): the bank splits the rate among its CUSUMs (8, or 4 with the known changes: "
-        "log 8 = 2.1 nats more threshold than the optimum's, about 40 samples at a1 +0.1), "
-        "the designs are a grid (information 0.01 and 0.04 per sample against the change's "
-        "own), and with a `robust` reference the thresholds also carry the commissioning's "
-        "estimation error. With the additive shapes configured (as here), the additive "
+        "table): the bank splits the rate among its J CUSUMs (Bonferroni; the union's rate "
+        "is the sum here, since CUSUMs of opposite signs cannot alarm together and those of "
+        "a1 and b see uncorrelated regressors, so no smaller threshold keeps the rate): log J "
+        "nats more threshold than the optimum's, which costs log J / I samples with I the "
+        "information per sample after the change ("
+        + "; ".join(
+            f"{nm}: I = {ip:.4f}, log 8 / I = {np.log(8) / ip:.0f}, log 4 / I = "
+            f"{np.log(4) / ip:.0f} samples"
+            for nm, ip in (("a1 +0.1", 0.01 * 2.0 / (1 - 0.9**2) / 2), ("b -0.2", 0.04 / 2))
+        )
+        + "), the designs are a grid (information 0.01 and 0.04 per sample against the "
+        "change's own), and with a `robust` reference the thresholds also carry the "
+        "commissioning's estimation error. At a1 +0.1 the split alone takes the optimum "
+        f"({opt_a1:.0f}) to {opt_a1 + np.log(4) / i_a1:.0f} (4 CUSUMs) and "
+        f"{opt_a1 + np.log(8) / i_a1:.0f} (8): the bound 240 leaves almost no room for the "
+        "rest. With the additive shapes configured (as here), the additive "
         "engine sometimes explains part of the changed residual as an additive fault first; "
         "the monitor then corrects that and the parameter test loses those samples' evidence "
         "(a bias stays a bias, at this price).",
@@ -1093,10 +1270,12 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         "reporting additive faults for the residual the change leaves (with on-line "
         "identification it adapts). A variance increase makes it report some large noise "
         "samples as outliers before the variance test decides. After the large drift on `y` "
-        "(1.44 per sample), the stochastic reports are `a1` parameter changes (three of four "
-        "trials examined one by one, 78 to 942 samples after the onset): the monitor's "
-        "correction of a long ramp, with a magnitude re-estimated sample by sample, leaves a "
-        "residual the parameter test reads as a change of the dynamics.",
+        "(1.44 per sample), the stochastic reports seen in the previous run of this study were "
+        "`a1` parameter changes (three of four trials examined one by one, 78 to 942 samples "
+        "after the onset): the monitor's correction of a long ramp, with a magnitude "
+        "re-estimated sample by sample, leaves a residual the parameter test reads as a "
+        "change of the dynamics (the monitor does not re-apply an improved magnitude to the "
+        "samples already in its buffer).",
         "",
         "Not configured, the new shapes change nothing: `tests/test_additive_unchanged.py` runs "
         "72 seeded fault scenarios (three plants, two faults, both detection modes, the three "
@@ -1118,7 +1297,18 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         "samples is *met*). The thresholds give the rate *averaged* over the estimation "
         "error of the commissioned reference (module `arxfdi.engine.parameter`); one "
         "commissioning's reference is one draw of that error, so one stream's count can be "
-        "above the average (a Poisson count of mean 1 is 2 or more in 26 % of streams).",
+        "above the average (a Poisson count of mean 1 is 2 or more in 26 % of streams). "
+        "That average is an integral over the reference's error, in information time that "
+        "of `exp(c eps)` with `c = h sqrt(2 / (N I))` (module `arxfdi.engine.parameter`, "
+        "*How many nodes*); with the 3-point rule used before, the thresholds of a reference "
+        "re-commissioned from ~1000 samples after an event were 5 to 9 times too permissive, "
+        "and the re-commissioned reference was learnt from the samples since the onset, "
+        "the excursion that had crossed the threshold, which biased it by about one design "
+        "change (module `arxfdi.engine.monitor`, *Accommodation*): the false alarms came in "
+        "pairs (one, then another within a few thousand samples: annealing at 136,661 and "
+        "138,794, random-0 at 874,737 and 882,590, in the run before both fixes). The "
+        "20-point rule is within 1.2 %, and the new reference is learnt from the samples "
+        "after the detection. *alarm times*: shape and sample of every alarm counted.",
         "",
     ]
     rows = []
@@ -1131,7 +1321,7 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
                 for k in ("variance", "parameter", "stuck")
             ]
             + [r["stuck_signals_tested"], str(r["parameter_cusums"])]
-            + [_verdict(ok and r["samples"] >= 1e6)]
+            + [_verdict(ok and r["samples"] >= 1e6), r.get("alarm_times", "") or "none"]
         )
     L += _table(
         [
@@ -1143,9 +1333,57 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
             "stuck signals tested",
             "parameter CUSUMs",
             "<= 1 per 10^6 each",
+            "alarm times",
         ],
         rows,
     )
+    fh = res.get("false_alarms_100")
+    if fh is not None and len(fh):
+        L += [
+            "",
+            f"The rate itself, checked where counts are large: the stochastic families at "
+            f"{CHECK_RATE:g} per 10^6 (the additive tests at 1), on half as many samples. "
+            "Each event is followed by a re-commissioning during which its family raises "
+            "nothing, so the samples tested are fewer than those run; the bound is the rate "
+            "times the samples run (an upper bound of the expected count).",
+            "",
+        ]
+        rows = []
+        for _, r in fh.iterrows():
+            bound = CHECK_RATE * 1e-6 * r["samples"]
+            rows.append(
+                [r["plant"], f"{r['samples']:,}", f"{bound:.0f}"]
+                + [str(r[k]) for k in ("variance", "parameter")]
+                + [_verdict(all(r[k] <= bound + 2.33 * np.sqrt(bound)
+                                for k in ("variance", "parameter")))]
+            )  # fmt: skip
+        L += _table(
+            ["plant", "samples", "bound per family", "variance", "parameter",
+             "within the bound (+ 2.33 SD of a Poisson count)"],
+            rows,
+        )  # fmt: skip
+        over = [
+            f"{r['plant']} ({k} {r[k]} against {CHECK_RATE * 1e-6 * r['samples']:.0f})"
+            for _, r in fh.iterrows()
+            for k in ("variance", "parameter")
+            if r[k] > CHECK_RATE * 1e-6 * r["samples"] + 2.33 * np.sqrt(CHECK_RATE * 1e-6
+                                                                          * r["samples"])
+        ]  # fmt: skip
+        L += [
+            "",
+            "Where a count is below its bound the thresholds are conservative (Bonferroni "
+            "over correlated CUSUMs, the re-commissioning's dead time). "
+            + (
+                "Above it: " + ", ".join(over) + ". There the thresholds' law is not the "
+                "statistic's. A likely cause, not verified: the thresholds treat the "
+                "commissioned reference's error as a constant shift of the increments' mean "
+                "(module `arxfdi.engine.parameter`), while with slowly varying regressors "
+                "(PRBS inputs held up to 10 samples) that shift varies with the regressors and "
+                "adds variance over an excursion. Not resolved."
+                if over
+                else "No count is above its bound."
+            ),
+        ]
     dz = res["daisy"]
     if len(dz):
         L += [
@@ -1191,7 +1429,7 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
             "few thousand rows the target allows none.",
             "",
         ]
-    k = res["kalman"]
+    k = {**res["kalman"], **res["kalman_tracking"]}
     L += ["## The Kalman identifier", ""]
     L += [
         '`method = "kalman"` on P1 (static theta, random walk `process_noise` 1e-6), '
@@ -1199,8 +1437,10 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         "contamination: 5 % of the samples carry a 10-sigma outlier, either in the equation "
         "noise (the filter's measurement noise `v_t`, what its Student-t model describes) or "
         "on the output sensor (the outlier also enters the next regressor `y(t-1)`: a "
-        "leverage point, outside the filter's model). Target: RMSE <= 1.1x the plain "
-        "filter's on clean data.",
+        "leverage point, outside the filter's model; the robust filters clean a flagged "
+        "output from the later regressors, replacing it by its prediction, unless the next "
+        "error says it was a true output: module `arxfdi.engine.kalman`, *Outliers in the "
+        "regressor*). Target: RMSE <= 1.1x the plain filter's on clean data.",
         "",
     ]
     c0 = k["plain_clean"]
@@ -1238,13 +1478,37 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
     ]
     rows = []
     for name in ("a1 +0.1", "b -0.2"):
-        r50, k50 = k[f"{name} rls t50"], k[f"{name} student t50"]
-        r90, k90 = k[f"{name} rls t90"], k[f"{name} student t90"]
-        ok = np.isfinite(k90) and k50 <= r50 and k90 <= r90
-        rows.append([name, f"{r50} / {r90}", f"{k50} / {k90}", _verdict(ok)])
+        r50, r90 = k[f"{name} rls t50"], k[f"{name} rls t90"]
+        for label, kind in (("robust, Student-t (default)", "student"), ("plain", "none")):
+            if f"{name} {kind} t50" not in k:
+                continue
+            k50, k90 = k[f"{name} {kind} t50"], k[f"{name} {kind} t90"]
+            # inf = inf: both never reach the level; compare the 50 % times then
+            ok = k50 <= r50 and (k90 <= r90 or not (np.isfinite(k90) or np.isfinite(r90)))
+            rows.append([name, label, f"{r50} / {r90}", f"{k50} / {k90}", _verdict(ok)])
     L += _table(
-        ["step", "RLS 0.99 (50 % / 10 %)", "Kalman (50 % / 10 %)", "at least as fast"], rows
-    )
+        ["step", "Kalman filter", "RLS 0.99 (50 % / 10 %)", "Kalman (50 % / 10 %)",
+         "at least as fast"], rows,
+    )  # fmt: skip
+    if "student_efficiency" in k:
+        eta = k["student_efficiency"]
+        L += [
+            "",
+            "Why the robust filter is slower: at equal steady-state error a filter cannot "
+            "track faster than the information it keeps per sample allows. RLS with "
+            "forgetting and the Kalman filter of a random walk are both exponential memories "
+            "(the step's error decays at the rate at which the noise is averaged); a robust "
+            "weight keeps, at the Gaussian, the fraction eta = E[psi']^2 / E[psi^2] of each "
+            f"sample's information: eta = {eta:.3f} for the Student-t with dof 4 (Huber "
+            "1964), so at RLS's steady-state error its memory is 1 / eta times longer: "
+            f"{k['a1 +0.1 rls t50'] / eta:.0f} and {k['b -0.2 rls t50'] / eta:.0f} samples "
+            "to 50 % predicted from RLS's times. The plain filter (eta = 1; "
+            f"steady-state RMSE {k['plain_kalman_steady']:.4f}, process noise "
+            f"{k['plain_process_noise'][0]:.3g}, {k['plain_process_noise'][1]:.3g}) keeps "
+            "pace with RLS; the robust one pays 1 / eta for its protection against outliers "
+            "(section above). A robust filter at least as fast as RLS at equal steady-state "
+            "error would need eta = 1, which no bounded-influence weight has.",
+        ]
     c = res["cost"]
     L += [
         "",
@@ -1279,6 +1543,10 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         "* **Rates**: each family gets `false_alarms_per_million` and shares it among its "
         "statistics; the families and the additive tests add (at most (1 + F) times the "
         "rate with F families).",
+        "* **Re-commissioning**: after an event the new regime (variance, theta, a drift's "
+        "slope) is learnt from the samples after the detection, not from the onset (the "
+        "excursion that crossed the threshold would bias it), and the tests restart with "
+        "thresholds for a reference learnt from that many samples.",
         "* **Additive faults first**: the variance and parameter tests run "
         f"{LAG} samples behind on measurements corrected for every additive fault the "
         "engine reported; so a bias stays a bias.",
@@ -1309,7 +1577,7 @@ def cost_study(s: Settings, log) -> dict:
 
 #: The studies of the page, in the order they run (``--only`` names them).
 STUDIES = ("cost", "variance", "outliers", "parameter", "stuck", "together", "false_alarms",
-           "daisy", "kalman")  # fmt: skip
+           "false_alarms_100", "daisy", "kalman", "kalman_tracking")  # fmt: skip
 
 
 def _study(name: str, s: Settings, root: Path, log):
@@ -1323,9 +1591,33 @@ def _study(name: str, s: Settings, root: Path, log):
         "stuck": stuck_study,
         "together": together_study,
         "false_alarms": false_alarm_study,
+        "false_alarms_100": false_alarm_rate_study,
         "kalman": kalman_study,
+        "kalman_tracking": kalman_tracking_study,
     }[name]
     return fn(s, log)
+
+
+def code_revision() -> str:
+    """``git describe``-like name of the code a study runs (``+changes`` when the work tree
+    differs from the commit), or ``unknown`` outside a git checkout."""
+    import subprocess
+
+    try:
+        rev = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            cwd=repo_root(),
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "src"],
+                               cwd=repo_root(), capture_output=True, text=True, timeout=10,
+                               check=True).stdout  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return rev.strip() + ("+changes" if dirty.strip() else "")
 
 
 def run(
@@ -1344,10 +1636,15 @@ def run(
             if path is not None and path.is_file():
                 with open(path, "rb") as fh:
                     res[name], cost[name] = pickle.load(fh)
+                if len(cost[name]) == 3:  # written before the provenance was kept
+                    when = time.strftime("%Y-%m-%d %H:%M", time.gmtime(path.stat().st_mtime))
+                    cost[name] = (*cost[name], when, "not recorded")
             continue
         load0, t0 = os.getloadavg()[0], time.time()
+        rev = code_revision()
         res[name] = _study(name, s, root, log)
-        cost[name] = (time.time() - t0, load0, os.getloadavg()[0])
+        when = time.strftime("%Y-%m-%d %H:%M", time.gmtime())
+        cost[name] = (time.time() - t0, load0, os.getloadavg()[0], when, rev)
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
             tmp = path.with_suffix(f".tmp-{os.getpid()}")

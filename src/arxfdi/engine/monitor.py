@@ -57,15 +57,23 @@ instead of the ``n`` of the detection (``n`` is about 20 for ``k = 4``: the rati
 error there is 30 %).  Which explanation is reported is decided on the lagged samples only.
 
 **Accommodation.**  After an event the monitor *re-commissions*: until ``recommission``
-samples since the event's onset have been seen, no new variance or parameter event is raised;
+samples after the detection have been seen, no new variance or parameter event is raised;
 when the number of samples since the onset doubles, every explanation is fitted again on the
 history (*re-isolation*: another explanation replaces the reported one when it is better by the
 candidate margin, so a slow drift first reported as a step becomes a drift), and a revision
 (same id) is emitted when the explanation changed or its magnitude moved by more than 3 standard
-errors.  Then the new reference is frozen from the samples since the onset -- the variance into
-``sigma_0^2``, a step into ``theta_0``, a drift as a continuing slope of ``theta_0(t)`` -- and the
-tests restart, with the thresholds of a reference estimated from ``recommission`` samples (the
-history keeps ``max(memory, 2 commission)`` samples).
+errors.  Then the new reference is frozen from the samples *after the detection* (and after
+the onset) -- the variance into ``sigma_0^2``, a step into ``theta_0``, a drift as a continuing
+slope of ``theta_0(t)`` -- and the tests restart, with the thresholds of a reference estimated
+from ``recommission`` samples (the history keeps ``max(memory, 2 commission)`` samples).  Not
+from the onset: the samples from the onset to the detection are the excursion that took a CUSUM
+over its threshold, selected for being large; after a false alarm they bias the new reference
+by about one design change (a step's ``delta`` fitted on ``n`` samples is off by about
+``delta_d (h / (2 n I) + L / (2 n))`` for a CUSUM of design ``delta_d``, information ``I`` and
+excursion ``L``: 0.75 to 1.25 ``delta_d`` at ``n = 1000``, ``I = 0.01``), so that the CUSUM of
+the opposite sign alarmed soon after (false alarms came in pairs).  The samples after the
+detection are not selected: for a true change they are the new behaviour, for a false alarm the
+old one.
 
 **False-alarm rates.**  Each family (variance, parameter, stuck) is given the rate ``r =
 false_alarms_per_million * 1e-6`` per sample ([stochastic] or, by default, [detection]) and
@@ -77,6 +85,7 @@ raises at most ``(1 + F) r`` false alarms per sample, fewer where the statistics
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -265,7 +274,7 @@ class _Active:
     detected_at: int
     reported: float  # the magnitude last reported
     checkpoint: int  # next re-isolation when the age (samples since the onset) reaches it
-    count: int  # samples since the onset in the history
+    count: int  # samples after the detection (and the onset) in the history
     d: np.ndarray  # direction (parameter events), zeros otherwise
     extra: dict = field(default_factory=dict)
 
@@ -411,8 +420,24 @@ class StochasticMonitor:
         return float(np.sqrt(max(rss, 1e-300) / (self.cn - self.spec.structure.n_params)))
 
     def note_additive(self, event) -> None:
-        """An additive event (or revision) of the engine: correct the measurements for it."""
+        """An additive event (or revision) of the engine: correct the measurements for it.
+
+        The default mode's alarm (revision 0, ``isolation = "pending"``) is used as a
+        provisional correction and its isolation (the next revision) replaces it; a
+        ``"withdrawn"`` revision removes it (the alarm was not a fault).  The pending alarm is
+        used rather than waited for because it comes at the detection and the isolation up to
+        ``3m`` samples later: the lagged tests (``D = 5m + 1`` behind) read those samples after
+        the isolation in either case, while the provisional correction already keeps the held
+        samples that a report's magnitude reads (:meth:`_recent_eps`) closer to the truth.  The
+        samples a withdrawn alarm excluded stay excluded (a few samples, at the rate of chance
+        alarms).
+        """
         spec, s = self.spec, self.spec.structure
+        if getattr(event, "isolation", "final") == "withdrawn":
+            old = self.additive.pop(int(event.id), None)
+            if old is not None:
+                self._apply(old, -1.0, old.onset)
+            return
         d = int(event.occurred_at)
         shape = self.shape_by_name.get(event.shape)
         if d >= 0 and shape is not None and not _lasts(shape):
@@ -504,7 +529,7 @@ class StochasticMonitor:
         s = self.spec.structure
         self.t = t + 1
         # push the sample, corrected for the additive faults known now
-        yc, uc, ec = y, u.copy(), 0.0
+        yc, uc, ec = y, (u.copy() if self.additive else u), 0.0
         for f in self.additive.values():
             c = self._correction_at(f, t)
             if c == 0.0:
@@ -548,7 +573,17 @@ class StochasticMonitor:
                     self.st_values[k] = []
                     self.st_state[k] = stk.StuckState(x, 0, -1, -1)
                 continue
-            state, what = stk.stuck_step(self.st_state[k], x, t, design)
+            cur = self.st_state[k]
+            if (
+                cur.run == 0
+                and cur.open_id < 0
+                and math.isfinite(x)
+                and math.isfinite(cur.last)
+                and abs(x - cur.last) > 0.5 * design.step
+            ):  # the common case, as stuck_step computes it (no run, no open fault, a move)
+                cur.last = x
+                continue
+            state, what = stk.stuck_step(cur, x, t, design)
             loc = self.spec.stuck_locations[k]
             if what == "stuck":
                 key = self.next_key
@@ -768,7 +803,7 @@ class StochasticMonitor:
         ev = SideEvent(key, 0, sample, int(best.onset), best.location, best.shape,
                        float(best.magnitude), best.statistic, sample + self.spec.lag,
                        self._candidates(rows, best), dict(best.extra))  # fmt: skip
-        count = int(np.sum(self._history()[0] >= best.onset))
+        count = 0  # samples after the detection
         self.active = _Active(key, 0, best.location, best.shape, int(best.onset), sample,
                               float(best.magnitude), 2 * (sample - best.onset + 1), count,
                               np.array(best.d, float), dict(best.extra))  # fmt: skip
@@ -796,7 +831,7 @@ class StochasticMonitor:
             if row is not None:
                 if switch or row.onset != a.onset:
                     a.onset = int(row.onset)
-                    a.count = int(np.sum(self._history()[0] >= a.onset))
+                    a.count = int(np.sum(self._history()[0] >= self._first_frozen(a)))
                 a.location, a.shape, a.d, a.extra = row.location, row.shape, row.d, row.extra
                 if switch or abs(row.magnitude - a.reported) > 3.0 * row.se:
                     a.revision += 1
@@ -812,10 +847,16 @@ class StochasticMonitor:
             self._freeze_recommissioning(a, sample)
         return out
 
+    @staticmethod
+    def _first_frozen(a: _Active) -> int:
+        """The first sample the new reference is estimated from: after the detection and the
+        onset (module docstring, *Accommodation*)."""
+        return max(a.detected_at + 1, a.onset)
+
     def _freeze_recommissioning(self, a: _Active, sample: int) -> None:
-        """The new reference from the samples since the onset (module docstring)."""
+        """The new reference from the samples after the detection (module docstring)."""
         samples, eps, Phi = self._history()
-        keep = samples >= a.onset
+        keep = samples >= self._first_frozen(a)
         samples, eps, Phi = samples[keep], eps[keep], Phi[keep]
         n = max(samples.size, 1)
         v = Phi @ a.d
