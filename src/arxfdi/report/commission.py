@@ -198,13 +198,43 @@ def _fit_parts(com, figures: tuple[str, str, str] = FIGURES, h: int = 2) -> list
     return parts
 
 
+def _tail_rows(a, samples: str) -> list[list[str]]:
+    """The false-alarm table's rows of the tail fit (rates per 1e6 ``samples``)."""
+    lo, hi = a.expected_interval
+    return [
+        [
+            f"expected false alarms per 1e6 {samples} (tail fit, 90 % interval)",
+            f"{_fmt(a.expected_per_million, '.3g')} ({_fmt(lo, '.3g')} .. {_fmt(hi, '.3g')}); "
+            f"{a.n_blocks} block maxima, confirmed fraction {a.confirmed:.2f}",
+        ],
+        [
+            "threshold the tail fit gives the target (90 % interval)",
+            f"{_fmt(a.tail_threshold, '.3f')} ({_fmt(a.tail_interval[0], '.3f')} .. "
+            f"{_fmt(a.tail_interval[1], '.3f')})",
+        ],
+    ]
+
+
+def _separation_table(com) -> str:
+    """Per fault its three most alike explanations and those it is never told apart from."""
+    rows: list[list[Any]] = []
+    for d in com.detectability:
+        alike = com.separation[d["label"]][:3]
+        text = "; ".join(
+            f"{x['other']} (rho {x['rho']:.3f}, from {_fmt(x['omega_sep'])})" for x in alike
+        )
+        never = [x["other"] for x in com.separation[d["label"]] if math.isinf(x["omega_sep"])]
+        rows.append([d["label"], text, ", ".join(never) or "–"])
+    head = ["fault", "most alike (rho, told apart from size)", "never told apart from"]
+    return html_table(head, rows, left=set(head))
+
+
 def _sections(com) -> list[str]:
     cfg = com.config
     a = com.assessment
     parts = _fit_parts(com)
     parts.append("<h2>False alarms</h2>")
     if math.isfinite(a.expected_per_million) or a.n_monitored:
-        lo, hi = a.expected_interval
         olo, ohi = a.observed_interval
         parts.append(
             html_table(
@@ -220,17 +250,7 @@ def _sections(com) -> list[str]:
                         )
                         + ")",
                     ],
-                    [
-                        "expected false alarms per 1e6 samples (tail fit, 90 % interval)",
-                        f"{_fmt(a.expected_per_million, '.3g')} ({_fmt(lo, '.3g')} .. "
-                        f"{_fmt(hi, '.3g')}); {a.n_blocks} block maxima, confirmed fraction "
-                        f"{a.confirmed:.2f}",
-                    ],
-                    [
-                        "threshold the tail fit gives the target (90 % interval)",
-                        f"{_fmt(a.tail_threshold, '.3f')} ({_fmt(a.tail_interval[0], '.3f')} .. "
-                        f"{_fmt(a.tail_interval[1], '.3f')})",
-                    ],
+                    *_tail_rows(a, "samples"),
                     [
                         "alarms on the training data",
                         f"{a.n_alarms} in {a.n_monitored} monitored "
@@ -303,21 +323,7 @@ def _sections(com) -> list[str]:
             "apart on this subsystem at any size."
         )
     )
-    rows: list[list[Any]] = []
-    for d in com.detectability:
-        alike = com.separation[d["label"]][:3]
-        text = "; ".join(
-            f"{x['other']} (rho {x['rho']:.3f}, from {_fmt(x['omega_sep'])})" for x in alike
-        )
-        never = [x["other"] for x in com.separation[d["label"]] if math.isinf(x["omega_sep"])]
-        rows.append([d["label"], text, ", ".join(never) or "–"])
-    parts.append(
-        html_table(
-            ["fault", "most alike (rho, told apart from size)", "never told apart from"],
-            rows,
-            left={"fault", "most alike (rho, told apart from size)", "never told apart from"},
-        )
-    )
+    parts.append(_separation_table(com))
     if com.classes:
         parts.append(
             _p(
@@ -383,7 +389,6 @@ def _plant_sections(com) -> list[str]:
             left={"subsystem", "output", "inputs", "structure"},
         )
     )
-    lo, hi = a.expected_interval
     olo, ohi = a.observed_interval
     how = "explicit" if fc.threshold else f"derived for {fc.false_alarms_per_million:g} per 1e6"
     parts.append("<h2>False alarms of the fusion</h2>")
@@ -393,17 +398,7 @@ def _plant_sections(com) -> list[str]:
             [
                 ["scan threshold on |chi|", f"{com.threshold:.3f} ({how})"],
                 ["warm-up (noise-scale updates before the scan)", str(com.warmup)],
-                [
-                    "expected false alarms per 1e6 subsystem samples (tail fit, 90 % interval)",
-                    f"{_fmt(a.expected_per_million, '.3g')} ({_fmt(lo, '.3g')} .. "
-                    f"{_fmt(hi, '.3g')}); {a.n_blocks} block maxima, confirmed fraction "
-                    f"{a.confirmed:.2f}",
-                ],
-                [
-                    "threshold the tail fit gives the target (90 % interval)",
-                    f"{_fmt(a.tail_threshold, '.3f')} ({_fmt(a.tail_interval[0], '.3f')} .. "
-                    f"{_fmt(a.tail_interval[1], '.3f')})",
-                ],
+                *_tail_rows(a, "subsystem samples"),
                 [
                     "alarms on the training data",
                     f"{a.n_alarms} in {a.n_monitored} subsystem samples (90 % interval "
@@ -458,21 +453,7 @@ def _plant_sections(com) -> list[str]:
             "cannot tell the two apart at any size."
         )
     )
-    rows: list[list[Any]] = []
-    for d in com.detectability:
-        alike = com.separation[d["label"]][:3]
-        text = "; ".join(
-            f"{x['other']} (rho {x['rho']:.3f}, from {_fmt(x['omega_sep'])})" for x in alike
-        )
-        never = [x["other"] for x in com.separation[d["label"]] if math.isinf(x["omega_sep"])]
-        rows.append([d["label"], text, ", ".join(never) or "–"])
-    parts.append(
-        html_table(
-            ["fault", "most alike (rho, told apart from size)", "never told apart from"],
-            rows,
-            left={"fault", "most alike (rho, told apart from size)", "never told apart from"},
-        )
-    )
+    parts.append(_separation_table(com))
     for k, f in enumerate(com.subsystems):
         parts.append(f"<h2>Subsystem {html.escape(f.name)}</h2>")
         parts += _fit_parts(f, _plant_figures(k), h=3)

@@ -793,22 +793,13 @@ def calibrate_default_run(
         floor = derived * float(np.sqrt(max(1.0, k_infl / law["law_inflation"])))
         h = max(derived * float(tail["tail_threshold"]) / law["law_threshold"], floor)
     if method == "count":
-        budget = target_per_million * n / 1e6
-        lo, hi = low, high
-        n_hi = alarms(hi)
-        if n_hi > budget:
-            raise DataError(
-                f"even threshold {high:g} gives {n_hi} alarm(s) on {n} samples, more than the "
-                f"target {target_per_million:g} per 1e6: the training data are not fault-free, "
-                "or the model does not fit them"
-            )
-        while hi - lo > 1e-3:
-            mid = 0.5 * (lo + hi)
-            if alarms(mid) <= budget:
-                hi = mid
-            else:
-                lo = mid
-        h, n_rate = hi, n
+        h = _bisect_count(
+            alarms, target_per_million * n / 1e6, low, high,
+            lambda n_hi: f"even threshold {high:g} gives {n_hi} alarm(s) on {n} samples, more "
+            f"than the target {target_per_million:g} per 1e6: the training data are not "
+            "fault-free, or the model does not fit them",
+        )  # fmt: skip
+        n_rate = n
     else:
         n_rate = max(n_mon, 1)
     h = float(np.ceil(h * 1000.0) / 1000.0)
@@ -943,6 +934,44 @@ def calibrate_config(
     return cal, target
 
 
+def _bisect_count(
+    alarms: Callable[[float], int],
+    budget: float,
+    low: float,
+    high: float,
+    too_many: Callable[[int], str],
+) -> float:
+    """The counting regime: the smallest threshold on ``[low, high]`` (to 0.001) whose full
+    run raises at most ``budget`` first reports, taking the count as non-increasing in the
+    threshold; ``too_many(n)`` is the error when even ``high`` raises ``n > budget``."""
+    lo, hi = low, high
+    n_hi = alarms(hi)
+    if n_hi > budget:
+        raise DataError(too_many(n_hi))
+    while hi - lo > 1e-3:
+        mid = 0.5 * (lo + hi)
+        if alarms(mid) <= budget:
+            hi = mid
+        else:
+            lo = mid
+    return hi
+
+
+def _per_subsystem(cal: Calibration, fit, K: int) -> Calibration:
+    """A plant's tail fit counts per plant sample; its expected rates per subsystem sample."""
+    from dataclasses import replace
+
+    if fit is None:
+        return cal
+    exp = _expected(fit, cal.threshold, cal.confirmed)
+    lo, hi = exp["expected_interval"]
+    return replace(
+        cal,
+        expected_per_million=exp["expected_per_million"] / K,
+        expected_interval=(lo / K, hi / K),
+    )
+
+
 def _with_fusion(config, **update):
     fus = config.fusion.model_copy(update=update)
     return config.model_copy(update={"fusion": fus})
@@ -966,7 +995,6 @@ def calibrate_plant_run(
     ``n_monitored`` counts subsystem samples (``K`` per scanned plant sample) and every rate
     reported is per 10^6 of them.
     """
-    from dataclasses import replace
 
     from arxfdi.plant.diagnoser import PlantDiagnoser
 
@@ -997,22 +1025,12 @@ def calibrate_plant_run(
         tail = _tail_threshold(fit, plant_target, float(np.clip(a / 10.0, 0.1, 1.0)))
     method, h = _choose(expected, math.nan, tail, derived)
     if method == "count":
-        budget = plant_target * n_scan / 1e6
-        lo, hi = low, high
-        n_hi = alarms(hi)
-        if n_hi > budget:
-            raise DataError(
-                f"even fusion threshold {high:g} gives {n_hi} alarm(s) on {n_scan} scanned "
-                f"samples, more than the target {target_per_million:g} per 1e6 per subsystem: "
-                "the training data are not fault-free, or the models do not fit them"
-            )
-        while hi - lo > 1e-3:
-            mid = 0.5 * (lo + hi)
-            if alarms(mid) <= budget:
-                hi = mid
-            else:
-                lo = mid
-        h = hi
+        h = _bisect_count(
+            alarms, plant_target * n_scan / 1e6, low, high,
+            lambda n_hi: f"even fusion threshold {high:g} gives {n_hi} alarm(s) on {n_scan} "
+            f"scanned samples, more than the target {target_per_million:g} per 1e6 per "
+            "subsystem: the training data are not fault-free, or the models do not fit them",
+        )  # fmt: skip
         if expected < MIN_EXPECTED and h < derived:
             # too few scanned samples for a tail fit: they cannot show a lower threshold
             method, h = "derived", derived
@@ -1029,15 +1047,7 @@ def calibrate_plant_run(
     )
     fit = tail.get("_fit")
     cal = _finish(base, tail, method=method, derived=derived, floor=derived)
-    if fit is not None:  # the fit's rates are per plant sample: per subsystem sample
-        exp = _expected(fit, cal.threshold, cal.confirmed)
-        lo_, hi_ = exp["expected_interval"]
-        cal = replace(
-            cal,
-            expected_per_million=exp["expected_per_million"] / K,
-            expected_interval=(lo_ / K, hi_ / K),
-        )
-    return cal
+    return _per_subsystem(cal, fit, K)
 
 
 def _plant_quiet(config, run):
@@ -1054,7 +1064,6 @@ def assess_plant_threshold(config, run, threshold: float | None = None) -> Calib
     explicit or derived), the rate the tail fit of the scan statistic expects with its
     interval and the fused first reports a run counts; rates per 10^6 subsystem samples as in
     :func:`calibrate_plant_run`.  ``method = "assessed"``."""
-    from dataclasses import replace
 
     from arxfdi.plant.diagnoser import PlantDiagnoser
 
@@ -1086,12 +1095,4 @@ def assess_plant_threshold(config, run, threshold: float | None = None) -> Calib
         exceedance_per_million=float("nan"),
     )
     cal = _finish(base, tail, method="assessed", derived=derived, floor=derived)
-    if fit is not None:
-        exp = _expected(fit, cal.threshold, cal.confirmed)
-        lo, hi = exp["expected_interval"]
-        cal = replace(
-            cal,
-            expected_per_million=exp["expected_per_million"] / K,
-            expected_interval=(lo / K, hi / K),
-        )
-    return cal
+    return _per_subsystem(cal, fit, K)

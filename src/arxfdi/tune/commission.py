@@ -53,7 +53,7 @@ from arxfdi.model.isolability import correlation_matrix, isolability_classes
 from arxfdi.tune.calibrate import Calibration, assess_threshold
 from arxfdi.tune.identify import SelectionResult, _regressors, free_run, identify_file
 
-__all__ = ["Commissioning", "commission_file", "detectability", "separation"]
+__all__ = ["Commissioning", "commission_file", "detectability", "pattern_separation", "separation"]
 
 #: detection probability of the detectable size, and its normal quantile
 POWER = 0.9
@@ -132,21 +132,32 @@ def separation(config: Config) -> dict[str, list[dict[str, Any]]]:
     diag, H = _signature_matrix(config, 4 * m + 1)
     s = config.noise.scale or config.identification.sigma1
     margin = float(stats.chi2.isf(config.detection.candidate_level, 1))
-    n = 4 * m + 1
-    N = H.shape[0]
-    X = np.zeros((N, n))
-    X[:, m:] = H[:, : n - m]
-    shifted = np.zeros((N, 2 * m + 1, n))  # x_{j, sigma}, sigma = -m .. m
+    return pattern_separation(H[:, None, :], m, diag.bank.labels, margin, s)
+
+
+def pattern_separation(
+    H: np.ndarray, m: int, labels: list[str], margin: float, scale: float = 1.0
+) -> dict[str, list[dict[str, Any]]]:
+    """:func:`separation` of noise-free patterns ``H[i, k, t]`` (candidate ``i``, residual
+    ``k`` of a stack, ``t`` samples after the onset, over the span's length ``n``): ``x_i`` is
+    ``m`` zeros then ``H_i``, ``x_{j, sigma}`` starts ``m + sigma`` samples in (``|sigma| <=
+    m``), each flattened over ``k``; ``omega_sep = scale sqrt(margin / (1 - rho^2)) / ||x_i||``
+    (module docstring; :mod:`arxfdi.tune.plant_commission` stacks a plant's subsystems)."""
+    N, K, n = H.shape
+    X = np.zeros((N, K, n))
+    X[:, :, m:] = H[:, :, : n - m]
+    shifted = np.zeros((N, 2 * m + 1, K, n))  # x_{j, sigma}, sigma = -m .. m
     for a, sig in enumerate(range(-m, m + 1)):
         start = m + sig
-        shifted[:, a, start:] = H[:, : n - start]
+        shifted[:, a, :, start:] = H[:, :, : n - start]
+    X = X.reshape(N, K * n)
+    shifted = shifted.reshape(N, 2 * m + 1, K * n)
     xn = np.linalg.norm(X, axis=1)
     sn = np.linalg.norm(shifted, axis=2)
     dots = np.einsum("ik,jak->ija", X, shifted)
     with np.errstate(divide="ignore", invalid="ignore"):
         rho = np.abs(dots) / (xn[:, None, None] * sn[None, :, :])
     rho = np.minimum(np.where(np.isfinite(rho), rho, 0.0).max(axis=2), 1.0)
-    labels = diag.bank.labels
     out: dict[str, list[dict[str, Any]]] = {}
     for i, li in enumerate(labels):
         rows = []
@@ -155,7 +166,7 @@ def separation(config: Config) -> dict[str, list[dict[str, Any]]]:
                 continue
             r = float(rho[i, j])
             never = r >= NEVER or xn[i] == 0
-            w = math.inf if never else s * math.sqrt(margin / (1.0 - r * r)) / xn[i]
+            w = math.inf if never else scale * math.sqrt(margin / (1.0 - r * r)) / xn[i]
             rows.append({"other": lj, "rho": r, "omega_sep": w})
         rows.sort(key=lambda d: -d["rho"])
         out[li] = rows

@@ -47,7 +47,7 @@ import numpy as np
 from scipy import stats
 
 from arxfdi.tune.calibrate import Calibration, assess_plant_threshold
-from arxfdi.tune.commission import NEVER, Z_POWER, _acf
+from arxfdi.tune.commission import Z_POWER, _acf, pattern_separation
 from arxfdi.tune.identify import SelectionResult, _regressors, free_run, identify_plant_file
 
 __all__ = [
@@ -153,39 +153,9 @@ def plant_detectability(diag, signal_sd: dict[str, float]) -> list[dict[str, Any
 def plant_separation(diag) -> dict[str, list[dict[str, Any]]]:
     """Per candidate ``i``: every other ``j`` with ``rho_ij`` and ``omega_sep(i, j)``, most
     confusable first (module docstring)."""
-    m = diag.m
-    n = 2 * m + diag.isolation_span
-    H = stacked_signatures(diag, n)
-    N, K, _ = H.shape
-    Xp = np.zeros((N, K, n))
-    Xp[:, :, m:] = H[:, :, : n - m]
-    shifted = np.zeros((N, 2 * m + 1, K, n))
-    for a, sig in enumerate(range(-m, m + 1)):
-        start = m + sig
-        shifted[:, a, :, start:] = H[:, :, : n - start]
-    Xf = Xp.reshape(N, K * n)
-    Sf = shifted.reshape(N, 2 * m + 1, K * n)
-    xn = np.linalg.norm(Xf, axis=1)
-    sn = np.linalg.norm(Sf, axis=2)
-    dots = np.einsum("ik,jak->ija", Xf, Sf)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        rho = np.abs(dots) / (xn[:, None, None] * sn[None, :, :])
-    rho = np.minimum(np.where(np.isfinite(rho), rho, 0.0).max(axis=2), 1.0)
+    n = 2 * diag.m + diag.isolation_span
     margin = float(stats.chi2.isf(diag.level, 1))
-    labels = diag.cmap.labels
-    out: dict[str, list[dict[str, Any]]] = {}
-    for i, li in enumerate(labels):
-        rows = []
-        for j, lj in enumerate(labels):
-            if j == i:
-                continue
-            r = float(rho[i, j])
-            never = r >= NEVER or xn[i] == 0
-            w = math.inf if never else math.sqrt(margin / (1.0 - r * r)) / xn[i]
-            rows.append({"other": lj, "rho": r, "omega_sep": w})
-        rows.sort(key=lambda d: -d["rho"])
-        out[li] = rows
-    return out
+    return pattern_separation(stacked_signatures(diag, n), diag.m, diag.cmap.labels, margin)
 
 
 def commission_plant_file(
