@@ -231,3 +231,31 @@ def test_cli_identify_with_time_column_and_gap(tmp_path):
     # N excludes the rows whose largest-grid regressor crosses the gap
     lag = 4 + 3 - 1
     assert f"N = {1500 - 2 * lag} rows" in res.output.replace("\n", " ")
+
+
+def test_cli_identify_start_config_names_only_the_signals(tmp_path):
+    """A start config may leave the orders to the search: inputs as names, no na / nb."""
+    s, data, cfg = _write_case(tmp_path)
+    cfg.write_text('[model]\noutput = "y"\ninputs = ["u1", { name = "u2" }]\n')
+    out = tmp_path / "new.toml"
+    res = CliRunner().invoke(app, ["identify", str(data), "--config", str(cfg), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    new = load_config(out)
+    assert new.model.na == s.na
+    assert [(i.nb, i.delay) for i in new.model.inputs] == [(i.nb, i.delay) for i in s.inputs]
+    # diagnose still needs the structure stated: the start config is not a model
+    res = CliRunner().invoke(app, ["diagnose", str(data), "--config", str(cfg)])
+    assert res.exit_code == 2 and "na" in res.output and "Traceback" not in res.output
+
+
+def test_identify_plant_start_config_without_orders(tmp_path):
+    from arxfdi.plant.config import load_plant_config
+    from arxfdi.tune.identify import identify_plant_file
+
+    s, data, _cfg = _write_case(tmp_path)
+    raw = {"subsystems": [{"output": "y", "inputs": ["u1", "u2"]}]}
+    d, results, _ = identify_plant_file(data, raw)
+    plant = load_plant_config(d)
+    sub = plant.subsystems[0]
+    assert sub.na == s.na and results[0].structure.na == s.na
+    assert [(i.nb, i.delay) for i in sub.inputs] == [(i.nb, i.delay) for i in s.inputs]

@@ -22,7 +22,14 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from arxfdi.errors import ConfigError
 
-__all__ = ["Config", "NoiseConfig", "config_to_toml", "load_config", "read_toml"]
+__all__ = [
+    "Config",
+    "NoiseConfig",
+    "config_to_toml",
+    "load_config",
+    "read_start_config",
+    "read_toml",
+]
 
 
 class _Strict(BaseModel):
@@ -139,6 +146,8 @@ class DataConfig(_Strict):
     jitter: float = Field(default=0.25, ge=0, lt=0.5)
     interpolate: int = Field(default=0, ge=0)
     max_missing: int = Field(default=10, ge=0)
+    #: every row is the next sample; the time column only labels the rows (docs/data.md)
+    consecutive: bool = False
 
     @model_validator(mode="after")
     def _interp_within_missing(self) -> DataConfig:
@@ -269,18 +278,66 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: not a UTF-8 text file") from None
 
 
-def load_config(source: str | Path | dict[str, Any] | Config) -> Config:
-    """Read and validate a configuration from a TOML path or a mapping."""
+def load_config(source: str | Path | dict[str, Any] | Config, *, name: str | None = None) -> Config:
+    """Read and validate a configuration from a TOML path or a mapping.
+
+    ``name`` is how errors name a mapping's origin (default: the path, or ``config``).
+    """
     if isinstance(source, Config):
         return source
     if isinstance(source, dict):
-        name, raw = "config", source
+        name, raw = name or "config", source
     else:
-        name, raw = str(source), read_toml(source)
+        name, raw = name or str(source), read_toml(source)
     try:
         return Config.model_validate(raw)
     except ValidationError as exc:
         raise ConfigError(_format_error(exc, name)) from None
+
+
+#: what ``arxfdi identify`` assumes where a start config leaves the structure out: the
+#: starting point of its search, never a model (docs/commissioning.md)
+START_NA, START_NB = 1, 1
+
+
+def _complete_model(table: Any) -> Any:
+    if not isinstance(table, dict):
+        return table  # the validation names what is wrong
+    out = dict(table)
+    out.setdefault("na", START_NA)
+    inputs = out.get("inputs")
+    if isinstance(inputs, list):
+        done = []
+        for item in inputs:
+            if isinstance(item, str):
+                item = {"name": item}
+            if isinstance(item, dict):
+                item = {"nb": START_NB, **item}
+            done.append(item)
+        out["inputs"] = done
+    return out
+
+
+def read_start_config(source: str | Path | dict[str, Any]) -> tuple[str, dict[str, Any]]:
+    """``(name, mapping)`` of a start config for ``arxfdi identify``.
+
+    A start config only has to name the signals: ``[model] output`` and ``inputs`` (names, or
+    tables with ``name``); ``na`` and each input's ``nb`` default to :data:`START_NA`,
+    :data:`START_NB` (``delay`` to 0, as always), the starting point of the structure search,
+    which chooses them.  The same holds for each ``[[subsystems]]`` of a plant config.  Keys
+    that are given are kept.  Only ``identify`` reads configs this way: ``diagnose`` and
+    ``calibrate`` need the structure stated.
+    """
+    if isinstance(source, dict):
+        name, raw = "config", dict(source)
+    else:
+        name, raw = str(source), dict(read_toml(source))
+    if "model" in raw:
+        raw["model"] = _complete_model(raw["model"])
+    subs = raw.get("subsystems")
+    if isinstance(subs, list):
+        raw["subsystems"] = [_complete_model(t) for t in subs]
+    return name, raw
 
 
 def config_to_toml(config: Config) -> str:

@@ -347,14 +347,19 @@ def _format_error(err: ValidationError, source: str) -> str:
     return f"{source}: key {_path(loc)!r}: {msg} (got {first.get('input')!r})"
 
 
-def load_plant_config(source: str | Path | Mapping[str, Any] | PlantConfig) -> PlantConfig:
-    """Read and validate a plant configuration from a TOML path or a mapping."""
+def load_plant_config(
+    source: str | Path | Mapping[str, Any] | PlantConfig, *, name: str | None = None
+) -> PlantConfig:
+    """Read and validate a plant configuration from a TOML path or a mapping.
+
+    ``name`` is how errors name a mapping's origin (default: the path, or ``plant config``).
+    """
     if isinstance(source, PlantConfig):
         return source
     if isinstance(source, Mapping):
-        name, raw = "plant config", dict(source)
+        name, raw = name or "plant config", dict(source)
     else:
-        name, raw = str(source), read_toml(source)
+        name, raw = name or str(source), read_toml(source)
     try:
         cfg = PlantConfig.model_validate(raw)
     except ValidationError as exc:

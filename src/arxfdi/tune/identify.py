@@ -86,7 +86,7 @@ import numpy as np
 from scipy import stats
 
 from arxfdi.errors import ConfigError, DataError
-from arxfdi.io.config import Config, config_to_toml, load_config
+from arxfdi.io.config import Config, config_to_toml, load_config, read_start_config
 from arxfdi.model.structure import ARXStructure, InputSpec
 from arxfdi.tune.noise import NoiseModel, fit_noise_model
 
@@ -602,13 +602,18 @@ def identify_file(
     The operating point is learned (``centre``, :func:`select_structure`): raw data go in.
 
     The config supplies the output and input names, the ``[data]`` section and, for the
-    coordinate search, the starting structure (its ``[model]`` orders and delays); everything
+    coordinate search, the starting structure (its ``[model]`` orders and delays where given,
+    :func:`arxfdi.io.config.read_start_config`); everything
     else is copied to the new config.  Returns ``(result, base_config, messages)``.
     """
     from arxfdi.diagnoser import Diagnoser
     from arxfdi.io.timebase import load_run_data
 
-    base = load_config(config)
+    if isinstance(config, Config):
+        base = config
+    else:
+        name, raw = read_start_config(config)  # orders may be left to the search
+        base = load_config(raw, name=name)
     mc = base.model
     # the names are what matters here; the grid's largest lag must not be refused by the
     # identification settings of the base config, so build a throw-away diagnoser
@@ -657,7 +662,8 @@ def identify_plant_file(
     from arxfdi.plant.config import load_plant_config
     from arxfdi.plant.data import load_plant_data
 
-    plant = load_plant_config(config)
+    name, raw = read_start_config(dict(config) if isinstance(config, dict) else config)
+    plant = load_plant_config(raw, name=name)  # orders may be left to the search
     names = plant.signal_order
     run = load_plant_data(data, SimpleNamespace(signals=tuple(names), config=plant))
     X = run.y
