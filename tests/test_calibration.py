@@ -171,3 +171,24 @@ def test_calibrate_default_mode_runs_the_real_decision(tmp_path):
     from arxfdi.engine.default import default_threshold
 
     assert cal.threshold < default_threshold(1000.0, 25)
+
+
+def test_calibrate_keeps_the_derived_threshold_when_no_window_is_testable(tmp_path):
+    """A missing sample every few rows leaves no complete window: nothing to count or fit, so
+    the derived threshold stays (counting would have picked one below it)."""
+    from arxfdi.io.timebase import load_run_data
+    from arxfdi.tune.calibrate import calibrate_default_run
+
+    y, u = simulate_annealing(3000, sigma_e=0.2, rng=9)
+    df = pd.DataFrame({"T2": y, "T1": u[:, 0], "T3": u[:, 1], "df1": u[:, 2], "df2": u[:, 3]})
+    df.insert(0, "time", np.floor(np.arange(len(df)) * 1.08))  # 1.08 s stamped in whole seconds
+    data = tmp_path / "train.csv"
+    df.to_csv(data, index=False)
+    cfg = annealing_config(sigma1=0.2)
+    cfg["detection"] = {"mode": "default", "half_window": 10, "warmup": 100}
+    cfg["data"] = {"time": "time"}
+    diag = Diagnoser.from_config(cfg)
+    run = load_run_data(data, diag)
+    assert any("samples can be tested" in m for m in run.messages)
+    cal = calibrate_default_run(diag.config, run, 1.0)
+    assert cal.method == "derived" and cal.threshold >= cal.derived > 4.0

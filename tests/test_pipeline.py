@@ -83,3 +83,46 @@ def test_column_names_with_spaces_are_allowed():
 
     s = ARXStructure("Volume Flow RateRMS", 1, [{"name": "Current", "nb": 1}])
     assert s.param_names == ("a1", "b_Current_0")
+
+
+def test_coarse_clock_is_reported_and_consecutive_rows_are_the_grid(tmp_path):
+    """A 1.06 s sampler stamped in whole seconds: read on the time grid, one sample in 17 is
+    missing and almost no window can be tested (both said); ``[data] consecutive`` reads
+    every row as the next sample and keeps each row's own time in the events."""
+    df = _timed_frame()
+    true = np.arange(len(df)) * 1.06
+    df["time"] = pd.Timestamp("2026-01-01") + pd.to_timedelta(np.floor(true), unit="s")
+    path = tmp_path / "d.csv"
+    df.to_csv(path, index=False)
+    cfg = annealing_config(warmup=50)
+    cfg["data"] = {"time": "time"}
+    run = load_run_data(path, Diagnoser.from_config(cfg))
+    assert run.timebase.missing > 40
+    text = " ".join(run.messages)
+    assert "whole multiples of the 1 s step" in text and "consecutive = true" in text
+    assert "samples can be tested" in text
+    cfg["data"] = {"time": "time", "consecutive": True}
+    diag = Diagnoser.from_config(cfg)
+    run = load_run_data(path, diag)
+    assert run.timebase.missing == 0 and run.timebase.n_grid == len(df)
+    assert run.timebase.period == pytest.approx(1.06, abs=0.01)
+    assert not any("can be tested" in m or "whole multiples" in m for m in run.messages)
+    res = diag.process_run(run)
+    ev = next(e for e in res.events if e.location == "T2" and e.shape == "step")
+    assert ev.occurred_at == 600
+    assert ev.extra["occurred_time"] == df["time"][600].isoformat()
+
+
+def test_regular_clock_is_not_called_coarse():
+    """Whole-second stamps without a double step: nothing to say; with dropouts of a 1 s
+    sampler the stamps cannot tell them from a slower sampler, so the remedy is named; stamps
+    off a clock of the step get no remedy."""
+    t = np.arange(200, dtype=float)
+    tb = build_timebase(t, t.size, period=None, jitter=0.25, interpolate=0, max_missing=5)
+    assert tb.missing == 0 and not any("whole multiples" in m for m in tb.messages)
+    t = np.delete(t, [50, 120])
+    tb = build_timebase(t, t.size, period=None, jitter=0.25, interpolate=0, max_missing=5)
+    assert tb.missing == 2 and any("whole multiples" in m for m in tb.messages)
+    t = np.delete(np.arange(200, dtype=float) * 1.5 + 0.3, [50])  # not on a clock of the step
+    tb = build_timebase(t, t.size, period=None, jitter=0.25, interpolate=0, max_missing=5)
+    assert tb.missing == 1 and not any("whole multiples" in m for m in tb.messages)

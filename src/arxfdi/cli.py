@@ -999,7 +999,10 @@ def calibrate(
         if target is None:
             target = _configured_target(config)
             say(f"target: {target:g} false alarms per 1e6 samples (the config's)")
-        cal, path = calibrate_config(data, config, target, out=out, force=force)
+        found: list[str] = []
+        cal, path = calibrate_config(data, config, target, out=out, force=force, messages=found)
+        for line in found:
+            say(line)
         lines = cal.summary_lines()
         console.print(escape(lines[0]), highlight=False, soft_wrap=True)
         for line in lines[1:]:

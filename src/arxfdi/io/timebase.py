@@ -11,7 +11,13 @@ Time policy (``docs/data.md``).  Without ``[data] time`` every row is one sample
   identification and no window uses them); a run longer than ``max_missing`` is a **gap**: a
   new data segment starts (regressors, warm-up and window statistics restart; the parameter
   estimates are kept);
-* a time that does not increase is an error naming its row.
+* a time that does not increase is an error naming its row;
+* with ``[data] consecutive = true`` every row is the next sample whatever its time step (the
+  time column only labels the rows): for loggers whose clock is as coarse as their sampling
+  (time stamps in whole seconds of a 1.06 s sampler read as one missing sample every 17
+  rows otherwise); the period is ``[data] period`` or the mean step.  Without it, time stamps
+  that are whole multiples of the median step with steps of twice it are reported with this
+  remedy.
 
 Internally the diagnoser runs on the regular grid; events and trace are mapped back to the
 data rows (0-based) and carry the timestamps.
@@ -48,6 +54,8 @@ class TimeBase:
     missing: int = 0
     irregular: int = 0
     messages: list[str] = field(default_factory=list)
+    #: the time of each data row in seconds when the rows are the grid (``[data] consecutive``)
+    row_seconds: np.ndarray | None = None
 
     def row_of_grid(self, k: int) -> int:
         """The data row at grid index ``k``, or the next data row after it (for missing samples)."""
@@ -57,7 +65,10 @@ class TimeBase:
     def time_of_grid(self, k: int):
         if self.time_kind == "rows":
             return None
-        value = self.t0 + k * self.period
+        if self.row_seconds is not None:
+            value = float(self.row_seconds[min(max(k, 0), self.row_seconds.size - 1)])
+        else:
+            value = self.t0 + k * self.period
         if self.time_kind == "datetime":
             return pd.Timestamp(round(value * 1e9)).isoformat()
         return float(value)
@@ -104,6 +115,7 @@ def build_timebase(
     max_missing: int,
     source: str = "data",
     time_kind: str = "numeric",
+    consecutive: bool = False,
 ) -> TimeBase:
     """Place data rows on a regular grid following the documented time policy."""
     if times is None:
@@ -114,7 +126,10 @@ def build_timebase(
         raise DataError(
             f"{source}: row {row}: time does not increase ({times[row - 1]} -> {times[row]})"
         )
+    if consecutive:
+        return _consecutive_timebase(times, period, source, time_kind)
     msgs = []
+    inferred = period is None
     if period is None:
         if steps.size == 0:
             raise DataError(
@@ -142,6 +157,10 @@ def build_timebase(
         msgs.append(f"{source}: {n_filled} missing sample(s) filled by linear interpolation")
     if n_missing - n_filled:
         msgs.append(f"{source}: {n_missing - n_filled} missing sample(s) left missing (short gaps)")
+    if n_missing and inferred:
+        coarse = _coarse_clock(times, steps, period)
+        if coarse:
+            msgs.append(f"{source}: {coarse}")
     if n_gaps:
         msgs.append(
             f"{source}: {n_gaps} gap(s) of more than {max_missing} missing samples: "
@@ -158,6 +177,54 @@ def build_timebase(
         missing=n_missing - n_filled,
         irregular=irregular,
         messages=msgs,
+    )
+
+
+def _coarse_clock(times: np.ndarray, steps: np.ndarray, period: float) -> str:
+    """The remedy when the time stamps cannot tell missing samples from a period between one
+    and two of their steps: every stamp a whole multiple of ``period`` (the median step) and
+    some steps of exactly twice it; ``""`` otherwise."""
+    q = period
+    on_clock = np.abs(times / q - np.rint(times / q)) <= 1e-6 * max(
+        1.0, float(np.abs(times).max() / q)
+    )
+    double = int(np.sum(np.abs(steps - 2 * q) <= 1e-6 * q))
+    if not (on_clock.all() and double):
+        return ""
+    mean = float((times[-1] - times[0]) / steps.size)
+    return (
+        f"the time stamps are whole multiples of the {q:g} s step (a clock as coarse as the "
+        f"sampling) and {double} step(s) are {2 * q:g} s: read as missing samples; the mean "
+        f"step is {mean:.4g} s. If every row is the next sample of a sampler the clock cannot "
+        "resolve, set [data] consecutive = true (docs/data.md)"
+    )
+
+
+def _consecutive_timebase(
+    times: np.ndarray, period: float | None, source: str, time_kind: str
+) -> TimeBase:
+    """``[data] consecutive``: the rows are the grid, the time column labels them."""
+    n = times.size
+    msgs = []
+    if period is None:
+        if n < 2:
+            raise DataError(
+                f"{source}: cannot infer a sampling period from one row; set [data] period"
+            )
+        period = float((times[-1] - times[0]) / (n - 1))
+        msgs.append(
+            f"{source}: every row is the next sample ([data] consecutive); period "
+            f"{period:.4g} s (mean step)"
+        )
+    return TimeBase(
+        grid_of_row=np.arange(n),
+        n_grid=n,
+        segment_starts=[0],
+        period=period,
+        t0=float(times[0]),
+        time_kind=time_kind,
+        messages=msgs,
+        row_seconds=np.asarray(times, dtype=float),
     )
 
 
@@ -191,6 +258,7 @@ def frame_timebase(frame: pd.DataFrame, dc, source: str) -> TimeBase:
         max_missing=dc.max_missing,
         source=source,
         time_kind=kind,
+        consecutive=dc.consecutive,
     )
     if times is not None:
         tb.time_values = frame[dc.time].to_numpy()
@@ -251,4 +319,35 @@ def load_run_data(path: str | Path, diag) -> RunData:
         )
     yg = _to_grid(y, tb, dc.interpolate)
     ug = _to_grid(u, tb, dc.interpolate)
+    blind = testable_message(s.complete(yg, ug), diag.m, source)
+    if blind:
+        tb.messages.append(blind)
     return RunData(frame, yg, ug, tb)
+
+
+#: below this share of testable samples the commands say why the monitor sees little
+TESTABLE_WARNING = 0.5
+
+
+def testable_message(complete: np.ndarray, m: int, source: str) -> str:
+    """A warning when fewer than :data:`TESTABLE_WARNING` of the samples that could carry a
+    window do: a window needs ``2m + 1`` consecutive residuals (``complete``: where the
+    residual exists, :meth:`arxfdi.model.structure.ARXStructure.complete`), so a missing
+    sample every few rows leaves the monitor blind; ``""`` otherwise."""
+    w = 2 * m + 1
+    ok = np.asarray(complete, dtype=bool)
+    first = int(np.argmax(ok)) if ok.any() else ok.size
+    possible = ok.size - first - w + 1
+    if possible <= 0:
+        return ""
+    runs = np.convolve(ok.astype(np.int64), np.ones(w, dtype=np.int64), mode="valid")
+    testable = int(np.sum(runs == w))
+    if testable >= TESTABLE_WARNING * possible:
+        return ""
+    holes = int(np.sum(~ok[first:]))
+    share = 100 * testable / possible
+    return (
+        f"{source}: only {testable} of {possible} samples can be tested ({share:.1f} %): "
+        f"a window needs {w} consecutive residuals and {holes} residual(s) are missing (a "
+        "missing value leaves every residual whose regressor uses it incomplete)"
+    )

@@ -221,6 +221,24 @@ class ARXStructure:
             parts.append(u[t - lags, j])
         return np.concatenate(parts)
 
+    def complete(self, y: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """``ok[t]``: ``y(t)`` and every value of ``phi(t)`` are finite, so the residual at ``t``
+        exists (``False`` before ``max_lag`` and wherever a value it uses is missing)."""
+        y = np.asarray(y, dtype=float)
+        u = np.asarray(u, dtype=float).reshape(len(y), self.p)
+        n, L = len(y), self.max_lag
+        ok = np.zeros(n, dtype=bool)
+        if n <= L:
+            return ok
+        good = np.isfinite(y[L:])
+        for i in range(1, self.na + 1):
+            good &= np.isfinite(y[L - i : n - i])
+        for j, s in enumerate(self.inputs):
+            for k in s.powers:
+                good &= np.isfinite(u[L - k : n - k, j])
+        ok[L:] = good
+        return ok
+
     def regressor_matrix(self, y: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Rows ``phi(t)`` for ``t = max_lag .. n-1`` (shape ``(n - max_lag, n_params)``)."""
         y = np.asarray(y, dtype=float)

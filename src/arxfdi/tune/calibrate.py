@@ -551,9 +551,19 @@ def _expected(fit, h: float, phi: float = 1.0) -> dict:
     }
 
 
-def _choose(expected: float, count_h: float, tail: dict, floor: float) -> tuple[str, float]:
-    """The regime of the module docstring: ``(method, threshold)`` (before rounding)."""
+def _choose(
+    expected: float, count_h: float, tail: dict, floor: float, derived: float = math.nan
+) -> tuple[str, float]:
+    """The regime of the module docstring: ``(method, threshold)`` (before rounding).
+
+    Where the target lies beyond the data and they are too few for a tail fit (missing
+    samples can leave almost no window evaluated), a finite ``derived`` threshold is kept:
+    counting would pick a threshold just above the largest statistic seen, below the derived
+    one without the data to show it.
+    """
     method = _regime(expected)
+    if method != "count" and "tail_threshold" not in tail and np.isfinite(derived):
+        return "derived", float(derived)
     if method == "count" or "tail_threshold" not in tail:
         return "count", count_h
     if method == "tail":
@@ -784,7 +794,7 @@ def calibrate_default_run(
         fit = tail["_fit"]
         a = alarms(fit.threshold(10.0 / n_mon))
         tail = _tail_threshold(fit, target_per_million, float(np.clip(a / 10.0, 0.1, 1.0)))
-    method, h = _choose(expected, math.nan, tail, floor)
+    method, h = _choose(expected, math.nan, tail, floor, derived=floor)
     law: dict = {}
     if method == "extrapolated":
         law = law_reference(quiet, n_mon, target_per_million, float(tail["confirmed"]))
@@ -873,8 +883,12 @@ def calibrate_config(
     *,
     out: str | Path | None = None,
     force: bool = False,
+    messages: list[str] | None = None,
 ) -> tuple[Calibration, Path]:
     """``arxfdi calibrate``: calibrate on fault-free ``data`` and write the threshold.
+
+    What reading ``data`` found (time base, missing samples, testable windows) is appended
+    to ``messages`` when given.
 
     The configuration ``config`` is copied with ``[detection] threshold`` replaced (a plant
     config: ``[fusion] threshold``, :func:`calibrate_plant_run`; other keys as the user wrote
@@ -904,7 +918,10 @@ def calibrate_config(
         hint = "" if out is not None else " (or write a new file with --out NEW.toml)"
         raise ArxfdiError(f"{target}: already exists; pass --force to overwrite it{hint}")
     if plant is not None:
-        cal = calibrate_plant_run(plant.config, load_plant_data(data, plant), target_per_million)
+        prun = load_plant_data(data, plant)
+        if messages is not None:
+            messages.extend(prun.messages)
+        cal = calibrate_plant_run(plant.config, prun, target_per_million)
         fus = raw.setdefault("fusion", {})
         fus["threshold"] = cal.threshold
         fus["false_alarms_per_million"] = float(target_per_million)
@@ -912,6 +929,8 @@ def calibrate_config(
         section = "[fusion]"
     else:
         run = load_run_data(data, diag)
+        if messages is not None:
+            messages.extend(run.messages)
         if diag.mode == "default":
             cal = calibrate_default_run(diag.config, run, target_per_million)
         else:
