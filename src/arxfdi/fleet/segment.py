@@ -120,7 +120,9 @@ def run_segment(
     ``diag`` is the loop's :class:`arxfdi.Diagnoser` or :class:`arxfdi.PlantDiagnoser` after
     the previous segment (a fresh one for the first), ``state`` the matching chain state.
     """
-    if data.times is None:
+    if data.times is None or loop.data.consecutive:
+        # without a time column, or with [data] consecutive: every row is the next sample
+        # (events carry data rows; the fleet maps times only onto a regular grid)
         events, tr, skipped = _process(diag, loop.kind, data.values, trace)
         new = dataclasses.replace(
             state,
