@@ -250,3 +250,29 @@ def test_a_plant_configuration_gives_the_offline_fused_events(tmp_path):
         assert len(rec["time"]) == 1300 and list(rec["signals"]) == subs["plant.T2"]["signals"]
         assert subs["plant.T2"]["output"] == "T2" and subs["plant"]["kind"] == "plant"
         assert s.alarms()[0]["alarm_id"].startswith("plant/")
+
+
+def test_date_time_strings_and_a_coarse_clock_replay_as_offline(tmp_path):
+    """Date-time strings are read as seconds (pandas parses them at microsecond resolution),
+    and with ``[data] consecutive`` a file stamped in whole seconds of a 1.06 s sampler is
+    replayed row by row: the stored events are those of ``arxfdi diagnose`` (times apart)."""
+    frame = faulty_frame()
+    stamps = pd.Timestamp(T0, unit="s") + pd.to_timedelta(
+        np.floor(np.arange(len(frame)) * 1.06), unit="s"
+    )
+    frame["time"] = stamps.strftime("%Y-%m-%d %H:%M:%S")
+    cfg = base_config()
+    cfg["data"] = {"time": "time", "consecutive": True, "period": 1.06}
+    path = write_case(tmp_path, frame, cfg=cfg)
+    out = run_monitor(path, str(tmp_path / "s.db"), print_event=None, install_signals=False)
+
+    def untimed(events):  # offline: each row's stamp; live: the grid time t0 + k * period
+        return [{k: v for k, v in e.items() if not k.endswith("_time")} for e in events]
+
+    expected = offline_events(tmp_path)
+    assert len(expected) >= 3
+    assert untimed(stored_events(tmp_path / "s.db")) == untimed(expected)
+    assert out["metrics"]["samples"] == len(frame) and out["metrics"]["late"] == 0
+    with Store.open(tmp_path / "s.db", readonly=True) as s:
+        first = s.events(limit=1)[0]
+        assert first["sample_time"] == pytest.approx(T0 + 1.06 * first["sample"], abs=1e-6)

@@ -56,6 +56,7 @@ def build_source(cfg: MonitorConfig, resume_after: float | None):
             period=cfg.period,
             speed=live.speed,
             resume_after=resume_after,
+            consecutive=cfg.units[0].config.data.consecutive,
         )
     if live.source == "mqtt":
         name = cfg.units[0].name if len(cfg.units) == 1 else "units"

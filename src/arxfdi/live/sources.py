@@ -129,7 +129,9 @@ class ReplaySource:
     """A CSV/Parquet file played as a live source, ``speed`` times real time (0: at once).
 
     Each row gives one value per signal at the row's time (column ``time``; without one, row
-    ``i`` is at ``i * period``); rows at or before ``resume_after`` are skipped.
+    ``i`` is at ``i * period``; with ``consecutive`` (``[data] consecutive``: every row is the
+    next sample) at the first row's time plus ``i * period``); rows at or before
+    ``resume_after`` are skipped.
     """
 
     def __init__(
@@ -141,6 +143,7 @@ class ReplaySource:
         period: float,
         speed: float,
         resume_after: float | None = None,
+        consecutive: bool = False,
     ):
         from arxfdi.io.data import read_table
 
@@ -155,6 +158,8 @@ class ReplaySource:
             if time_column not in frame.columns:
                 raise ConfigError(f"{self.path}: time column {time_column!r} not found")
             times = time_seconds(frame[time_column], str(self.path), time_column)
+            if consecutive and times.size:
+                times = times[0] + np.arange(times.size, dtype=float) * period
         else:
             times = np.arange(len(frame), dtype=float) * period
         values = []
@@ -214,7 +219,8 @@ def time_seconds(col, source: str, name: str) -> np.ndarray:
     if parsed.isna().any():
         row = int(np.flatnonzero(parsed.isna().to_numpy())[0])
         raise ConfigError(f"{source}: row {row}, column {name!r}: {col.iloc[row]!r} is not a time")
-    return parsed.astype("int64").to_numpy() / 1e9
+    # to nanoseconds first: pandas parses date-time strings at any resolution (us in pandas 3)
+    return parsed.astype("datetime64[ns, UTC]").astype("int64").to_numpy() / 1e9
 
 
 def pd_to_float(col) -> np.ndarray:
