@@ -186,7 +186,7 @@ def test_calibrate_keeps_the_derived_threshold_when_no_window_is_testable(tmp_pa
     df.to_csv(data, index=False)
     cfg = annealing_config(sigma1=0.2)
     cfg["detection"] = {"mode": "default", "half_window": 10, "warmup": 100}
-    cfg["data"] = {"time": "time"}
+    cfg["data"] = {"time": "time", "consecutive": False}  # read on the time grid
     diag = Diagnoser.from_config(cfg)
     run = load_run_data(data, diag)
     assert any("samples can be tested" in m for m in run.messages)

@@ -252,17 +252,19 @@ def test_a_plant_configuration_gives_the_offline_fused_events(tmp_path):
         assert s.alarms()[0]["alarm_id"].startswith("plant/")
 
 
-def test_date_time_strings_and_a_coarse_clock_replay_as_offline(tmp_path):
+@pytest.mark.parametrize("setting", [{"consecutive": True}, {}])
+def test_date_time_strings_and_a_coarse_clock_replay_as_offline(tmp_path, setting):
     """Date-time strings are read as seconds (pandas parses them at microsecond resolution),
-    and with ``[data] consecutive`` a file stamped in whole seconds of a 1.06 s sampler is
-    replayed row by row: the stored events are those of ``arxfdi diagnose`` (times apart)."""
+    and a file stamped in whole seconds of a 1.06 s sampler (``[data] consecutive``, or decided
+    from the stamps) is replayed row by row: the stored events are those of ``arxfdi
+    diagnose`` (times apart)."""
     frame = faulty_frame()
     stamps = pd.Timestamp(T0, unit="s") + pd.to_timedelta(
         np.floor(np.arange(len(frame)) * 1.06), unit="s"
     )
     frame["time"] = stamps.strftime("%Y-%m-%d %H:%M:%S")
     cfg = base_config()
-    cfg["data"] = {"time": "time", "consecutive": True, "period": 1.06}
+    cfg["data"] = {"time": "time", "period": 1.06, **setting}
     path = write_case(tmp_path, frame, cfg=cfg)
     out = run_monitor(path, str(tmp_path / "s.db"), print_event=None, install_signals=False)
 

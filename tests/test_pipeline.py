@@ -85,44 +85,48 @@ def test_column_names_with_spaces_are_allowed():
     assert s.param_names == ("a1", "b_Current_0")
 
 
-def test_coarse_clock_is_reported_and_consecutive_rows_are_the_grid(tmp_path):
-    """A 1.06 s sampler stamped in whole seconds: read on the time grid, one sample in 17 is
-    missing and almost no window can be tested (both said); ``[data] consecutive`` reads
-    every row as the next sample and keeps each row's own time in the events."""
+def test_coarse_clock_rows_are_samples_and_keep_their_times(tmp_path):
+    """A 1.06 s sampler stamped in whole seconds: its 2 s steps are evenly spread, so the rows
+    are read as consecutive samples (said), and events keep each row's own time; forced onto
+    the time grid (``consecutive = false``) one sample in 17 is missing and almost no window
+    can be tested (said)."""
     df = _timed_frame()
     true = np.arange(len(df)) * 1.06
     df["time"] = pd.Timestamp("2026-01-01") + pd.to_timedelta(np.floor(true), unit="s")
     path = tmp_path / "d.csv"
     df.to_csv(path, index=False)
     cfg = annealing_config(warmup=50)
-    cfg["data"] = {"time": "time"}
+    for setting in ({}, {"consecutive": True}):
+        cfg["data"] = {"time": "time", **setting}
+        diag = Diagnoser.from_config(cfg)
+        run = load_run_data(path, diag)
+        assert run.timebase.missing == 0 and run.timebase.n_grid == len(df)
+        assert run.timebase.period == pytest.approx(1.06, abs=0.01)
+        text = " ".join(run.messages)
+        assert ("evenly spread" in text) == (setting == {}) and "can be tested" not in text
+        res = diag.process_run(run)
+        ev = next(e for e in res.events if e.location == "T2" and e.shape == "step")
+        assert ev.occurred_at == 600
+        assert ev.extra["occurred_time"] == df["time"][600].isoformat()
+    cfg["data"] = {"time": "time", "consecutive": False}
     run = load_run_data(path, Diagnoser.from_config(cfg))
-    assert run.timebase.missing > 40
-    text = " ".join(run.messages)
-    assert "whole multiples of the 1 s step" in text and "consecutive = true" in text
-    assert "samples can be tested" in text
-    cfg["data"] = {"time": "time", "consecutive": True}
-    diag = Diagnoser.from_config(cfg)
-    run = load_run_data(path, diag)
-    assert run.timebase.missing == 0 and run.timebase.n_grid == len(df)
-    assert run.timebase.period == pytest.approx(1.06, abs=0.01)
-    assert not any("can be tested" in m or "whole multiples" in m for m in run.messages)
-    res = diag.process_run(run)
-    ev = next(e for e in res.events if e.location == "T2" and e.shape == "step")
-    assert ev.occurred_at == 600
-    assert ev.extra["occurred_time"] == df["time"][600].isoformat()
+    assert run.timebase.missing > 40 and "samples can be tested" in " ".join(run.messages)
 
 
-def test_regular_clock_is_not_called_coarse():
-    """Whole-second stamps without a double step: nothing to say; with dropouts of a 1 s
-    sampler the stamps cannot tell them from a slower sampler, so the remedy is named; stamps
-    off a clock of the step get no remedy."""
+def test_dropouts_of_a_regular_clock_stay_missing_samples():
+    """Seeded random dropouts of a 1 s sampler write the same 1 s and 2 s steps, unevenly:
+    they stay missing samples, with the remedy named (the user knows the logger)."""
+    rng = np.random.default_rng(5)
+    t = np.flatnonzero(rng.random(2400) > 0.05).astype(float)
+    tb = build_timebase(t, t.size, period=None, jitter=0.25, interpolate=0, max_missing=5)
+    assert tb.missing == 2400 - t.size - (2399 - int(t[-1])) - int(t[0])
+    assert any("consecutive = true" in m for m in tb.messages)
+    t = np.floor(np.arange(2400) * 1.06 + 0.4)  # the same steps, evenly: a coarse clock
+    tb = build_timebase(t, t.size, period=None, jitter=0.25, interpolate=0, max_missing=5)
+    assert tb.missing == 0 and tb.n_grid == t.size
     t = np.arange(200, dtype=float)
     tb = build_timebase(t, t.size, period=None, jitter=0.25, interpolate=0, max_missing=5)
     assert tb.missing == 0 and not any("whole multiples" in m for m in tb.messages)
-    t = np.delete(t, [50, 120])
-    tb = build_timebase(t, t.size, period=None, jitter=0.25, interpolate=0, max_missing=5)
-    assert tb.missing == 2 and any("whole multiples" in m for m in tb.messages)
-    t = np.delete(np.arange(200, dtype=float) * 1.5 + 0.3, [50])  # not on a clock of the step
+    t = np.delete(np.arange(200, dtype=float) * 1.5 + 0.3, [50])  # stamps off a clock of the step
     tb = build_timebase(t, t.size, period=None, jitter=0.25, interpolate=0, max_missing=5)
     assert tb.missing == 1 and not any("whole multiples" in m for m in tb.messages)

@@ -120,9 +120,10 @@ def run_segment(
     ``diag`` is the loop's :class:`arxfdi.Diagnoser` or :class:`arxfdi.PlantDiagnoser` after
     the previous segment (a fresh one for the first), ``state`` the matching chain state.
     """
-    if data.times is None or loop.data.consecutive:
-        # without a time column, or with [data] consecutive: every row is the next sample
-        # (events carry data rows; the fleet maps times only onto a regular grid)
+    if data.times is None or loop.data.consecutive is True:
+        # without a time column, or with [data] consecutive = true: every row is the next
+        # sample (events carry data rows; the fleet maps times only onto a regular grid; it
+        # does not decide consecutive from the stamps: a segment sees only part of them)
         events, tr, skipped = _process(diag, loop.kind, data.values, trace)
         new = dataclasses.replace(
             state,
@@ -148,6 +149,7 @@ def run_segment(
         max_missing=dc.max_missing,
         source=source,
         time_kind=data.time_kind,
+        consecutive=False,  # [data] consecutive = true is handled above
     )
     grid = _to_grid(data.values, tb, dc.interpolate)
     g0 = 1 if data.overlap else 0

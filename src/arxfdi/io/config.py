@@ -146,8 +146,9 @@ class DataConfig(_Strict):
     jitter: float = Field(default=0.25, ge=0, lt=0.5)
     interpolate: int = Field(default=0, ge=0)
     max_missing: int = Field(default=10, ge=0)
-    #: every row is the next sample; the time column only labels the rows (docs/data.md)
-    consecutive: bool = False
+    #: every row is the next sample, the time column labels the rows (docs/data.md); absent:
+    #: decided from the time stamps (a clock as coarse as the sampling)
+    consecutive: bool | None = None
 
     @model_validator(mode="after")
     def _interp_within_missing(self) -> DataConfig:

@@ -12,12 +12,11 @@ Time policy (``docs/data.md``).  Without ``[data] time`` every row is one sample
   new data segment starts (regressors, warm-up and window statistics restart; the parameter
   estimates are kept);
 * a time that does not increase is an error naming its row;
-* with ``[data] consecutive = true`` every row is the next sample whatever its time step (the
-  time column only labels the rows): for loggers whose clock is as coarse as their sampling
-  (time stamps in whole seconds of a 1.06 s sampler read as one missing sample every 17
-  rows otherwise); the period is ``[data] period`` or the mean step.  Without it, time stamps
-  that are whole multiples of the median step with steps of twice it are reported with this
-  remedy.
+* a logger whose clock is as coarse as its sampling (whole-second stamps of a 1.06 s
+  sampler: steps of 1 s and, evenly spread, 2 s) has its rows read as consecutive samples of
+  the mean step (:func:`coarse_clock`: the test; steps up to twice the median step are one
+  period, longer ones count as above), and says so; ``[data] consecutive = true`` reads them
+  so without the test, ``false`` never; events then carry each row's own time.
 
 Internally the diagnoser runs on the regular grid; events and trace are mapped back to the
 data rows (0-based) and carry the timestamps.
@@ -65,8 +64,9 @@ class TimeBase:
     def time_of_grid(self, k: int):
         if self.time_kind == "rows":
             return None
-        if self.row_seconds is not None:
-            value = float(self.row_seconds[min(max(k, 0), self.row_seconds.size - 1)])
+        if self.row_seconds is not None:  # the rows' own times; a missing sample's from the next
+            i = min(int(np.searchsorted(self.grid_of_row, k)), self.row_seconds.size - 1)
+            value = float(self.row_seconds[i]) - (int(self.grid_of_row[i]) - k) * self.period
         else:
             value = self.t0 + k * self.period
         if self.time_kind == "datetime":
@@ -115,9 +115,14 @@ def build_timebase(
     max_missing: int,
     source: str = "data",
     time_kind: str = "numeric",
-    consecutive: bool = False,
+    consecutive: bool | None = None,
 ) -> TimeBase:
-    """Place data rows on a regular grid following the documented time policy."""
+    """Place data rows on a regular grid following the documented time policy.
+
+    ``consecutive``: ``True`` reads the rows as consecutive samples (steps up to twice the
+    median step are one period), ``None`` decides it from the time stamps (a clock as coarse
+    as the sampling, :func:`coarse_clock`), ``False`` never.
+    """
     if times is None:
         return TimeBase(np.arange(n_rows), n_rows, [0])
     steps = np.diff(times)
@@ -126,20 +131,34 @@ def build_timebase(
         raise DataError(
             f"{source}: row {row}: time does not increase ({times[row - 1]} -> {times[row]})"
         )
-    if consecutive:
-        return _consecutive_timebase(times, period, source, time_kind)
     msgs = []
     inferred = period is None
-    if period is None:
-        if steps.size == 0:
-            raise DataError(
-                f"{source}: cannot infer a sampling period from one row; set [data] period"
-            )
-        period = float(np.median(steps))
-        msgs.append(f"{source}: sampling period inferred as {period:g} s (median step)")
-    ratio = steps / period
+    if steps.size == 0 and period is None:
+        raise DataError(f"{source}: cannot infer a sampling period from one row; set [data] period")
+    q = float(np.median(steps)) if steps.size else float(period)
+    short = steps <= 2 * q * (1 + 1e-9)  # a coarse clock's steps: one period each
+    # a configured period between one and two clock steps is the same question
+    maybe = inferred or (period is not None and q < period < 2 * q)
+    evidence = coarse_clock(times, q) if consecutive is None and maybe else None
+    rows_are_samples = bool(consecutive) or evidence is not None
+    if rows_are_samples:
+        if period is None:
+            period = float(steps[short].mean())
+        if evidence is not None:
+            msgs.append(f"{source}: {evidence}; read as consecutive samples of period "
+                        f"{period:.4g} s (the mean step; [data] consecutive = false reads "
+                        "them on the time grid)")  # fmt: skip
+        else:
+            msgs.append(f"{source}: every row is the next sample ([data] consecutive); period "
+                        f"{period:.4g} s" + (" (mean step)" if inferred else ""))  # fmt: skip
+        ratio = np.where(short, 1.0, steps / period)
+    else:
+        if period is None:
+            period = q
+            msgs.append(f"{source}: sampling period inferred as {period:g} s (median step)")
+        ratio = steps / period
     k = np.maximum(np.rint(ratio).astype(np.int64), 1)
-    irregular = int(np.sum(np.abs(ratio - k) > jitter))
+    irregular = 0 if rows_are_samples else int(np.sum(np.abs(ratio - k) > jitter))
     grid = np.concatenate(([0], np.cumsum(k)))
     seg = [0]
     missing = k - 1
@@ -157,8 +176,8 @@ def build_timebase(
         msgs.append(f"{source}: {n_filled} missing sample(s) filled by linear interpolation")
     if n_missing - n_filled:
         msgs.append(f"{source}: {n_missing - n_filled} missing sample(s) left missing (short gaps)")
-    if n_missing and inferred:
-        coarse = _coarse_clock(times, steps, period)
+    if n_missing and inferred and not rows_are_samples and consecutive is not False:
+        coarse = _coarse_remedy(times, steps, period)
         if coarse:
             msgs.append(f"{source}: {coarse}")
     if n_gaps:
@@ -177,19 +196,72 @@ def build_timebase(
         missing=n_missing - n_filled,
         irregular=irregular,
         messages=msgs,
+        row_seconds=np.asarray(times, dtype=float) if rows_are_samples else None,
     )
 
 
-def _coarse_clock(times: np.ndarray, steps: np.ndarray, period: float) -> str:
+#: the evidence :func:`coarse_clock` asks for (derivation in its docstring)
+COARSE_MIN_DOUBLE, COARSE_MIN_WINDOWS, COARSE_MAX_DISPERSION = 20, 10, 0.3
+
+
+def _on_clock(times: np.ndarray, q: float) -> bool:
+    """Every time a whole multiple of ``q`` (to the float precision of the times)."""
+    x = times / q
+    tol = 1e-6 + 8 * np.finfo(float).eps * float(np.abs(x).max())
+    return bool(np.all(np.abs(x - np.rint(x)) <= tol))
+
+
+def coarse_clock(times: np.ndarray, q: float) -> str | None:
+    """What shows that the rows are consecutive samples of a sampler slower than the clock
+    ``q`` that stamps them (``None``: not shown).
+
+    A sampler of period ``T`` between ``q`` and ``2 q`` stamped in whole ``q`` writes steps of
+    ``q`` and ``2 q``, the long ones in a fraction ``f = T / q - 1`` of the steps and *evenly*:
+    a window of ``W`` steps holds ``W f`` of them, give or take one.  A sampler of period ``q``
+    that drops samples independently with probability ``f`` writes the same steps, but a
+    window holds a binomial number of long ones, variance ``W f (1 - f)``.  The test: every
+    time a whole multiple of ``q``, at least :data:`COARSE_MIN_DOUBLE` steps of ``2 q``, and
+    in at least :data:`COARSE_MIN_WINDOWS` windows of ``W = ceil(3 / f)`` steps (windows with
+    a longer step, a real gap, are left out) a variance of the counts below
+    :data:`COARSE_MAX_DISPERSION` times the binomial one.  Simulated dropouts (1,200 rows,
+    ``f`` = 0.05 and 0.2, 200 records each) gave ratios of 0.36 and more in 99.5 % of
+    records; the 22 SKAB pump records (whole-second stamps, mean step 1.05-1.07 s) 0.00 to
+    0.25.  Steps longer than ``2 q`` stay missing samples or gaps.
+    """
+    steps = np.diff(times)
+    double = np.abs(steps - 2 * q) <= 1e-6 * q
+    short = steps <= 2 * q * (1 + 1e-9)
+    n2 = int(double.sum())
+    if n2 < COARSE_MIN_DOUBLE or not _on_clock(times, q):
+        return None
+    f = n2 / int(short.sum())
+    if not 0.0 < f < 0.5:
+        return None
+    W = int(np.ceil(3.0 / f))
+    counts = [
+        int(double[a : a + W].sum())
+        for a in range(0, steps.size - W + 1, W)
+        if short[a : a + W].all()
+    ]
+    if len(counts) < COARSE_MIN_WINDOWS:
+        return None
+    dispersion = float(np.var(counts, ddof=1)) / (W * f * (1 - f))
+    if dispersion >= COARSE_MAX_DISPERSION:
+        return None
+    return (
+        f"the time stamps are whole multiples of {q:g} s and {n2} step(s) are {2 * q:g} s, "
+        f"evenly spread (variance of their count per {W} steps {dispersion:.2f} x that of "
+        "random dropouts): a sampler slower than the clock that stamps it"
+    )
+
+
+def _coarse_remedy(times: np.ndarray, steps: np.ndarray, period: float) -> str:
     """The remedy when the time stamps cannot tell missing samples from a period between one
     and two of their steps: every stamp a whole multiple of ``period`` (the median step) and
     some steps of exactly twice it; ``""`` otherwise."""
     q = period
-    on_clock = np.abs(times / q - np.rint(times / q)) <= 1e-6 * max(
-        1.0, float(np.abs(times).max() / q)
-    )
     double = int(np.sum(np.abs(steps - 2 * q) <= 1e-6 * q))
-    if not (on_clock.all() and double):
+    if not (double and _on_clock(times, q)):
         return ""
     mean = float((times[-1] - times[0]) / steps.size)
     return (
@@ -197,34 +269,6 @@ def _coarse_clock(times: np.ndarray, steps: np.ndarray, period: float) -> str:
         f"sampling) and {double} step(s) are {2 * q:g} s: read as missing samples; the mean "
         f"step is {mean:.4g} s. If every row is the next sample of a sampler the clock cannot "
         "resolve, set [data] consecutive = true (docs/data.md)"
-    )
-
-
-def _consecutive_timebase(
-    times: np.ndarray, period: float | None, source: str, time_kind: str
-) -> TimeBase:
-    """``[data] consecutive``: the rows are the grid, the time column labels them."""
-    n = times.size
-    msgs = []
-    if period is None:
-        if n < 2:
-            raise DataError(
-                f"{source}: cannot infer a sampling period from one row; set [data] period"
-            )
-        period = float((times[-1] - times[0]) / (n - 1))
-        msgs.append(
-            f"{source}: every row is the next sample ([data] consecutive); period "
-            f"{period:.4g} s (mean step)"
-        )
-    return TimeBase(
-        grid_of_row=np.arange(n),
-        n_grid=n,
-        segment_starts=[0],
-        period=period,
-        t0=float(times[0]),
-        time_kind=time_kind,
-        messages=msgs,
-        row_seconds=np.asarray(times, dtype=float),
     )
 
 

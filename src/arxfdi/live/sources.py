@@ -130,7 +130,8 @@ class ReplaySource:
 
     Each row gives one value per signal at the row's time (column ``time``; without one, row
     ``i`` is at ``i * period``; with ``consecutive`` (``[data] consecutive``: every row is the
-    next sample) at the first row's time plus ``i * period``); rows at or before
+    next sample; ``None``: decided from the stamps as for files) at the first row's time plus
+    ``i * period``); rows at or before
     ``resume_after`` are skipped.
     """
 
@@ -143,7 +144,7 @@ class ReplaySource:
         period: float,
         speed: float,
         resume_after: float | None = None,
-        consecutive: bool = False,
+        consecutive: bool | None = False,
     ):
         from arxfdi.io.data import read_table
 
@@ -158,8 +159,18 @@ class ReplaySource:
             if time_column not in frame.columns:
                 raise ConfigError(f"{self.path}: time column {time_column!r} not found")
             times = time_seconds(frame[time_column], str(self.path), time_column)
-            if consecutive and times.size:
-                times = times[0] + np.arange(times.size, dtype=float) * period
+            if consecutive is not False and times.size > 1:
+                # rows as samples (docs/data.md, a clock as coarse as the sampling): played on
+                # the grid the file policy gives them, t0 + k * period
+                from arxfdi.io.timebase import build_timebase
+
+                tb = build_timebase(
+                    times, times.size, period=None if consecutive is None else period,
+                    jitter=0.25, interpolate=0, max_missing=0, source=str(self.path),
+                    consecutive=consecutive,
+                )  # fmt: skip
+                if tb.row_seconds is not None:
+                    times = times[0] + tb.grid_of_row * period
         else:
             times = np.arange(len(frame), dtype=float) * period
         values = []
