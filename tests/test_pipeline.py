@@ -130,3 +130,21 @@ def test_dropouts_of_a_regular_clock_stay_missing_samples():
     t = np.delete(np.arange(200, dtype=float) * 1.5 + 0.3, [50])  # stamps off a clock of the step
     tb = build_timebase(t, t.size, period=None, jitter=0.25, interpolate=0, max_missing=5)
     assert tb.missing == 1 and not any("whole multiples" in m for m in tb.messages)
+
+
+@pytest.mark.parametrize("rate", [0.05, 0.2])
+def test_random_dropouts_are_rarely_taken_for_a_coarse_clock(rate):
+    """The figure of ``coarse_clock``'s docstring: 200 seeded records of 1,200 rows of a 1 s
+    sampler with independent dropouts; at most 1 % are read as a slower sampler, while evenly
+    spread long steps (a 1 + rate s sampler stamped in whole seconds) always are."""
+    from arxfdi.io.timebase import coarse_clock
+
+    rng = np.random.default_rng(17)
+    taken = sum(
+        coarse_clock(np.flatnonzero(rng.random(1200) > rate).astype(float), 1.0) is not None
+        for _ in range(200)
+    )
+    assert taken <= 2
+    for phase in (0.0, 0.3, 0.7):
+        t = np.floor(np.arange(1200) * (1 + rate) + phase)
+        assert coarse_clock(t, 1.0) is not None

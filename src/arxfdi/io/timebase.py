@@ -224,9 +224,11 @@ def coarse_clock(times: np.ndarray, q: float) -> str | None:
     in at least :data:`COARSE_MIN_WINDOWS` windows of ``W = ceil(3 / f)`` steps (windows with
     a longer step, a real gap, are left out) a variance of the counts below
     :data:`COARSE_MAX_DISPERSION` times the binomial one.  Simulated dropouts (1,200 rows,
-    ``f`` = 0.05 and 0.2, 200 records each) gave ratios of 0.36 and more in 99.5 % of
-    records; the 22 SKAB pump records (whole-second stamps, mean step 1.05-1.07 s) 0.00 to
-    0.25.  Steps longer than ``2 q`` stay missing samples or gaps.
+    ``f`` = 0.05 and 0.2, 200 seeded records each,
+    ``tests/test_pipeline.py::test_random_dropouts_are_rarely_taken_for_a_coarse_clock``)
+    are taken for a slower sampler in at most 1 % of records; the 23 SKAB pump records
+    (whole-second stamps, mean step 1.05-1.07 s) gave ratios of 0.00 to 0.25.  Steps longer
+    than ``2 q`` stay missing samples or gaps.
     """
     steps = np.diff(times)
     double = np.abs(steps - 2 * q) <= 1e-6 * q
