@@ -229,7 +229,8 @@ def test_skab_time_base_jitter_and_gap(tmp_path):
     n_two = int(np.sum(steps == 2.0))
     gap_row = int(np.flatnonzero(steps > 11)[0]) + 1  # SOURCE.md: one 76-s gap
     assert steps[gap_row - 1] == 76.0
-    diag = Diagnoser.from_config(_skab_config(interpolate=1))
+    # read on the time grid (consecutive = false): the 2-s steps are missing samples
+    diag = Diagnoser.from_config(_skab_config(interpolate=1, consecutive=False))
     run = load_run_data(path, diag)
     tb = run.timebase
     assert tb.period == 1.0
@@ -256,12 +257,31 @@ def test_skab_filling_single_missing_samples_keeps_most_windows(tmp_path):
     path, _ = _skab_copy(tmp_path, "anomaly-free/anomaly-free.csv")
     counts = {}
     for interp in (0, 1):
-        diag = Diagnoser.from_config(_skab_config(interpolate=interp))
+        diag = Diagnoser.from_config(_skab_config(interpolate=interp, consecutive=False))
         res = diag.process_run(load_run_data(path, diag))
         counts[interp] = int(res.trace["max_abs_t"].notna().sum())
     # 556 two-second steps: unfilled, most 21-sample windows touch a missing residual
     assert counts[0] < 0.5 * counts[1]
     assert counts[1] > 0.9 * 9405
+    # as the stamps show (docs/data.md), the rows are consecutive samples: every window counts
+    diag = Diagnoser.from_config(_skab_config())
+    run = load_run_data(path, diag)
+    assert run.timebase.missing == 0 and run.timebase.n_grid == 9405
+    assert run.timebase.period == pytest.approx(1.059, abs=0.001)
+    assert int(diag.process_run(run).trace["max_abs_t"].notna().sum()) > 0.98 * 9405
+
+
+@needs_data
+def test_skab_rows_are_consecutive_and_the_long_gap_stays_a_gap(tmp_path):
+    path, df = _skab_copy(tmp_path, "valve1/2.csv")
+    steps = pd.to_datetime(df["datetime"]).diff().dt.total_seconds().to_numpy()[1:]
+    gap_row = int(np.flatnonzero(steps > 11)[0]) + 1  # SOURCE.md: one 76-s gap
+    run = load_run_data(path, Diagnoser.from_config(_skab_config()))
+    tb = run.timebase
+    assert any("evenly spread" in m for m in run.messages) and tb.filled == 0
+    assert tb.segment_starts == [0, int(tb.grid_of_row[gap_row])]
+    assert np.all(np.diff(tb.grid_of_row[:gap_row]) == 1)  # before the gap: row = sample
+    assert tb.grid_of_row[gap_row] - tb.grid_of_row[gap_row - 1] == round(76 / tb.period)
 
 
 # ----------------------------------------------------------------------------- identification
