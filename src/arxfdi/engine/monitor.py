@@ -338,8 +338,9 @@ class StochasticMonitor:
         self.seg = np.full(self.W, -1, dtype=np.int64)
         self.segment = 0
         self.additive: dict[int, _Additive] = {}
-        self.excluded: list[tuple[int, int]] = []
-        self.flagged: list[int] = []  # samples the engine reported as outliers
+        # (first, last, event id): samples left out because of that additive event
+        self.excluded: list[tuple[int, int, int]] = []
+        self.flagged: list[tuple[int, int]] = []  # (sample, event id) reported as outliers
         # commissioning
         self.phase = "commission"
         self.cn = 0
@@ -387,10 +388,16 @@ class StochasticMonitor:
         return sample % self.W if self.t - self.W <= sample < self.t else -1
 
     def _excluded(self, sample: int) -> bool:
-        return any(a <= sample <= b for a, b in self.excluded)
+        return any(a <= sample <= b for a, b, _ in self.excluded)
 
     def _flagged(self, sample: int) -> bool:
-        return sample in self.flagged
+        return any(d == sample for d, _ in self.flagged)
+
+    def _unmark(self, key: int) -> None:
+        """Drop the exclusions and flags of additive event ``key`` (its samples not yet
+        consumed are tested again; those consumed stay as they were)."""
+        self.excluded = [x for x in self.excluded if x[2] != key]
+        self.flagged = [x for x in self.flagged if x[1] != key]
 
     # ------------------------------------------------------------- additive events
     def _correction_at(self, f: _Additive, sample: int) -> float:
@@ -428,11 +435,20 @@ class StochasticMonitor:
         used rather than waited for because it comes at the detection and the isolation up to
         ``3m`` samples later: the lagged tests (``D = 5m + 1`` behind) read those samples after
         the isolation in either case, while the provisional correction already keeps the held
-        samples that a report's magnitude reads (:meth:`_recent_eps`) closer to the truth.  The
-        samples a withdrawn alarm excluded stay excluded (a few samples, at the rate of chance
-        alarms).
+        samples that a report's magnitude reads (:meth:`_recent_eps`) closer to the truth.
+
+        The samples an event leaves out (``m`` either side of a lasting fault's onset, an
+        outlier's neighbours) belong to that event: a revision replaces them with its own and a
+        withdrawal gives them back to the tests (those the lagged tests have not read yet, which
+        is nearly all of them: the isolation comes ``3m`` samples after the alarm, the tests
+        read ``5m + 1`` behind).  Kept after a withdrawal, as before, they cost the tests the
+        evidence of a variance increase exactly where it shows: a raised noise makes the engine
+        raise alarms that its isolation then withdraws or calls an outlier (P1, ``k = 4``: one
+        trial in four had such an alarm before the variance test's detection, and the 21
+        samples a pending step or drift left out delayed it by 17 samples there).
         """
         spec, s = self.spec, self.spec.structure
+        self._unmark(int(event.id))
         if getattr(event, "isolation", "final") == "withdrawn":
             old = self.additive.pop(int(event.id), None)
             if old is not None:
@@ -441,11 +457,12 @@ class StochasticMonitor:
         d = int(event.occurred_at)
         shape = self.shape_by_name.get(event.shape)
         if d >= 0 and shape is not None and not _lasts(shape):
-            self.flagged.append(d)  # an outlier: a large sample whose size is explained
-            self.excluded.append((d - 1, d - 1))  # ... the samples it touches if misplaced
-            self.excluded.append((d + 1, d + self.L + 1))
+            key = int(event.id)
+            self.flagged.append((d, key))  # an outlier: a large sample whose size is explained
+            self.excluded.append((d - 1, d - 1, key))  # ... the samples it touches if misplaced
+            self.excluded.append((d + 1, d + self.L + 1, key))
         elif d >= 0:
-            self.excluded.append((d - spec.m, d + spec.m))
+            self.excluded.append((d - spec.m, d + spec.m, int(event.id)))
         old = self.additive.pop(int(event.id), None)
         if old is not None:
             self._apply(old, -1.0, old.onset)
@@ -501,8 +518,8 @@ class StochasticMonitor:
 
     def _prune(self) -> None:
         first = self.t - self.W
-        self.excluded = [(a, b) for a, b in self.excluded if b >= first - self.spec.lag]
-        self.flagged = [d for d in self.flagged if d >= first - self.spec.lag]
+        self.excluded = [x for x in self.excluded if x[1] >= first - self.spec.lag]
+        self.flagged = [x for x in self.flagged if x[0] >= first - self.spec.lag]
         for key in [k for k, f in self.additive.items() if f.onset < first]:
             if not _lasts(self.shape_by_name[self.additive[key].shape]):
                 del self.additive[key]
@@ -945,8 +962,11 @@ class StochasticMonitor:
         self.phase = meta["phase"]
         self.additive = {int(k): _Additive(v[0], v[1], int(v[2]), float(v[3]), float(v[4]))
                          for k, v in meta["additive"].items()}  # fmt: skip
-        self.excluded = [(int(a), int(b)) for a, b in meta["excluded"]]
-        self.flagged = [int(d) for d in meta["flagged"]]
+        # checkpoints written before exclusions were keyed by event carry no id (-1)
+        self.excluded = [(int(x[0]), int(x[1]), int(x[2]) if len(x) > 2 else -1)
+                         for x in meta["excluded"]]  # fmt: skip
+        self.flagged = [(int(x[0]), int(x[1])) if isinstance(x, list) else (int(x), -1)
+                        for x in meta["flagged"]]  # fmt: skip
         a = meta["active"]
         self.active = None
         if a is not None:
