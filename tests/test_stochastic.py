@@ -337,3 +337,48 @@ def test_the_new_reference_is_learnt_after_the_detection():
     assert side.phase == "test"
     np.testing.assert_allclose(side.base, [0.8, 0.5], atol=0.04)
     assert side.n_ref == N_C  # the thresholds of a reference learnt from those samples
+
+
+def test_an_additive_events_exclusions_follow_its_revisions():
+    """The samples an additive event leaves out of the lagged tests belong to it: its
+    isolation replaces those of the pending alarm, a withdrawal gives them back."""
+    from dataclasses import replace
+
+    from arxfdi.diagnoser import FaultEvent
+
+    diag = Diagnoser.from_config(_cfg(("outlier", "step", "drift", "variance")))
+    y, u = _plant(400, 3)
+    diag.process(y, u, trace=False)
+    side = diag._side
+    m = diag.config.detection.half_window
+    d = side.t - 20
+    ev = FaultEvent(id=7, output="y", detected_at=d, occurred_at=d, location="y", shape="step",
+                    magnitude=2.0, t_statistic=9.0, reported_at=d + 10,
+                    isolation="pending")  # fmt: skip
+    side.note_additive(ev)
+    assert all(side._excluded(k) for k in range(d - m, d + m + 1))
+    side.note_additive(replace(ev, revision=1, shape="outlier", isolation="final"))
+    assert not side._excluded(d - m) and not side._excluded(d + m)
+    assert side._flagged(d) and side._excluded(d - 1) and side._excluded(d + 1)
+    side.note_additive(replace(ev, revision=2, isolation="withdrawn"))
+    assert not any(side._excluded(k) or side._flagged(k) for k in range(d - m, d + m + 1))
+
+
+def test_a_drift_is_frozen_at_the_value_it_reached():
+    """After a drift event the new reference is the drift's value at the end of the
+    re-commissioning, with no slope (a continued slope extrapolates its estimation error), and
+    its thresholds are those of a reference as uncertain as that value (fewer samples)."""
+    n = 4800
+    t = np.arange(n)
+    b = 1.0 - 0.5 * np.clip((t - 2000) / 3000, 0.0, 1.0)  # -1.7e-4 per sample from 2000 on
+    y, u = _plant(n, 4, b=b)
+    diag = Diagnoser.from_config(_cfg(("outlier", "step", "parameter_drift")))
+    side = diag._side
+    ev = _side(diag.process(y, u, trace=False).events)
+    assert [(e.shape, e.location) for e in ev if e.revision == 0] == [("parameter_drift", "b_u_1")]
+    assert side.phase == "test" and not np.any(side.slope)
+    frozen = side.theta_ref(side.t - 3000)
+    np.testing.assert_array_equal(frozen, side.theta_ref(side.t))
+    reached = b[side.origin]  # the plant's b at the last re-commissioning sample
+    assert abs(frozen[1] - reached) < 0.06 < 1.0 - reached  # the value reached, not the onset's
+    assert side.n_ref < N_C

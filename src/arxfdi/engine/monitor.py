@@ -63,8 +63,8 @@ history (*re-isolation*: another explanation replaces the reported one when it i
 candidate margin, so a slow drift first reported as a step becomes a drift), and a revision
 (same id) is emitted when the explanation changed or its magnitude moved by more than 3 standard
 errors.  Then the new reference is frozen from the samples *after the detection* (and after
-the onset) -- the variance into ``sigma_0^2``, a step into ``theta_0``, a drift as a continuing
-slope of ``theta_0(t)`` -- and the tests restart, with the thresholds of a reference estimated
+the onset) -- the variance into ``sigma_0^2``, a step into ``theta_0``, a drift as the value it
+has reached (below) -- and the tests restart, with the thresholds of a reference estimated
 from ``recommission`` samples (the history keeps ``max(memory, 2 commission)`` samples).  Not
 from the onset: the samples from the onset to the detection are the excursion that took a CUSUM
 over its threshold, selected for being large; after a false alarm they bias the new reference
@@ -74,6 +74,21 @@ excursion ``L``: 0.75 to 1.25 ``delta_d`` at ``n = 1000``, ``I = 0.01``), so tha
 the opposite sign alarmed soon after (false alarms came in pairs).  The samples after the
 detection are not selected: for a true change they are the new behaviour, for a false alarm the
 old one.
+
+*A drift is frozen at the value it has reached*, ``theta_0 = theta_0(o - 1) + beta_hat tau_n d``
+at the last re-commissioning sample (``tau_n`` samples after the onset ``o``), not continued as a
+slope.  A continued slope extrapolates its estimation error without bound: the reference's
+error at ``t`` is ``(beta_hat - beta)(t - o + 1)``, while every threshold assumes an error that
+stays as large as one estimate from ``n`` samples.  After a false alarm read as a drift the
+reference walked away and the parameter tests alarmed again and again (random-0 at 100 per
+10^6, parameter shapes only: a slope of 9.0e-6 per sample in ``gain:u3`` fitted at sample
+238,449 was followed by 30 ``gain:u3`` alarms in the next 110,000 samples, against 0 in the
+same samples when the drift was frozen at its value; docs/stochastic.md).  The value's error
+along ``d`` has variance ``tau_n^2 sigma^2 / sum (tau v)^2``, that of a step estimated from
+``n_eff = sum (tau v)^2 / (tau_n^2 mean(v^2))`` samples (``n / 3`` for a fit from the onset),
+which the new thresholds take as ``n_ref``.  A drift that goes on is reported again as the
+plant moves away from the frozen value.  (``theta_0(t) = base + (t - origin) slope`` is kept
+for checkpoints written with a slope.)
 
 **False-alarm rates.**  Each family (variance, parameter, stuck) is given the rate ``r =
 false_alarms_per_million * 1e-6`` per sample ([stochastic] or, by default, [detection]) and
@@ -876,24 +891,27 @@ class StochasticMonitor:
         keep = samples >= self._first_frozen(a)
         samples, eps, Phi = samples[keep], eps[keep], Phi[keep]
         n = max(samples.size, 1)
+        n_ref = float(n)
         v = Phi @ a.d
         if a.shape == "parameter":
             delta = float(v @ eps / (v @ v)) if v @ v > 0 else 0.0
             self.base = self.base + delta * a.d
             eps = eps - delta * v
-        elif a.shape == "parameter_drift":
+        elif a.shape == "parameter_drift":  # frozen at its value (module docstring)
             tau = (samples - a.onset + 1).astype(float)
             r = tau * v
             beta = float(r @ eps / (r @ r)) if r @ r > 0 else 0.0
-            self.base = self.theta_ref(a.onset - 1)
-            self.origin = a.onset - 1
-            self.slope = self.slope + beta * a.d
+            tau_n = float(sample - a.onset + 1)
+            self.base = self.theta_ref(sample) + beta * tau_n * a.d
+            self.origin, self.slope = sample, np.zeros_like(self.slope)
             eps = eps - beta * r
+            if r @ r > 0 and v @ v > 0:
+                n_ref = float(r @ r) / (tau_n * tau_n * float(v @ v) / n)
         self.sigma2 = max(float(eps @ eps) / n, 1e-300)
         self.Sigma = Phi.T @ Phi / n
         self.n_scale = float(n)
         if a.shape in PARAMETER_SHAPES:  # the new reference is uncertain along d (n samples)
-            self.n_ref = min(self.n_ref, float(n))
+            self.n_ref = min(self.n_ref, n_ref)
         self.active = None
         self._build_banks()
         self.phase = "test"
