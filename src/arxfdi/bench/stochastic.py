@@ -35,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from numba import njit
 
 from arxfdi.bench import docs_dir, repo_root
 from arxfdi.bench.scenarios import annealing_plant, random_plant
@@ -216,6 +217,110 @@ def drift_oracle_bound(rate: float = 1.0 / ARL0, slope: float = 0.1 / 5000, reac
     alpha = T * rate
     return {"T": T, "J": J, "alpha": alpha,
             "power": float(stats.norm.cdf(np.sqrt(J) - stats.norm.isf(alpha)))}  # fmt: skip
+
+
+# ------------------------------------------------------- sequential reference for the drift
+@njit(cache=True)
+def _sr_drift_run(y, u, theta, D, s2, weights, known, log_a, g, W, start):
+    """First sample ``t >= start`` at which the Shiryaev-Roberts statistic of a ramp of theta
+    (:func:`drift_sequential_reference`) reaches ``exp(log_a)`` on P1 (``-1``: never).
+
+    Onsets on a grid of spacing ``g`` within the last ``W`` samples; per onset ``o`` and
+    direction ``d`` the sums ``A = sum tau v eps``, ``B = sum tau^2 v^2`` (``v = d' phi``,
+    ``tau = t - o + 1``, unit noise).  ``known > 0``: the likelihood ratio of the slope
+    ``known`` in the first direction, ``exp(beta A - beta^2 B / 2)``; else the normal mixture over
+    the slope, ``sum_q w_q exp(s2_q A^2 / (2 (1 + s2_q B))) / sqrt(1 + s2_q B)``, averaged over the
+    directions."""
+    n = y.size
+    K = W // g
+    nd = D.shape[0] if known <= 0 else 1
+    ons = np.full(K, -1)
+    A = np.zeros((K, nd))
+    B = np.zeros((K, nd))
+    for t in range(1, n):
+        if t % g == 0:
+            k = (t // g) % K
+            ons[k] = t
+            A[k, :] = 0.0
+            B[k, :] = 0.0
+        p0, p1_ = y[t - 1], u[t - 1]
+        eps = y[t] - theta[0] * p0 - theta[1] * p1_
+        R = 0.0
+        for k in range(K):
+            if ons[k] < 0 or ons[k] > t:
+                continue
+            tau = t - ons[k] + 1
+            for j in range(nd):
+                v = D[j, 0] * p0 + D[j, 1] * p1_
+                A[k, j] += tau * v * eps
+                B[k, j] += tau * tau * v * v
+                if known > 0:
+                    R += np.exp(known * A[k, j] - 0.5 * known * known * B[k, j])
+                else:
+                    for q in range(s2.size):
+                        c = 1.0 + s2[q] * B[k, j]
+                        R += weights[q] / nd * np.exp(0.5 * s2[q] * A[k, j] ** 2 / c) / np.sqrt(c)
+        if t >= start and R > 0 and np.log(R) >= log_a:
+            return t
+    return -1
+
+
+def drift_sequential_reference(s: Settings, log) -> dict:
+    """What a *sequential* test at ARL0 >= 10^6 achieves on the a1 drift (+0.1 over 5000
+    samples; share detected before +0.06, i.e. within T = 3000 samples of the onset).
+
+    The oracle bound (:func:`drift_oracle_bound`) tests once, at T, with the false-alarm
+    probability ``T r`` of the whole window: a test that watches every sample with an unknown
+    onset cannot spend its rate so.  The generalized Shiryaev-Roberts statistic
+    ``R_t = sum_o Lambda_o(t)`` (onsets ``o`` on a grid of spacing ``g``) is, minus the number
+    of onsets so far, a martingale under no change (each ``Lambda_o`` is a likelihood ratio, a
+    mean-1 martingale from ``o`` on), so by optional stopping the first ``t`` with
+    ``R_t >= A`` has ``E[T] >= g A`` (Pollak 1985; Lai 1998; dropping onsets older than ``W``
+    only lowers ``R``): ``A = ARL0 / g`` is an exact threshold from theory, for any mixture of
+    likelihood ratios.  Two such tests, on the fixed (true) reference:
+
+    * *knowing the change*: direction ``a1``, sign and slope known (unknown onset), the whole
+      rate (``g = 10``): a reference for the best a sequential test can do, not a proof (the
+      Shiryaev-Roberts and CUSUM procedures are optimal for Pollak's and Lorden's criteria, not
+      for "detected within T");
+    * *a drift statistic* as the parameter bank would hold it: directions ``a1`` and ``b_u_1``,
+      both signs and the slope unknown (a normal mixture ``beta ~ N(0, s_q^2)`` in each
+      direction, closed form; ``s_q`` such that ``s_q^2 w H_q^3 / 3 = 2 log A``, the slope whose
+      information reaches twice the threshold at ``H_q = 1000, 3000, 9000`` samples, weights
+      1/3, ``w`` the direction's information per unit change), at the share ``1 / (J + 1)`` of
+      the family's rate it would take beside the ``J = 8`` step CUSUMs (the rates of a union add:
+      each CUSUM then gets ``r / (J + 1)``), ``g = 50``, ``W = 18000``.
+    """
+    w_a = 2.0 / (1.0 - 0.64)  # E[y^2] on P1: a1's information per unit change (unit noise)
+    w = np.array([w_a, 1.0])
+    D = np.diag(np.sqrt(w_a / w))  # both directions scaled to a1's information per unit change
+    J = 8
+    pre, n_post, T = 3000, 5000, 3000
+    out = {}
+    for name, known, g, W, rate in (
+        ("known", 0.1 / 5000, 10, 8000, 1.0 / ARL0),
+        ("mixture", 0.0, 50, 18000, 1.0 / ((J + 1) * ARL0)),
+    ):
+        log_a = float(np.log(1.0 / (rate * g)))
+        H = np.array([1000.0, 3000.0, 9000.0])
+        s2 = 2.0 * log_a * 3.0 / (w_a * H**3)
+        wts = np.full(H.size, 1.0 / H.size)
+        rng = np.random.default_rng([37, 0 if known else 1])
+        delays = []
+        for _ in range(s.trials):
+            n = pre + n_post
+            a = np.full(n, 0.8)
+            a[pre:] += 0.1 * np.arange(1, n_post + 1) / n_post
+            y, u = p1(n, rng, a=a)
+            t = _sr_drift_run(y, u, np.array([0.8, 1.0]), D, s2, wts, known, log_a, g, W, pre)
+            delays.append(t - pre if t >= 0 else np.inf)
+        d = np.array(delays, float)
+        share = float(np.mean(d < T))
+        out[name] = {"share": share, "se": float(np.sqrt(share * (1 - share) / d.size)),
+                     "trials": int(d.size), "log_a": log_a, "g": g,
+                     "median_delay": float(np.median(d))}  # fmt: skip
+        log(f"drift sequential reference {name}: {share:.3f} before +0.06")
+    return out
 
 
 # ---------------------------------------------------------------------- variance study
@@ -1178,7 +1283,33 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         ],
         rows,
     )
+    dr = res["drift_reference"]
+    kn, mx = dr["known"], dr["mixture"]
+    best_bank = max(r["before_006"] for r in p["drift"])
     L += [
+        "",
+        "*Sequential references* (study `drift_reference`, fixed reference, "
+        f"{kn['trials']} trials each; `arxfdi.bench.stochastic.drift_sequential_reference`). "
+        "The oracle bound tests once, at T, spending the false-alarm probability of the "
+        "whole window; a test that watches every sample for an unknown onset cannot. The "
+        "generalized Shiryaev-Roberts statistic, the sum over onsets (a grid of spacing g) "
+        "of the drift's likelihood ratios, is, less the number of onsets so far, a martingale "
+        "without a change, so its first passage over A has a mean of at least g A (Pollak "
+        "1985; optional stopping): A = ARL0 / g is an exact threshold from theory, for any "
+        "mixture of likelihood ratios. *Knowing the change* (direction a1, sign, slope; only "
+        f"the onset unknown; the whole rate, g = {kn['g']}): detected before +0.06 in "
+        f"{100 * kn['share']:.1f} +- {100 * kn['se']:.1f} % (median delay "
+        f"{kn['median_delay']:.0f} samples). *A drift statistic* as the bank would hold it "
+        "(a1 and b_u_1, both signs, a normal mixture over the slope, at the share 1 / (J + 1) "
+        f"of the rate beside the J = 8 step CUSUMs, g = {mx['g']}): {100 * mx['share']:.1f} "
+        f"+- {100 * mx['se']:.1f} %, no better than the step bank's own "
+        f"{100 * best_bank:.0f} %. So none was added: it would cost every step CUSUM "
+        "log(9 / 8) = 0.118 nats of threshold (Bonferroni over J + 1; "
+        f"{np.log(9 / 8) / (0.01 * 2.0 / (1 - 0.9**2) / 2):.1f} samples of delay at a1 +0.1, "
+        f"{np.log(9 / 8) / 0.02:.1f} at b -0.2) for no gain here. The target of 95 % is at "
+        "the edge of what a sequential test at 1 per 10^6 achieves even when it knows the "
+        "change, and beyond one that must estimate the slope: **not met**, and not within "
+        "reach of the bank's statistics.",
         "",
         "A slow drift is first reported as a step in most trials (at the first report a step "
         "fitted from a late onset explains nearly 90 % of a ramp's evidence, so the two are "
@@ -1577,7 +1708,7 @@ def cost_study(s: Settings, log) -> dict:
 
 #: The studies of the page, in the order they run (``--only`` names them).
 STUDIES = ("cost", "variance", "outliers", "parameter", "stuck", "together", "false_alarms",
-           "false_alarms_100", "daisy", "kalman", "kalman_tracking")  # fmt: skip
+           "false_alarms_100", "daisy", "kalman", "kalman_tracking", "drift_reference")  # fmt: skip
 
 
 def _study(name: str, s: Settings, root: Path, log):
@@ -1594,6 +1725,7 @@ def _study(name: str, s: Settings, root: Path, log):
         "false_alarms_100": false_alarm_rate_study,
         "kalman": kalman_study,
         "kalman_tracking": kalman_tracking_study,
+        "drift_reference": drift_sequential_reference,
     }[name]
     return fn(s, log)
 
