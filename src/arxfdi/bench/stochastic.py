@@ -939,6 +939,12 @@ def kalman_study(s: Settings, log) -> dict:
         )
         return float(np.sqrt(np.mean(e * e)))
 
+    def per_run(kind):
+        """Per run: RMSE over samples 1000..5000 and over the start-up, samples 1..500."""
+        errs = [_filter_run(kind, n, r, outliers=0.05) for r in range(runs)]
+        return ([float(np.sqrt(np.mean(e[1000:] ** 2))) for e in errs],
+                [float(np.sqrt(np.mean(e[:500] ** 2))) for e in errs])  # fmt: skip
+
     res = {
         "plain_clean": rmse("none", 0.0),
         "plain_contaminated": rmse("none", 0.05),
@@ -947,6 +953,8 @@ def kalman_study(s: Settings, log) -> dict:
         "student_clean": rmse("student", 0.0),
         **kalman_noise_outliers(s),
     }
+    for kind in ("student", "huber"):  # sensor outliers, run by run (the cause of the misses)
+        res[f"{kind}_runs"], res[f"{kind}_startup"] = per_run(kind)
     log(f"kalman RMSE: {res}")
     return res
 
@@ -1595,6 +1603,40 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
             row("robust, Huber", "sensor outliers", "huber_contaminated", True),
         ],
     )  # fmt: skip
+    if "student_runs" in k:
+        parts = []
+        for label, kind in (("Student-t", "student"), ("Huber", "huber")):
+            runs_, start = np.array(k[f"{kind}_runs"]), np.array(k[f"{kind}_startup"])
+            bad = start > 0.5  # the start-up failed: errors as large as theta itself
+            rest = float(np.sqrt(np.mean(runs_[~bad] ** 2))) if np.any(~bad) else np.nan
+            parts.append(
+                f"{label}: {int(bad.sum())} of {bad.size} runs (start-up RMSE "
+                + ", ".join(f"{x:.2f}" for x in start[bad])
+                + "; after sample 1000 "
+                + ", ".join(f"{x:.3f}" for x in runs_[bad])
+                + f"), the other runs {rest:.4f} = {rest / c0:.2f}x, median run "
+                f"{np.median(runs_):.4f}"
+            )
+        L += [
+            "",
+            "Where the sensor-outlier ratio comes from (run by run, same runs): "
+            + "; ".join(parts)
+            + ". The misses are start-ups, not the weight or the noise adaptation: a filter "
+            "started from a diffuse prior (theta = 0, P0 = 100 I) fits its first n_params "
+            "samples exactly, so an outlier among them (or in y(0), the first regressor) "
+            "cannot be told; its fit leaves theta far off with P already small (a sensor "
+            "outlier in the regressor is a leverage point), and the variational noise "
+            "variance absorbs the misfit (R_hat 20 to 35 instead of 1 in the worst run), "
+            "which keeps the later outliers' weights near 1; the error then decays at the "
+            "speed of the random walk (memory sqrt(R / (q E[phi_j^2])) = 420 and 1000 samples for "
+            "a1 and b at process noise q = 1e-6). A "
+            "robust start (a robust batch estimate of theta and R on the first samples, as "
+            "robust filters of time series are started: Maronna, Martin and Yohai 2006, "
+            "ch. 8) would remove it; not built (the filter's state would have to hold the "
+            "start-up samples through checkpoints). A commissioned start (`arxfdi identify` "
+            "writes theta0 and its covariance) begins from an informed prior instead; not "
+            "measured here.",
+        ]
     L += [
         "",
         "Tracking a step of theta at sample 2000 (clean data), against RLS with forgetting "
