@@ -732,13 +732,19 @@ def _plant_cfg(plant, rate_per_million: float | None = None):
 CHECK_RATE = 100.0
 
 
+#: plants of the rate check: the annealing plant, the first random plant, and random-2 (whose
+#: variance family counted 2 on 10^6 samples at 1 per 10^6)
+CHECK_PLANTS = ("annealing", "random-0", "random-2")
+
+
 def false_alarm_rate_study(s: Settings, log) -> pd.DataFrame:
-    """The rate check: the stochastic families at ``CHECK_RATE`` per 10^6 on the annealing
-    plant and the first random plant, half the samples of the main study: enough alarms
-    (about 50 per family) that the count measures the rate the thresholds give, which at 1
-    per 10^6 a count of 0..3 cannot."""
+    """The rate check: the stochastic families at ``CHECK_RATE`` per 10^6 on the plants of
+    ``CHECK_PLANTS`` (those of the main study), half the samples of the main study: enough
+    alarms (about 50 per family) that the count measures the rate the thresholds give, which
+    at 1 per 10^6 a count of 0..3 cannot."""
     half = replace(s, fa_samples=s.fa_samples // 2)
-    return pd.DataFrame([false_alarm_row(p, half, log, CHECK_RATE) for p in fa_plants(s)[:2]])
+    plants = [p for p in fa_plants(s) if p.name in CHECK_PLANTS]
+    return pd.DataFrame([false_alarm_row(p, half, log, CHECK_RATE) for p in plants])
 
 
 def fa_plants(s: Settings) -> list:
