@@ -1126,6 +1126,18 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         "touches). *median error of k*: of the first report's magnitude, estimated at the "
         "report from the samples since the onset.",
         "",
+        "k = 4 in the previous run: 22.3 +- 1.0 against the bank's own 18.4 (the same "
+        "thresholds on N(0, 4) samples from rest, 2000 runs; the design 3.982 is in the "
+        "bank, and its Bonferroni share of 4 costs log 4 / KL(4) = 1.7 samples over the "
+        "optimum). The rest was the additive engine's *pending* alarms: the raised noise "
+        "makes it raise alarms (a step or drift so far) that its isolation then calls an "
+        "outlier or withdraws, and the 2m + 1 = 21 samples a pending step or drift left "
+        "out of the variance test stayed out after that (60 trials: 15 had such an alarm "
+        "before the detection, delay 34.7 there against 17.6 in the others). Now an "
+        "additive event's exclusions belong to it: its isolation replaces them and a "
+        "withdrawal gives back the samples the lagged tests have not read yet (module "
+        "`arxfdi.engine.monitor`, `note_additive`); on the same 60 trials 21.9 -> 18.0.",
+        "",
     ]
     o = res["outliers"]
     c_out = outlier_threshold(s)
