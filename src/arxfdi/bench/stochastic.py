@@ -1769,10 +1769,11 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         "* **Rates**: each family gets `false_alarms_per_million` and shares it among its "
         "statistics; the families and the additive tests add (at most (1 + F) times the "
         "rate with F families).",
-        "* **Re-commissioning**: after an event the new regime (variance, theta, a drift's "
-        "slope) is learnt from the samples after the detection, not from the onset (the "
-        "excursion that crossed the threshold would bias it), and the tests restart with "
-        "thresholds for a reference learnt from that many samples.",
+        "* **Re-commissioning**: after an event the new regime (variance, theta, the value "
+        "a drift has reached, not its slope continued) is learnt from the samples after the "
+        "detection, not from the onset (the excursion that crossed the threshold would bias "
+        "it), and the tests restart with thresholds for a reference learnt from that many "
+        "samples (a drift's value: as uncertain as a step fitted on a third of them).",
         "* **Additive faults first**: the variance and parameter tests run "
         f"{LAG} samples behind on measurements corrected for every additive fault the "
         "engine reported; so a bias stays a bias.",
