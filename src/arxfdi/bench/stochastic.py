@@ -1660,7 +1660,7 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         parts = []
         for label, kind in (("Student-t", "student"), ("Huber", "huber")):
             runs_, start = np.array(k[f"{kind}_runs"]), np.array(k[f"{kind}_startup"])
-            bad = start > 0.5  # the start-up failed: errors as large as theta itself
+            bad = start > 1.0  # the start-up failed: errors larger than theta itself (~1)
             rest = float(np.sqrt(np.mean(runs_[~bad] ** 2))) if np.any(~bad) else np.nan
             parts.append(
                 f"{label}: {int(bad.sum())} of {bad.size} runs (start-up RMSE "
