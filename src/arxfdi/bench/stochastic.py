@@ -1136,7 +1136,12 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         "before the detection, delay 34.7 there against 17.6 in the others). Now an "
         "additive event's exclusions belong to it: its isolation replaces them and a "
         "withdrawal gives back the samples the lagged tests have not read yet (module "
-        "`arxfdi.engine.monitor`, `note_additive`); on the same 60 trials 21.9 -> 18.0.",
+        "`arxfdi.engine.monitor`, `note_additive`); on the same 60 trials 21.9 -> 18.0. "
+        "What is left, on this run's 200 trials: 138 without an additive alarm before the "
+        "detection, mean delay 17.8; 11 in which the isolation confirmed a step (the raised "
+        "noise read as a bias: its 21 samples stay out, as a bias must be corrected), "
+        "mean delay 47 to 54; 35 with an outlier, 18.2. The k = 4 row misses its bound by "
+        "less than one standard error.",
         "",
     ]
     o = res["outliers"]
@@ -1663,7 +1668,7 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
             bad = start > 1.0  # the start-up failed: errors larger than theta itself (~1)
             rest = float(np.sqrt(np.mean(runs_[~bad] ** 2))) if np.any(~bad) else np.nan
             parts.append(
-                f"{label}: {int(bad.sum())} of {bad.size} runs (start-up RMSE "
+                f"{label}: {int(bad.sum())} of {bad.size} runs (RMSE over samples 1..500 "
                 + ", ".join(f"{x:.2f}" for x in start[bad])
                 + "; after sample 1000 "
                 + ", ".join(f"{x:.3f}" for x in runs_[bad])
