@@ -81,14 +81,15 @@ slope.  A continued slope extrapolates its estimation error without bound: the r
 error at ``t`` is ``(beta_hat - beta)(t - o + 1)``, while every threshold assumes an error that
 stays as large as one estimate from ``n`` samples.  After a false alarm read as a drift the
 reference walked away and the parameter tests alarmed again and again (random-0 at 100 per
-10^6, parameter shapes only: a slope of 9.0e-6 per sample in ``gain:u3`` fitted at sample
-238,449 was followed by 30 ``gain:u3`` alarms in the next 110,000 samples, against 0 in the
-same samples when the drift was frozen at its value; docs/stochastic.md).  The value's error
-along ``d`` has variance ``tau_n^2 sigma^2 / sum (tau v)^2``, that of a step estimated from
-``n_eff = sum (tau v)^2 / (tau_n^2 mean(v^2))`` samples (``n / 3`` for a fit from the onset),
-which the new thresholds take as ``n_ref``.  A drift that goes on is reported again as the
-plant moves away from the frozen value.  (``theta_0(t) = base + (t - origin) slope`` is kept
-for checkpoints written with a slope.)
+10^6, parameter shapes only: after two false alarms read as drifts, at samples 235,173 and
+238,449, a slope of 9.0e-6 per sample in ``gain:u3`` was followed by 23 ``gain:u3`` alarms
+before sample 350,000, 51 parameter alarms on the 500,000 samples against a bound of 50; with
+the drift frozen at its value, 2 ``gain:u3`` alarms there and 10 in all; docs/stochastic.md).
+The value's error along ``d`` has variance ``tau_n^2 sigma^2 / sum (tau v)^2``, that of a step
+estimated from ``n_eff = sum (tau v)^2 / (tau_n^2 mean(v^2))`` samples (``n / 3`` for a fit
+from the onset), which the new thresholds take as ``n_ref``.  A drift that goes on is reported
+again as the plant moves away from the frozen value.  (``theta_0(t) = base + (t - origin)
+slope`` is kept for checkpoints written with a slope.)
 
 **False-alarm rates.**  Each family (variance, parameter, stuck) is given the rate ``r =
 false_alarms_per_million * 1e-6`` per sample ([stochastic] or, by default, [detection]) and
