@@ -85,7 +85,20 @@ def _four_zones():
     return cfg, data
 
 
-CASES = {"three_zones": _three_zones, "four_zones_outlier": _four_zones}
+def _three_zones_noise_law():
+    """Every subsystem with a fitted noise law (``[subsystems.noise] ar, dof``): whitened
+    residuals and signatures and tail factors in the scan (fusion notes, *Noise law*)."""
+    cfg, data = _three_zones()
+    for k, sub in enumerate(cfg["subsystems"]):
+        sub["noise"] = {"ar": [0.3, -0.1][: 1 + k % 2], "dof": 5.0 + k}
+    return cfg, data
+
+
+CASES = {
+    "three_zones": _three_zones,
+    "four_zones_outlier": _four_zones,
+    "three_zones_noise_law": _three_zones_noise_law,
+}
 
 
 @pytest.fixture(scope="module", params=list(CASES))
@@ -99,7 +112,7 @@ def runs(request):
 def test_compiled_fusion_gives_the_reference_events_and_trace(runs):
     name, _, _, ref, got = runs
     firsts = [(e.location, e.shape) for e in isolated(ref.events)]
-    if name == "three_zones":
+    if name.startswith("three_zones"):
         assert firsts == [("T2", "step"), ("df1", "drift")]
         assert any(e.revision > 0 for e in ref.events)  # re-estimated with components active
     else:
@@ -125,7 +138,8 @@ def test_compiled_checkpoint_continues_exactly_and_in_the_reference(runs, tmp_pa
     """A compiled run split at a checkpoint equals the uninterrupted compiled run exactly, and
     the checkpoint continued by the reference scan agrees to RTOL (same checkpoint format)."""
     name, cfg, data, ref, got = runs
-    split = 1330 if name == "three_zones" else 1210  # after accommodation / during isolation
+    # after accommodation / during isolation
+    split = 1330 if name.startswith("three_zones") else 1210
     diag = _plant(cfg, "compiled")
     a = diag.process(data.iloc[:split])
     path = tmp_path / "ckpt.npz"

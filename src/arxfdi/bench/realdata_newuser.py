@@ -418,12 +418,25 @@ def newuser_skab_plant(root: Path, examples: Path) -> dict:
                         "false": len(ev) - len(inside),
                         "normal_hours": (~flags).sum() * run.timebase.period / 3600.0,
                         "locations": sorted({e.location for e in inside}),
+                        "flow": offsets["flow"],
+                        "acc1": offsets["acc1"],
+                        "false_at": sorted(
+                            {f"{e.location}/{e.shape}" for e in ev if e not in inside}
+                        ),
                     }
                 )
     subs = [f"{sub['output']}: {res.describe()}" for sub, res in
             zip(d["subsystems"], results, strict=True)]  # fmt: skip
+    laws = [
+        f"{sub['output']}: "
+        + (f"t {res.noise.dof:.3g} dof" if res.noise.dof else "Gaussian")
+        + (f", AR({len(res.noise.ar)})" if res.noise.ar else ", white")
+        for sub, res in zip(d["subsystems"], results, strict=True)
+        if res.noise is not None
+    ]
     return {"threshold": threshold, "free": free_rec, "files": files, "subsystems": subs,
-            "calibration": cal}  # fmt: skip
+            "calibration": cal, "laws": laws, "train_flow": float(raw["offsets"]["flow"]),
+            "train_acc1": float(raw["offsets"]["acc1"])}  # fmt: skip
 
 
 def skab_plant_lines(rec: dict) -> list[str]:
@@ -432,23 +445,54 @@ def skab_plant_lines(rec: dict) -> list[str]:
     hours = sum(f["normal_hours"] for f in files)
     n_false = sum(f["false"] for f in files)
     fr = rec["free"]
-    return [
+    cal = rec["calibration"]
+    near = [abs(f["flow"] - rec["train_flow"]) <= 0.1 * rec["train_flow"] for f in files]
+    near_fa = sum(f["false"] for f, n in zip(files, near, strict=True) if n)
+    far_fa = sum(f["false"] for f, n in zip(files, near, strict=True) if not n)
+    near_h = sum(f["normal_hours"] for f, n in zip(files, near, strict=True) if n)
+    far_h = sum(f["normal_hours"] for f, n in zip(files, near, strict=True) if not n)
+    law = ""
+    if np.isfinite(getattr(cal, "law_threshold", np.nan)):
+        lo, hi = cal.law_interval
+        law = (f", tail fit {cal.tail_threshold:.3f} against {cal.law_threshold:.3f} "
+               f"(90 %: {lo:.3f} .. {hi:.3f}) on records of the fitted laws")  # fmt: skip
+    out = [
         "",
         "SKAB as a plant of seven MISO subsystems (`examples/real/skab-plant.toml`: every "
         "measured signal explained by the others, `arxfdi identify` on the plant config with "
         "the first half of anomaly-free.csv, `arxfdi calibrate` of the plant on the same "
         f"half at 1 per 1e6 per subsystem: fusion threshold {rec['threshold']:.3f}, "
-        f"{rec['calibration'].method}, derived {rec['calibration'].derived:.3f}; "
-        f"{'; '.join(rec['subsystems'])}): "
+        f"{cal.method}, derived {cal.derived:.3f}{law}; "
+        f"{'; '.join(rec['subsystems'])}; noise laws {'; '.join(rec.get('laws', []))}): "
         f"{fr['alarms']} alarms on the second half of anomaly-free.csv ({fr['hours']:.2f} h, "
         f"{fr['alarms'] / fr['hours']:.1f} per hour); on the labelled files "
         f"{sum(f['detected'] for f in files)} of {len(files)} detected, {n_false} false "
-        f"alarms in {hours:.2f} hours of normal operation ({n_false / hours:.1f} per hour). "
-        "The fusion's scan has no noise law (whitening, Student-t tails) as the "
-        "single-subsystem default mode has, and these residuals are coloured and heavy-tailed; "
-        "the labelled files' normal parts were recorded on other days at other operating "
-        "points (flow 32 to 128 L/min against 125 in anomaly-free.csv).",
+        f"alarms in {hours:.2f} hours of normal operation ({n_false / hours:.1f} per hour).",
+        "",
+        "The fusion uses every subsystem's fitted noise law (`[subsystems.noise] ar, dof`: "
+        "whitened residuals and signatures, Student-t tail factors; `src/arxfdi/plant/fusion.py`, "
+        "*Noise law*) and `arxfdi calibrate` reads the scan's tail against records of those "
+        "laws (`src/arxfdi/tune/calibrate.py`, `plant_law_reference`). Each labelled file is "
+        "centred on the means of its own leading normal part (the page does the same for the "
+        "single model): a user commissioning a monitor for a new operating point measures "
+        "its level first; without that, every file at another operating point alarms at once. "
+        "Whether a linear model identified at one operating point holds at another: "
+        f"anomaly-free.csv runs at flow {rec['train_flow']:.0f} L/min (acc1 "
+        f"{rec['train_acc1']:.3f} g); {near_fa} false alarms in {near_h:.2f} h of the files "
+        f"within 10 % of that flow, {far_fa} in {far_h:.2f} h of the others. Per file, the "
+        "leading normal part's level and the false alarms there:",
+        "",
+        "| file | flow (L/min), leading normal part | acc1 (g) | detected | false alarms | "
+        "normal hours | false alarms at |",
+        "|---|---|---|---|---|---|---|",
     ]
+    for f in files:
+        out.append(
+            f"| {f['file']} | {f['flow']:.1f} | {f['acc1']:.4f} "
+            f"| {'yes' if f['detected'] else 'no'} | {f['false']} | {f['normal_hours']:.2f} | "
+            f"{', '.join(f.get('false_at', [])) or '-'} |"
+        )
+    return out
 
 
 # ----------------------------------------------------------------------------- page

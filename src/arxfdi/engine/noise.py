@@ -70,6 +70,8 @@ from arxfdi.errors import ConfigError
 __all__ = [
     "NoiseLaw",
     "clip_level",
+    "mixed_tail_factor",
+    "mixed_tail_probability",
     "noise_law",
     "robust_factors",
     "robust_tail_probability",
@@ -390,3 +392,86 @@ def _robust_one(hb: bytes, c: float, model: NoiseLaw, tail: float) -> float:
     target = math.log(tail)
     lo, hi = math.log(0.01 * top), math.log(0.99 * top)
     return _log_bisect(lambda x: robust_tail_probability(x, a, model), lo, hi, target) / c
+
+
+# ------------------------------------------------------------------ sums over several laws
+def mixed_tail_probability(c, parts) -> np.ndarray:
+    """``P(|g| > c)`` of ``g = sum_k sum_t a_kt rho_k T_kt`` with independent standard
+    Student-t ``T_kt`` of ``nu_k`` degrees of freedom (Gaussian for ``nu_k = None``): a
+    statistic summed over several residuals, each with its own law (the plant's fused scan,
+    :mod:`arxfdi.plant.fusion`, *Noise law*).  ``parts`` lists ``(a2_k, rho_k, nu_k)``, the
+    squared weights (all parts together summing to 1).
+
+    The approximation of :func:`tail_probability` (one big jump) with the bulk's variance
+    ``sigma_g^2 = sum_k rho_k^2 m_k sum_t a2_kt`` (``m_k = nu_k / (nu_k - 2)``, 1 for a
+    Gaussian part) and, for every tap of a Student part, the excess of that one sample being a
+    spike::
+
+        P ~= 2 Q(c / sigma_g) + sum_kt (E_V[2 Q(c / sqrt(sigma_g^2 - rho_k^2 a2_kt (m_k - V)))]
+                                        - 2 Q(c / sigma_g))^+
+
+    It equals :func:`tail_probability` for one part with ``rho_k = model.rho``.
+    """
+    c = np.atleast_1d(np.asarray(c, float))
+    var_g = 0.0
+    for a2, rho, nu in parts:
+        m_v = 1.0 if nu is None else nu / (nu - 2.0)
+        var_g += rho * rho * m_v * float(np.sum(a2))
+    sigma_g = math.sqrt(var_g)
+    base = _sf2(c / sigma_g)
+    out = base.copy()
+    dp = _P_MASS
+    for a2, rho, nu in parts:
+        if nu is None:
+            continue
+        m_v = nu / (nu - 2.0)
+        V = _inverse_gamma_nodes(float(nu))
+        a2 = np.asarray(a2, float)
+        a2 = a2[a2 > 0.0]
+        if not a2.size:
+            continue
+        var = np.maximum(var_g - rho * rho * a2[:, None] * (m_v - V[None, :]), 1e-300)
+        sd = np.sqrt(var)  # (taps, nodes)
+        for i, ci in enumerate(c):
+            ev = _sf2(ci / sd) @ dp
+            out[i] += float(np.sum(np.maximum(ev - base[i], 0.0)))
+    return np.minimum(out, 1.0)
+
+
+def mixed_tail_factor(parts, c: float) -> float:
+    """``f = c' / c`` with ``P(|g| > c') = 2 Q(c)`` under :func:`mixed_tail_probability`: the
+    factor a fused statistic is divided by so that its tail at the threshold ``c`` is the
+    Gaussian one the false-alarm target assigns to it.  1 when every part is Gaussian with
+    ``rho = 1``."""
+    if all(nu is None and rho == 1.0 for _, rho, nu in parts):
+        return 1.0
+    key = tuple(
+        (np.ascontiguousarray(a2, dtype=float).tobytes(), float(rho), nu) for a2, rho, nu in parts
+    )
+    return _mixed_one(key, float(c))
+
+
+@lru_cache(maxsize=4096)
+def _mixed_one(key: tuple, c: float) -> float:
+    """:func:`mixed_tail_factor` of one statistic (cached as :func:`_one_factor`: a plant
+    built again with the same configuration does not recompute it)."""
+    parts = [(np.frombuffer(b, dtype=float), rho, nu) for b, rho, nu in key]
+    tail = float(_sf2(c))
+    target = math.log(tail)
+    var_g = sum(
+        rho * rho * (1.0 if nu is None else nu / (nu - 2.0)) * float(np.sum(a2))
+        for a2, rho, nu in parts
+    )
+    lo = math.log(max(float(stats.norm.isf(0.5 * tail)), 1e-3) * math.sqrt(var_g))
+    from scipy.optimize import brentq
+
+    def excess(x: float) -> float:
+        p = float(mixed_tail_probability(math.exp(x), parts)[0])
+        return math.log(max(p, 1e-320)) - target
+
+    hi = lo + 1.0
+    while excess(hi) > 0.0:
+        hi += 1.0
+    if excess(lo) <= 0.0:
+        return math.exp(lo) / c
+    return math.exp(brentq(excess, lo, hi, xtol=1e-7)) / c

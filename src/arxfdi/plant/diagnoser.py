@@ -30,6 +30,7 @@ import pandas as pd
 
 from arxfdi.diagnoser import Diagnoser, FaultEvent, read_checkpoint
 from arxfdi.engine.monitor import STOCHASTIC_SHAPES
+from arxfdi.engine.noise import noise_law
 from arxfdi.errors import ConfigError, ShapeError
 from arxfdi.io.data import signals_from_frame
 from arxfdi.io.timebase import RunData, map_event_to_rows
@@ -51,6 +52,7 @@ from arxfdi.plant.fusion import (
     joint_fit,
     local_signatures,
     shape_matrix,
+    whitened_polynomial,
 )
 
 __all__ = ["PlantDiagnoser", "PlantResult"]
@@ -193,7 +195,7 @@ class _CompiledFusion:
         best, c, tau = self._kernel.fusion_scan(
             theta_all, self.P0, self.pos, self.idx, self.sign, self.P, self.S, self.gram,
             self.gmax, self.row_sub, self.row_loc, self.n_loc, diag._zu, diag._C, diag._omega,
-            diag._Minv, sig * sig, self.spans, self.span_mask, t,
+            diag._Minv, sig * sig, self.spans, self.span_mask, diag._factors, t,
         )  # fmt: skip
         return float(best), int(c), int(tau)
 
@@ -294,13 +296,18 @@ class PlantDiagnoser:
         self.cmap = CandidateMap.build(
             [d.structure for d in self.subsystems], self.names, signal_locs, noise_subs, shapes
         )
-        n_taps = max(
+        # the noise law of every subsystem ([subsystems.noise] ar, dof; fusion notes, *Noise
+        # law*): the fusion runs on whitened residuals w_k = C_k(q) z_k and C_k P_L signatures
+        self._laws = [noise_law(c.noise) for c in sub_cfgs]
+        self._whiten = [law.whitening if law is not None and law.ar else None for law in self._laws]
+        self._n_white = max((w.size - 1 for w in self._whiten if w is not None), default=0)
+        n_taps = self._n_white + max(
             max([d.structure.na + 1, *(sp.max_lag + 1 for sp in d.structure.inputs)])
             for d in self.subsystems
         )
         self._S = shape_matrix(shapes, n_taps, self._buf_len)
         self._pmaps = [
-            PolyMap.build(d.structure, self.cmap.local_locations[k], n_taps)
+            PolyMap.build(d.structure, self.cmap.local_locations[k], n_taps, self._whiten[k])
             for k, d in enumerate(self.subsystems)
         ]
         self._agg = []  # (n_locations, n_local_k): sums local fits into candidate locations
@@ -319,16 +326,17 @@ class PlantDiagnoser:
                 self._shape_spans.append(np.ones(len(self.spans), dtype=bool))
         self._span_mask = np.array(self._shape_spans).T  # (n_spans, n_shapes)
         n_tests = self.cmap.n_locations * int(self._span_mask.sum())
-        self.threshold = (
-            float(fc.threshold)
-            if fc.threshold is not None
-            else fusion_threshold(fc.false_alarms_per_million, len(self.subsystems), n_tests)
-        )
+        derived = fusion_threshold(fc.false_alarms_per_million, len(self.subsystems), n_tests)
+        self.threshold = float(fc.threshold) if fc.threshold is not None else derived
         self.level = fc.level
         #: commissioned subsystems ([noise] samples > 0) start their fusion noise scale from the
         #: training data; the warm-up follows from what is known (plant.config.fusion_warmup)
+        #: (of the whitened residual: var(w) = var(z) / sum psi_j^2)
         self._scale_seed = [
-            (c.noise.scale**2, c.noise.samples) if c.noise.samples > 0 else None for c in sub_cfgs
+            (c.noise.scale**2 / (law.psi2() if law is not None else 1.0), c.noise.samples)
+            if c.noise.samples > 0
+            else None
+            for c, law in zip(sub_cfgs, self._laws, strict=True)
         ]
         self.fusion_warmup = (
             int(fc.warmup)
@@ -344,8 +352,48 @@ class PlantDiagnoser:
         self._labels = self.cmap.labels
         off = np.cumsum([0] + [d.structure.n_params for d in self.subsystems])
         self._theta_slices = [slice(int(a), int(b)) for a, b in pairwise(off)]
+        self._factors = self._tail_factors(derived)
         self._fused = _compiled_fusion(self, engine)
         self.reset()
+
+    def _tail_factors(self, c: float) -> np.ndarray:
+        """``f[span, loc, d]``: the fused statistic's tail factors under the subsystems' noise
+        laws (fusion notes, *Noise law*), from the configured ``theta`` at the Gaussian
+        threshold ``c`` of the false-alarm target; all ones when no subsystem has tails."""
+        n_loc, n_d = self.cmap.n_locations, self.cmap.n_shapes
+        out = np.ones((len(self.spans), n_loc, n_d))
+        if all(law is None or law.dof is None for law in self._laws):
+            return out
+        from arxfdi.engine.noise import mixed_tail_factor, student_robust_scale
+
+        lmax = max(self.spans)
+        S = self._S[:, :, :lmax]
+        G = []
+        for k, d in enumerate(self.subsystems):
+            theta = np.asarray(d.spec.ident0.theta, float)
+            G.append(local_signatures(d.structure, theta, self.cmap.local_locations[k], S,
+                                      self._whiten[k]))  # fmt: skip
+        scale = [math.sqrt(seed[0]) if seed is not None else 1.0 for seed in self._scale_seed]
+        rho = [
+            1.0 if law is None or law.dof is None else 1.0 / student_robust_scale(law.dof)
+            for law in self._laws
+        ]
+        nu = [None if law is None else law.dof for law in self._laws]
+        for si, ell in enumerate(self.spans):
+            for li, cand in enumerate(self.cmap.locations):
+                for d in range(n_d):
+                    if not self._span_mask[si, d]:
+                        continue
+                    parts, tot = [], 0.0
+                    for k, _local in cand.entries:
+                        j = int(np.flatnonzero(self.cmap.local_index[k] == li)[0])
+                        a2 = (G[k][j, d, :ell] / scale[k]) ** 2
+                        parts.append((a2, rho[k], nu[k]))
+                        tot += float(a2.sum())
+                    if tot > 0:
+                        parts = [(a2 / tot, r, n) for a2, r, n in parts]
+                        out[si, li, d] = mixed_tail_factor(parts, c)
+        return out
 
     # ------------------------------------------------------------------ building
     @classmethod
@@ -369,6 +417,8 @@ class PlantDiagnoser:
         K = len(self.subsystems)
         self._t = 0
         self._z = np.full((K, self._buf_len), np.nan)
+        #: the last raw residuals of every subsystem, oldest first (the whitening's memory)
+        self._zraw = np.full((K, self._n_white), np.nan)
         self._excl = np.zeros(self._buf_len, dtype=bool)
         W = self.config.fusion.noise_window
         self._scales = [
@@ -626,6 +676,8 @@ class PlantDiagnoser:
         K = len(self.subsystems)
         sub_events: list[FaultEvent] = []
         z, theta_all, paper_t = self._step_subsystems(x, sub_events)
+        if self._n_white:
+            z = self._whitened(z)
         thetas = [theta_all[sl] for sl in self._theta_slices]
         self.last_subsystem_events = sub_events
         events: list[FusedEvent] = []
@@ -705,6 +757,20 @@ class PlantDiagnoser:
         return events
 
     # ------------------------------------------------------------------ fusion
+    def _whitened(self, z: np.ndarray) -> np.ndarray:
+        """``w_k(t) = sum_j C_kj z_k(t - j)`` (fusion notes, *Noise law*); NaN while a needed
+        past residual is missing.  Shifts the raw residuals' memory."""
+        r = self._n_white
+        w = z.copy()
+        for k, taps in enumerate(self._whiten):
+            if taps is None:
+                continue
+            past = self._zraw[k, r - (taps.size - 1) :][::-1]  # z(t-1), z(t-2), ...
+            w[k] = z[k] + float(taps[1:] @ past)
+        self._zraw[:, :-1] = self._zraw[:, 1:]
+        self._zraw[:, -1] = z
+        return w
+
     def _step_subsystems(
         self, x: np.ndarray, sub_events: list[FaultEvent]
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -762,7 +828,7 @@ class PlantDiagnoser:
                 den = np.maximum(den - np.einsum("jld,jm,mld->ld", b, self._Minv, b), 0.0)
             with np.errstate(divide="ignore", invalid="ignore"):
                 chi = np.where(den > 0, np.abs(num) / np.sqrt(np.where(den > 0, den, 1.0)), 0.0)
-            chi = np.where(self._span_mask[si][None, :], chi, 0.0)
+            chi = np.where(self._span_mask[si][None, :], chi / self._factors[si], 0.0)
             c = int(np.argmax(chi))
             v = float(chi.flat[c])
             if not np.isfinite(best) or v > best:
@@ -795,7 +861,9 @@ class PlantDiagnoser:
             else shape_matrix(self.cmap.shapes, self._S.shape[1], L)
         )
         Gs = [
-            local_signatures(d.structure, th, self.cmap.local_locations[k], S[:, :, :L])
+            local_signatures(
+                d.structure, th, self.cmap.local_locations[k], S[:, :, :L], self._whiten[k]
+            )
             for k, (d, th) in enumerate(zip(self.subsystems, thetas, strict=True))
         ]
         sig = self.sigmas
@@ -912,8 +980,11 @@ class PlantDiagnoser:
         comp = _Component(fault_id=fault_id, loc=loc_i, shape=d_i, tau=tau, t_r=t + 1,
                           omega_reported=0.0)  # fmt: skip
         for k, local in cand.entries:
-            poly = location_polynomial(
-                self.subsystems[k].structure, self.subsystems[k].last_step.theta, local
+            poly = whitened_polynomial(
+                location_polynomial(
+                    self.subsystems[k].structure, self.subsystems[k].last_step.theta, local
+                ),
+                self._whiten[k],
             )
             comp.polys[k] = [float(v) for v in poly]
         L = self._buf_len
@@ -1125,6 +1196,8 @@ class PlantDiagnoser:
             "zu": self._zu,
             "known": self._C,
         }
+        if self._n_white:  # the whitening's memory (fusion notes, *Noise law*)
+            arrays["zraw"] = self._zraw
         with tempfile.TemporaryDirectory() as tmp:
             for k, d in enumerate(self.subsystems):
                 p = Path(tmp) / f"sub{k}.npz"
@@ -1149,6 +1222,8 @@ class PlantDiagnoser:
                 diag.subsystems[k] = Diagnoser.load(p, engine=engine)
         diag._t = int(st["t"])
         diag._z = st["z"].copy()
+        if "zraw" in st:
+            diag._zraw = st["zraw"].copy().reshape(diag._zraw.shape)
         diag._excl = st["excl"].copy()
         for s, v, c in zip(diag._scales, st["scale_var"], st["scale_count"], strict=True):
             s.var, s.count = float(v), int(c)

@@ -128,6 +128,7 @@ __all__ = [
     "joint_fit",
     "local_signatures",
     "shape_matrix",
+    "whitened_polynomial",
 ]
 
 
@@ -228,17 +229,30 @@ def shape_matrix(shapes: Sequence[FaultShape], n_taps: int, length: int) -> np.n
     return out
 
 
-def local_signatures(
-    structure: ARXStructure, theta: np.ndarray, locations: Sequence[str], S: np.ndarray
-) -> np.ndarray:
-    """``G[l, d, :]``: impulse responses of ``P_L(q) P_D(q)`` (eq. 8b) for local locations.
+def whitened_polynomial(p: np.ndarray, whitening: np.ndarray | None) -> np.ndarray:
+    """``C(q) P_L(q)``: the taps of a location polynomial seen through the subsystem's
+    whitening filter (module notes, *Noise law*); ``p`` itself without one."""
+    if whitening is None or whitening.size == 1:
+        return p
+    return np.convolve(whitening, p)
 
-    ``S`` is :func:`shape_matrix` with at least ``max len(P_L)`` taps.
+
+def local_signatures(
+    structure: ARXStructure,
+    theta: np.ndarray,
+    locations: Sequence[str],
+    S: np.ndarray,
+    whitening: np.ndarray | None = None,
+) -> np.ndarray:
+    """``G[l, d, :]``: impulse responses of ``C(q) P_L(q) P_D(q)`` (eq. 8b; ``C = 1`` without
+    a whitening filter) for local locations.
+
+    ``S`` is :func:`shape_matrix` with at least ``max len(C P_L)`` taps.
     """
     n_taps = S.shape[1]
     P = np.zeros((len(locations), n_taps))
     for i, loc in enumerate(locations):
-        p = location_polynomial(structure, theta, loc)
+        p = whitened_polynomial(location_polynomial(structure, theta, loc), whitening)
         P[i, : p.size] = p
     return np.einsum("lj,djn->ldn", P, S)
 
@@ -249,7 +263,10 @@ class PolyMap:
 
     Same values as :func:`arxfdi.model.faults.location_polynomial` (output: ``[1, -a_1 .. -a_na]``;
     input ``j``: ``-b_j`` at powers ``nd_j .. nd_j + nb_j - 1``; noise: ``[1]``), by one
-    scatter instead of Python calls: ``P = P0``, ``P.flat[pos] = sign * theta[idx]``.
+    scatter-add instead of Python calls: ``P = P0``, ``P.flat[pos] += sign * theta[idx]``.
+    With a whitening filter ``C(q) = sum_j C_j q^-j`` the taps are those of ``C(q) P_L(q)``
+    (:func:`whitened_polynomial`): ``P0`` convolved with ``C`` and every parameter entered at
+    ``pos + j`` with ``sign C_j`` (positions then repeat, hence the add).
     """
 
     P0: np.ndarray
@@ -258,7 +275,32 @@ class PolyMap:
     sign: np.ndarray
 
     @classmethod
-    def build(cls, structure: ARXStructure, locations: Sequence[str], n_taps: int) -> PolyMap:
+    def build(
+        cls,
+        structure: ARXStructure,
+        locations: Sequence[str],
+        n_taps: int,
+        whitening: np.ndarray | None = None,
+    ) -> PolyMap:
+        plain = cls._build(structure, locations, n_taps)
+        if whitening is None or whitening.size == 1:
+            return plain
+        r = whitening.size - 1
+        P0 = np.zeros_like(plain.P0)
+        for i in range(P0.shape[0]):
+            w = np.convolve(whitening, plain.P0[i])[:n_taps]
+            P0[i, : w.size] = w
+        row, col = np.divmod(plain.pos, n_taps)
+        pos, idx, sign = [], [], []
+        for j in range(r + 1):
+            ok = col + j < n_taps
+            pos.append(row[ok] * n_taps + col[ok] + j)
+            idx.append(plain.idx[ok])
+            sign.append(plain.sign[ok] * whitening[j])
+        return cls(P0, np.concatenate(pos), np.concatenate(idx), np.concatenate(sign))
+
+    @classmethod
+    def _build(cls, structure: ARXStructure, locations: Sequence[str], n_taps: int) -> PolyMap:
         P0 = np.zeros((len(locations), n_taps))
         pos, idx, sign = [], [], []
         for i, loc in enumerate(locations):
@@ -281,7 +323,7 @@ class PolyMap:
 
     def matrix(self, theta: np.ndarray) -> np.ndarray:
         P = self.P0.copy()
-        P.flat[self.pos] = self.sign * theta[self.idx]
+        np.add.at(P.reshape(-1), self.pos, self.sign * theta[self.idx])
         return P
 
 

@@ -35,14 +35,15 @@ _FM = {"reassoc", "contract"}
 
 @njit(cache=True, error_model="numpy", fastmath=_FM)
 def _taps_into(theta_all, P0, pos, idx, sign, P):  # pragma: no cover - compiled
-    """``P = P0``, ``P.flat[pos] = sign * theta_all[idx]``: the taps of ``P_L`` of every row."""
+    """``P = P0``, ``P.flat[pos] += sign * theta_all[idx]``: the taps of ``C P_L`` of every row
+    (:class:`arxfdi.plant.fusion.PolyMap`; positions repeat with a whitening filter)."""
     n_rows, n_taps = P0.shape
     for r in range(n_rows):
         for j in range(n_taps):
             P[r, j] = P0[r, j]
     for q in range(pos.size):
         p = pos[q]
-        P[p // n_taps, p % n_taps] = sign[q] * theta_all[idx[q]]
+        P[p // n_taps, p % n_taps] += sign[q] * theta_all[idx[q]]
 
 
 @njit(cache=True, error_model="numpy", fastmath=_FM)
@@ -66,6 +67,7 @@ def fusion_scan(
     sig2,
     spans,
     span_mask,
+    factors,
     t,
 ):  # pragma: no cover - compiled
     """``max |chi|`` over candidates (location x shape) and scan spans (module notes of fusion).
@@ -82,7 +84,9 @@ def fusion_scan(
         b_cj = sum_k sum_n g_ck(n) C_jk(tau + n) / sigma_k^2
         chi_c = |N_c| / sqrt(D_c)   (0 where D_c <= 0; D_c floored at 0)
 
-    with ``M^-1 = Minv`` the joint fit's inverse normal matrix.  The sums over ``n`` are formed
+    with ``M^-1 = Minv`` the joint fit's inverse normal matrix, and ``chi_c`` divided by its
+    tail factor ``factors[span, loc, d]`` (1 without a noise law; module notes of fusion,
+    *Noise law*).  The sums over ``n`` are formed
     as in the compiled diagnoser (:mod:`arxfdi.engine.paper_kernel`): ``sum_n g z = p . Q``,
     ``Q_j = sum_n S[d, j, n] z(tau + n)`` (one correlation per subsystem, shape and tap, shared
     by every location of the subsystem), and ``sum_n g^2 = p' Gram p`` with the constant
@@ -202,7 +206,7 @@ def fusion_scan(
                         for m in range(n_c):
                             q += b[j, li, d] * Minv[j, m] * b[m, li, d]
                     dd = max(dd - q, 0.0)
-                chi = abs(num[li, d]) / np.sqrt(dd) if dd > 0 else 0.0
+                chi = abs(num[li, d]) / np.sqrt(dd) / factors[si, li, d] if dd > 0 else 0.0
                 if not span_mask[si, d]:
                     chi = 0.0
                 c = li * n_d + d

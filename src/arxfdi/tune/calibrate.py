@@ -1043,6 +1043,13 @@ def calibrate_plant_run(
         a = alarms(fit.threshold(10.0 / max(n_scan, 1)))
         tail = _tail_threshold(fit, plant_target, float(np.clip(a / 10.0, 0.1, 1.0)))
     method, h = _choose(expected, math.nan, tail, derived)
+    law: dict = {}
+    if method == "extrapolated":
+        law = plant_law_reference(quiet, n_scan, plant_target, float(tail["confirmed"]))
+    if law:
+        # the data's excess over the law's own extrapolation (module docstring, *Under the
+        # fitted law*; a plant has no inflation term: its scan is the statistic itself)
+        h = max(derived * float(tail["tail_threshold"]) / law["law_threshold"], derived)
     if method == "count":
         h = _bisect_count(
             alarms, plant_target * n_scan / 1e6, low, high,
@@ -1065,8 +1072,79 @@ def calibrate_plant_run(
         exceedance_per_million=float("nan"),
     )
     fit = tail.get("_fit")
-    cal = _finish(base, tail, method=method, derived=derived, floor=derived)
+    cal = _finish(base, tail, method=method, derived=derived, floor=derived, **law)
     return _per_subsystem(cal, fit, K)
+
+
+def plant_law_statistics(diag, n: int, rng: np.random.Generator) -> np.ndarray:
+    """The fused scan statistic ``max |chi_c| / f_c`` (:mod:`arxfdi.plant.fusion`,
+    *Detection* and *Noise law*) per sample on ``n`` samples of whitened residuals drawn from
+    every subsystem's fitted law: ``w_k = s_k T_k / kappa(nu_k)`` (``T`` Student-t with
+    ``[subsystems.noise] dof``; ``s_k Z`` without tails), ``s_k`` the plant's noise scales,
+    the signatures of the configured ``theta`` (as the tail factors).  NaN for the first
+    ``max(spans) - 1`` samples."""
+    from arxfdi.engine.noise import student_robust_scale
+    from arxfdi.plant.fusion import local_signatures
+
+    K = len(diag.subsystems)
+    sig = np.asarray(diag.sigmas, float)
+    W = np.empty((K, n))
+    for k, law in enumerate(diag._laws):
+        if law is not None and law.dof is not None:
+            W[k] = sig[k] * rng.standard_t(law.dof, n) / student_robust_scale(law.dof)
+        else:
+            W[k] = sig[k] * rng.standard_normal(n)
+    lmax = max(diag.spans)
+    S = diag._S[:, :, :lmax]
+    G = [
+        local_signatures(d.structure, np.asarray(d.spec.ident0.theta, float),
+                         diag.cmap.local_locations[k], S, diag._whiten[k])
+        for k, d in enumerate(diag.subsystems)
+    ]  # fmt: skip
+    out = np.full(n, np.nan)
+    best = np.zeros(n - lmax + 1)
+    for si, ell in enumerate(diag.spans):
+        for li, cand in enumerate(diag.cmap.locations):
+            for d in range(diag.cmap.n_shapes):
+                if not diag._span_mask[si, d]:
+                    continue
+                num = np.zeros(n - lmax + 1)
+                den = 0.0
+                for k, _local in cand.entries:
+                    j = int(np.flatnonzero(diag.cmap.local_index[k] == li)[0])
+                    g = G[k][j, d, :ell]
+                    # sum_n g(n) w(t - ell + 1 + n) for t = lmax - 1 .. n - 1
+                    num += np.correlate(W[k, lmax - ell :], g, mode="valid") / sig[k] ** 2
+                    den += float(g @ g) / sig[k] ** 2
+                if den > 0:
+                    chi = np.abs(num) / math.sqrt(den) / diag._factors[si, li, d]
+                    best = np.maximum(best, chi)
+    out[lmax - 1 :] = best
+    return out
+
+
+def plant_law_reference(diag, n: int, target: float, phi: float) -> dict:
+    """:func:`law_reference` for a plant's fusion: the Gumbel extrapolation of
+    :func:`calibrate_plant_run` (blocks of twice the longest scan span) on
+    :data:`LAW_REPLICATES` seeded records of ``n`` samples of :func:`plant_law_statistics`;
+    ``target`` per 10^6 plant samples.  Returns ``law_threshold`` (median), ``law_interval``
+    (5 % and 95 %) and ``law_inflation`` (1: the plant path has no inflation term)."""
+    from arxfdi.tune.tail import fit_tail
+
+    rng = np.random.default_rng(LAW_SEED)
+    B = 2 * max(diag.spans)
+    hs = []
+    for _ in range(LAW_REPLICATES):
+        M = plant_law_statistics(diag, n, rng)
+        M = M[np.isfinite(M)]
+        if M.size < 3 * B:
+            return {}
+        hs.append(fit_tail(M, B, shape="gumbel").threshold(target * 1e-6 / phi))
+    return {
+        "law_threshold": float(np.median(hs)),
+        "law_interval": (float(np.quantile(hs, 0.05)), float(np.quantile(hs, 0.95))),
+        "law_inflation": 1.0,
+    }
 
 
 def _plant_quiet(config, run):
