@@ -390,12 +390,36 @@ def newuser_skab_plant(root: Path, examples: Path) -> dict:
                                      out=tmp / "plant-cal.toml")  # fmt: skip
         raw = tomllib.loads(path.read_text(encoding="utf-8"))
 
-        def first_reports(path: Path, offsets: dict | None = None):
+        def first_reports(path: Path, offsets: dict | None = None, scales: list | None = None):
             cfg = dict(raw) if offsets is None else {**raw, "offsets": offsets}
+            if scales is not None:
+                cfg["subsystems"] = [
+                    {**sub, "noise": {**sub["noise"], "scale": sc, "samples": n}}
+                    for sub, (sc, n) in zip(raw["subsystems"], scales, strict=True)
+                ]
             plant = PlantDiagnoser(load_plant_config(cfg))
             run = load_plant_data(path, plant)
             res = plant.process_run(run)
             return [e for e in res.events if e.revision == 0], run, res.threshold, plant
+
+        def lead_scales(path: Path, offsets: dict, n_lead: int) -> list:
+            """Every subsystem's robust noise scale on the file's leading normal part (the
+            residual of the commissioned model; ``[subsystems.noise] scale`` is of the raw
+            residual: the whitened one's times ``sqrt(sum psi^2)``)."""
+            from arxfdi.tune.noise import robust_scale
+
+            plant = PlantDiagnoser(load_plant_config({**raw, "offsets": offsets}))
+            run = load_plant_data(path, plant)
+            tr = plant.process_run(run).trace
+            tr = tr[tr["sample"] < n_lead]
+            out = []
+            for k, name in enumerate(plant.names):
+                z = tr[f"z:{name}"].to_numpy(dtype=float)
+                z = z[np.isfinite(z)]
+                law = plant._laws[k]
+                psi = math.sqrt(law.psi2()) if law is not None else 1.0
+                out.append((float(robust_scale(z)) * psi, int(z.size)))
+            return out
 
         ev, run, threshold, plant = first_reports(tmp / "test.csv")
         free_rec = {"alarms": len(ev), "hours": len(run.y) * run.timebase.period / 3600.0}
@@ -409,6 +433,14 @@ def newuser_skab_plant(root: Path, examples: Path) -> dict:
                 spans = _spans(flags)
                 lead = df.iloc[: max(spans[0][0] if spans else len(df), 2)]
                 offsets = {k: float(pd.to_numeric(lead[k]).mean()) for k in plant.signals}
+                variants = {}
+                scales = lead_scales(path, offsets, len(lead))
+                for name, kw in (("as trained", {}), ("centred", {"offsets": offsets}),
+                                 ("centred, noise scales", {"offsets": offsets,
+                                                            "scales": scales})):  # fmt: skip
+                    ev_v, _, _, _ = first_reports(path, **kw)
+                    ins = [e for e in ev_v if any(a <= e.detected_at <= b for a, b in spans)]
+                    variants[name] = {"detected": bool(ins), "false": len(ev_v) - len(ins)}
                 ev, run, _, _ = first_reports(path, offsets)
                 inside = [e for e in ev if any(a <= e.detected_at <= b for a, b in spans)]
                 files.append(
@@ -420,6 +452,11 @@ def newuser_skab_plant(root: Path, examples: Path) -> dict:
                         "locations": sorted({e.location for e in inside}),
                         "flow": offsets["flow"],
                         "acc1": offsets["acc1"],
+                        "variants": variants,
+                        "scale_ratio": [
+                            sc / float(sub["noise"]["scale"])
+                            for (sc, _), sub in zip(scales, raw["subsystems"], strict=True)
+                        ],
                         "false_at": sorted(
                             {f"{e.location}/{e.shape}" for e in ev if e not in inside}
                         ),
@@ -435,7 +472,8 @@ def newuser_skab_plant(root: Path, examples: Path) -> dict:
         if res.noise is not None
     ]
     return {"threshold": threshold, "free": free_rec, "files": files, "subsystems": subs,
-            "calibration": cal, "laws": laws, "train_flow": float(raw["offsets"]["flow"]),
+            "calibration": cal, "laws": laws, "names": list(plant.names),
+            "train_flow": float(raw["offsets"]["flow"]),
             "train_acc1": float(raw["offsets"]["acc1"])}  # fmt: skip
 
 
@@ -469,6 +507,20 @@ def skab_plant_lines(rec: dict) -> list[str]:
         f"{sum(f['detected'] for f in files)} of {len(files)} detected, {n_false} false "
         f"alarms in {hours:.2f} hours of normal operation ({n_false / hours:.1f} per hour).",
         "",
+        "The labelled files three ways: *as trained* (the commissioned config on the raw "
+        "file), *centred* (offsets = the means of the file's leading normal part: the "
+        "numbers above and in the targets), *centred, noise scales* (also every subsystem's "
+        "`[subsystems.noise] scale` measured on that leading part, `samples` = its length):",
+        "",
+        "| labelled files | detected (of 22) | false alarms | per hour of normal operation |",
+        "|---|---|---|---|",
+    ]
+    for name in files[0]["variants"]:
+        det = sum(f["variants"][name]["detected"] for f in files)
+        fa = sum(f["variants"][name]["false"] for f in files)
+        out.append(f"| {name} | {det} | {fa} | {fa / hours:.1f} |")
+    out += [
+        "",
         "The fusion uses every subsystem's fitted noise law (`[subsystems.noise] ar, dof`: "
         "whitened residuals and signatures, Student-t tail factors; `src/arxfdi/plant/fusion.py`, "
         "*Noise law*) and `arxfdi calibrate` reads the scan's tail against records of those "
@@ -482,13 +534,16 @@ def skab_plant_lines(rec: dict) -> list[str]:
         f"within 10 % of that flow, {far_fa} in {far_h:.2f} h of the others. Per file, the "
         "leading normal part's level and the false alarms there:",
         "",
-        "| file | flow (L/min), leading normal part | acc1 (g) | detected | false alarms | "
+        "| file | flow (L/min), leading normal part | acc1 (g) | noise scale there / "
+        "commissioned (" + ", ".join(rec["names"]) + ") | detected | false alarms | "
         "normal hours | false alarms at |",
-        "|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for f in files:
         out.append(
-            f"| {f['file']} | {f['flow']:.1f} | {f['acc1']:.4f} "
+            f"| {f['file']} | {f['flow']:.1f} | {f['acc1']:.4f} | "
+            + " ".join(f"{r:.2f}" for r in f["scale_ratio"])
+            + " "
             f"| {'yes' if f['detected'] else 'no'} | {f['false']} | {f['normal_hours']:.2f} | "
             f"{', '.join(f.get('false_at', [])) or '-'} |"
         )
