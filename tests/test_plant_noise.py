@@ -98,9 +98,7 @@ def test_tail_factors_keep_the_bonferroni_promise_under_heavy_tails():
     """Residuals drawn from the configured laws (t 3.5 dof): the scan's rate of
     ``max |chi| / f >= h`` stays within the Bonferroni target of the threshold; the same scan
     without the factors (the Gaussian statistic) exceeds it several times."""
-    base = line_config(
-        3, method="fixed", warmup=50, fusion={"false_alarms_per_million": 3000.0}
-    )
+    base = line_config(3, method="fixed", warmup=50, fusion={"false_alarms_per_million": 3000.0})
     cfg = _with_noise(base, [{"dof": 3.5}] * 3)
     diag = PlantDiagnoser.from_config(cfg)
     K = len(diag.subsystems)

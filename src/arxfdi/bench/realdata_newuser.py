@@ -182,6 +182,12 @@ def newuser_daisy(spec, root: Path, examples: Path, onsets) -> dict:
             extra["levels"] = outlier_levels(
                 {"derived": com["model"], "calibrated": cal_cfg}, train, com["selection"].sigma_e
             )
+            extra["steps"] = step_levels(
+                {"derived": com["model"], "calibrated": cal_cfg},
+                *_arrays(test, Diagnoser(com["model"])),
+                ds,
+                com["selection"].sigma_e,
+            )
             extra["null"] = law_null_check(com["model"], train)
             extra["spikes"] = residual_spikes(com["model"], path)
     return {"spec": spec, "n_test": n - n_est, **com, "fa": fa, "trials": trials,
@@ -264,6 +270,95 @@ def outlier_levels(configs: dict, train: Path, sigma_e: float, snr: float = 10.0
         }
         for label, cfg in configs.items():
             row[f"level:{label}"] = Diagnoser(cfg).detection_threshold * float(f_s[i])
+        rows.append(row)
+    return rows
+
+
+def step_levels(configs: dict, y, u, onsets, sigma_e: float, snr: float = 10.0) -> list[dict]:
+    """Per input/output location, why steps at ``snr`` are missed (module docstring, item 7):
+    the step of :func:`_trials` injected at every onset into the raw test half ``(y, u)``, the
+    engine run on with detection disabled from the same state, and the default mode's
+    statistics recomputed from its residuals (:func:`arxfdi.engine.default.residual_statistics`:
+    whitened, divided by the tail factors, raw or winsorised, *before* the parameter-
+    uncertainty factor ``kappa``).  Without noise, the step signature's statistics over
+    ``L = m + 1`` and ``3m + 1`` samples are ``raw = |omega| ||h_w(0..L-1)|| / (s f_L)`` and
+    ``winsorised = sum_k h_w(k) clip(|omega| h_w(k) / s, +-b) / (||h_w(0..L-1)|| f^r_L)``
+    (:mod:`arxfdi.engine.noise`; ``b`` the clipping level in scales): ``raw`` and
+    ``winsorised`` are the largest of each over both spans; ``reached`` the median over onsets
+    of the largest statistic of the true signature (either span) within ``[d, d + 2m]``;
+    ``crossed:<label>`` the fraction of onsets where it reached that config's threshold;
+    ``settles`` the signature's value ``h(3m)`` against its largest (0: a step there is seen
+    only while the input's polynomial ``B(q)`` responds, a pulse)."""
+    from arxfdi.engine.default import noise_setup, persistent_signatures, residual_statistics
+    from arxfdi.tune.calibrate import NO_ALARM, _with_detection
+
+    base = configs["derived"]
+    quiet = Diagnoser(_with_detection(base, threshold=NO_ALARM))
+    spec, law = quiet.spec, quiet.noise_law
+    s_ = quiet.structure
+    m = quiet.m
+    rate = float(base.detection.false_alarms_per_million)
+    n_stats = spec.bank.size + int(persistent_signatures(spec).sum())
+    _, cw, f_s, f_l, fr_s, fr_l, clip = noise_setup(spec, law, rate, n_stats)
+    shapes = [sh.name for sh in spec.bank.shapes]
+    thresholds = {lab: Diagnoser(c).detection_threshold for lab, c in configs.items()}
+    H = 6 * m + 2
+    y0, u0 = base.model.offset_vector()
+    reached: dict[str, list[float]] = {}
+    noiseless: dict[str, list[tuple[float, float, float]]] = {}
+    pos, sign = 0, 1.0
+    for d in onsets:
+        quiet.process(y[pos:d], u[pos:d], trace=False)
+        pos = int(d)
+        plant = Plant("real", 0, s_, quiet.theta, sigma_e, ())
+        Hm = spec.bank.matrix(spec.structure, quiet.theta, 3 * m + 1)
+        for li, loc in enumerate(spec.bank.locations):
+            if loc not in [s_.output, *s_.input_names] or "step" not in shapes:
+                continue
+            i = li * len(shapes) + shapes.index("step")
+            omega = sign * magnitude_for_snr(plant, loc, "step", snr, m)
+            sign = -sign
+            yf, uf = inject_fault(
+                s_, y[: d + H] - y0, u[: d + H] - np.asarray(u0), location=loc,
+                shape="step", onset=int(d), omega=omega,
+            )  # fmt: skip
+            fork = copy.deepcopy(quiet)
+            tr = fork.process(yf[d:] + y0, uf[d:] + np.asarray(u0), trace=True).trace
+            z = tr["z"].to_numpy(dtype=float)
+            scale = float(fork.noise_scale)
+            best = 0.0
+            for j, _span, g in residual_statistics(spec, law, fork.theta, z, scale, rate):
+                if j == i:
+                    win = g[: 2 * m + 1]  # statistics completed at d .. d + 2m
+                    if np.any(np.isfinite(win)):
+                        best = max(best, float(np.nanmax(np.abs(win))))
+            reached.setdefault(loc, []).append(best)
+            hw = np.convolve(Hm[i], cw)[: Hm.shape[1]]
+            s0 = float(quiet.noise_scale)
+            raw = wins = 0.0
+            for L, f, fr in ((m + 1, f_s[i], fr_s[i]), (3 * m + 1, f_l[i], fr_l[i])):
+                hl = hw[:L]
+                nrm = float(np.linalg.norm(hl))
+                raw = max(raw, abs(omega) * nrm / s0 / float(f))
+                if clip > 0 and np.isfinite(fr):
+                    eff = np.clip(abs(omega) * hl / s0, -clip, clip)
+                    wins = max(wins, float(hl @ eff) / nrm / float(fr))
+            settles = abs(float(Hm[i, -1])) / max(float(np.abs(Hm[i]).max()), 1e-300)
+            noiseless.setdefault(loc, []).append((raw, wins, settles))
+    rows = []
+    for loc in reached:
+        r = np.asarray(reached[loc])
+        nl = np.asarray(noiseless[loc])
+        row = {
+            "location": loc,
+            "raw": float(np.median(nl[:, 0])),
+            "winsorised": float(np.median(nl[:, 1])),
+            "settles": float(np.median(nl[:, 2])),
+            "reached": float(np.median(r)),
+        }
+        for lab, h in thresholds.items():
+            row[f"threshold:{lab}"] = float(h)
+            row[f"crossed:{lab}"] = float(np.mean(r >= h))
         rows.append(row)
     return rows
 
@@ -623,6 +718,47 @@ def _winding_section(rec: dict) -> list[str]:
                 f"{r['level:derived']:.1f} | {r['level:calibrated']:.1f} | {r['normal']:.1f} |"
             )
         out.append("")
+    if "steps" in rec:
+        out += [
+            "Steps against the fitted law: the default mode's statistics of the step signature "
+            "without noise (raw: divided by its tail factor; winsorised: the residual clipped "
+            "at 3 robust scales per sample, divided by its own factor; the larger of the spans "
+            "`m + 1` and `3m + 1`), the median over the 12 onsets of the largest that "
+            "statistic reached within `[d, d + 2m]` on the real second half (the engine "
+            "identifying on, detection off, before the parameter-uncertainty factor), the "
+            "fraction of onsets where that crossed each threshold, and `h(3m) / max |h|` "
+            "(0: the signature returns to zero, a step there is a pulse) "
+            "(`step_levels` in `src/arxfdi/bench/realdata_newuser.py`):",
+            "",
+            "| location | raw, no noise | winsorised, no noise | reached (median) | "
+            "crossed derived | crossed calibrated | h(3m) / max h |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for r in rec["steps"]:
+            out.append(
+                f"| {r['location']} | {r['raw']:.1f} | {r['winsorised']:.1f} | "
+                f"{r['reached']:.1f} | {r['crossed:derived']:.2f} "
+                f"({r['threshold:derived']:.2f}) | {r['crossed:calibrated']:.2f} "
+                f"({r['threshold:calibrated']:.2f}) | {r['settles']:.2f} |"
+            )
+        out += [
+            "",
+            "Under the fitted t law the raw statistic of a step pays a tail factor of 11-21 "
+            "(one spike of the plant's normal noise can make as much), so only the winsorised "
+            "statistic can find a step at SNR 10; its evidence is capped at 3 scales per "
+            "sample, and a step scaled to SNR 10 over `m + 1` samples puts most of it in "
+            "the first samples, above the cap. On the real second half the statistic "
+            "reached is well below its noise-free value (compare the columns; the cause is "
+            "not isolated here: the on-line identification and the noise scale keep "
+            "updating during the fault, detection being off): it crosses the derived "
+            "threshold at the fractions shown and the calibrated one (7.9, raised by the "
+            "training half's tail) almost never. Where `h(3m) / max h` is about 0 (the "
+            "input's `B(q)` sums to about zero: u1's `b` sum to -0.0003) a step is a pulse "
+            "of a few samples and meets the outlier's levels. Nothing here is changed: a "
+            "larger clip would let the plant's normal spikes in again, and the calibrated "
+            "threshold is what the training half's tail asks for.",
+            "",
+        ]
     if "null" in rec:
         nl = rec["null"]
         out += [

@@ -56,6 +56,39 @@ Detection (the fusion's own confirmation test)
     events (with ``n - 1 = 20`` degrees of freedom they give about 50 false alarms per 10^6
     samples at threshold 6).
 
+Noise law (``[subsystems.noise] ar, dof``, as ``arxfdi identify`` writes them)
+    Real residuals are neither white nor Gaussian (docs/real-data.md).  A subsystem with a
+    fitted noise law enters the fusion as the single-subsystem default mode uses it
+    (:mod:`arxfdi.engine.noise`):
+
+    * *colour*: the fusion runs on the whitened residual ``w_k = C_k(q) z_k``
+      (``C_k(q) = 1 - sum_j c_kj q^-j``, ``[noise] ar``) and every signature is whitened alike,
+      ``P_L -> C_k(q) P_L`` (the fault's effect on ``w_k``): the scan, the isolation's fits,
+      the accommodation's joint fit and the withdrawal test all see white residuals, and every
+      equation above holds with ``z_k, g_ks`` read as ``w_k, C_k g_ks``.  ``sigma_k`` is then
+      the robust scale of ``w_k``; a commissioned scale ``[noise] scale`` (of the raw
+      residual) seeds it as ``scale / sqrt(sum_j psi_j^2)`` (``psi`` the impulse response of
+      ``1 / C_k``).  Prewhitening: Ljung, *System Identification*, 2nd ed., 1999, sec. 10.6;
+      :func:`whitened_polynomial`, :meth:`PolyMap.build`.
+    * *tails*: with Student-t innovations (``[noise] dof = nu_k``) the standardised whitened
+      residual is ``w_k / sigma_k = T / kappa(nu_k)`` (``kappa`` the robust scale of a
+      standard ``t_nu``, :func:`arxfdi.engine.noise.student_robust_scale`), and a fused
+      statistic ``chi_c = sum_k sum_t a_kt w_kt / sigma_k`` (``a`` its normalised weights
+      ``g / (sigma_k sqrt(D_c))``) is a weighted sum of Student variables of several laws.
+      Its tail at the threshold is that of one big jump over the Gaussian bulk
+      (:func:`arxfdi.engine.noise.mixed_tail_probability`); every test ``(span, location,
+      shape)`` gets the factor ``f_c = c_c / h`` with ``P(|chi_c| > c_c) = 2 Q(h)``, the
+      Gaussian tail the Bonferroni bound assigns to it, and the scan alarms on
+      ``max_c |chi_c| / f_c >= h``.  The factors are computed once, from the configured
+      ``theta``, the commissioned scales and the derived ``h`` of the false-alarm target
+      (never an explicit threshold), as in the default mode.  The isolation's fits stay
+      least squares; an outlier signature (one or two taps) pays most, a step over
+      ``4m + 1`` samples little.  Unlike the single-subsystem default mode there is no
+      winsorised second statistic for persistent signatures.
+
+    A plant whose subsystems have no ``ar`` and no ``dof`` runs exactly as without a noise
+    law (every factor 1, no filter).
+
 Isolation
     After a detection with scanned onset ``tau_D``, the diagnoser waits until the common span
     ``a = tau_D - m .. b = tau_D + m + isolation_span`` is complete, then fits every candidate

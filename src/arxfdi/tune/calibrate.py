@@ -102,7 +102,10 @@ Under the fitted law (default mode, extrapolated regime)
     Without a noise model the law is white Gaussian of the engine's scale (``h_law`` is then
     the Gumbel's known excess over the Gaussian, :mod:`arxfdi.tune.tail`).  ``law_interval``
     (5 % and 95 % of the replicates' thresholds) says whether the data's tail fit lies within
-    what the law itself gives on as many samples.
+    what the law itself gives on as many samples.  A plant (:func:`calibrate_plant_run`) is
+    read the same way against its subsystems' laws (:func:`plant_law_reference`: the fused
+    scan statistic on residuals drawn from every subsystem's law, :func:`plant_law_statistics`),
+    ``h = max(c h_tail / h_law, c)``: the plant path has no inflation term.
 """
 
 from __future__ import annotations

@@ -18,9 +18,11 @@ data:
   sqrt(D_l)``, ``D_l = sum_k sum_{t < l} g_ks(t)^2 / sigma_k^2`` (module notes of
   :mod:`arxfdi.plant.fusion`).  Detected with probability 0.9 by one scan length::
 
-      omega_90 = (h + 1.2816) / sqrt(D_l)
+      omega_90 = (f h + 1.2816) / sqrt(D_l)
 
-  taking the scan length ``l`` of ``[fusion] spans`` that gives the smallest size (a finite
+  (``f`` the statistic's tail factor under the subsystems' noise laws, 1 without tails; ``g``
+  and ``sigma_k`` whitened with a noise law's ``ar``: :mod:`arxfdi.plant.fusion`, *Noise
+  law*), taking the scan length ``l`` of ``[fusion] spans`` that gives the smallest size (a finite
   response is scanned at the shortest only); in the signal's units and in training SDs of the
   signal; reported ``l - 1`` samples after the onset at the earliest;
 * **isolability**: on the common span ``tau_D - m .. tau_D + m + isolation_span`` the
@@ -93,12 +95,14 @@ def stacked_signatures(diag, length: int) -> np.ndarray:
     """``X[i, k, t]``: candidate ``i`` (location-major, :class:`CandidateMap` order) in
     subsystem ``k``'s residual ``t`` samples after the onset, over that subsystem's scale
     (``g_ks(t) / sigma_k``; zero where the fault does not enter ``k``), at the commissioned
-    ``theta``."""
+    ``theta``.  With a noise law (``[subsystems.noise] ar``) the signature and the scale are
+    those the fusion uses: ``C_k(q) g_ks`` over the whitened residual's scale
+    ``sigma_k / sqrt(sum psi_j^2)`` (:mod:`arxfdi.plant.fusion`, *Noise law*)."""
     from arxfdi.plant.fusion import PolyMap, shape_matrix
 
     cmap = diag.cmap
     K = len(diag.subsystems)
-    n_taps = max(
+    n_taps = diag._n_white + max(
         max([d.structure.na + 1, *(sp.max_lag + 1 for sp in d.structure.inputs)])
         for d in diag.subsystems
     )
@@ -107,7 +111,11 @@ def stacked_signatures(diag, length: int) -> np.ndarray:
     for k, (d, c) in enumerate(zip(diag.subsystems, diag._sub_configs, strict=True)):
         theta = np.asarray(c.identification.theta, dtype=float)
         sigma = float(c.noise.scale or c.identification.sigma1)
-        P = PolyMap.build(d.structure, cmap.local_locations[k], n_taps).matrix(theta)
+        law = diag._laws[k]
+        if law is not None:
+            sigma /= math.sqrt(law.psi2())
+        P = PolyMap.build(d.structure, cmap.local_locations[k], n_taps, diag._whiten[k])
+        P = P.matrix(theta)
         G = np.einsum("lj,djn->ldn", P, S)  # (local locations, shapes, length)
         for l_i, ci in enumerate(cmap.local_index[k]):
             for dd in range(cmap.n_shapes):
@@ -130,7 +138,9 @@ def plant_detectability(diag, signal_sd: dict[str, float]) -> list[dict[str, Any
                 if not diag._span_mask[a, dd]:
                     continue
                 D = float(cum[i, ell - 1])
-                omega = (diag.threshold + Z_POWER) / math.sqrt(D) if D > 0 else math.inf
+                # the level |chi| must reach: the threshold times the statistic's tail factor
+                level = diag.threshold * float(diag._factors[a, ci, dd])
+                omega = (level + Z_POWER) / math.sqrt(D) if D > 0 else math.inf
                 best = min(best, (omega, ell))
             omega, ell = best
             sd = signal_sd.get(cand.label, math.nan)
