@@ -753,7 +753,7 @@ def _winding_section(rec: dict) -> list[str]:
             "updating during the fault, detection being off): it crosses the derived "
             "threshold at the fractions shown and the calibrated one (7.9, raised by the "
             "training half's tail) almost never. Where `h(3m) / max h` is about 0 (the "
-            "input's `B(q)` sums to about zero: u1's `b` sum to -0.0003) a step is a pulse "
+            "input's `B(q)` sums to about zero) a step is a pulse "
             "of a few samples and meets the outlier's levels. Nothing here is changed: a "
             "larger clip would let the plant's normal spikes in again, and the calibrated "
             "threshold is what the training half's tail asks for.",
