@@ -21,7 +21,11 @@ from arxfdi.io.timebase import RunData, frame_timebase
 from arxfdi.model.line import line_config, simulate_line
 from arxfdi.plant.config import load_plant_config
 from arxfdi.plant.diagnoser import PlantDiagnoser
-from arxfdi.tune.calibrate import calibrate_plant_run, plant_law_statistics
+from arxfdi.tune.calibrate import (
+    assess_plant_threshold,
+    calibrate_plant_run,
+    plant_law_statistics,
+)
 
 
 def _with_noise(cfg: dict, noise: list[dict]) -> dict:
@@ -127,3 +131,7 @@ def test_calibrate_reads_the_plant_scan_against_the_fitted_laws():
     assert cal.method == "extrapolated"
     assert np.isfinite(cal.law_threshold) and cal.law_interval[0] <= cal.law_threshold
     assert cal.threshold >= cal.derived - 1e-9
+    # the commissioning report's assessment reads the same tail against the same laws
+    assessed = assess_plant_threshold(cfg, run, cal.threshold)
+    assert assessed.law_threshold == pytest.approx(cal.law_threshold, rel=1e-12)
+    assert assessed.expected_per_million == pytest.approx(cal.expected_per_million, rel=1e-9)

@@ -985,7 +985,11 @@ def _per_subsystem(cal: Calibration, fit, K: int) -> Calibration:
 
     if fit is None:
         return cal
-    exp = _expected(fit, cal.threshold, cal.confirmed)
+    h = cal.threshold
+    if np.isfinite(cal.law_threshold):
+        # read where the laws' own extrapolation puts the threshold (as in _finish)
+        h = cal.threshold * cal.law_threshold / cal.derived
+    exp = _expected(fit, h, cal.confirmed)
     lo, hi = exp["expected_interval"]
     return replace(
         cal,
@@ -1163,7 +1167,8 @@ def assess_plant_threshold(config, run, threshold: float | None = None) -> Calib
     report, :mod:`arxfdi.tune.plant_commission`): at ``threshold`` (default: the fusion's own,
     explicit or derived), the rate the tail fit of the scan statistic expects with its
     interval and the fused first reports a run counts; rates per 10^6 subsystem samples as in
-    :func:`calibrate_plant_run`.  ``method = "assessed"``."""
+    :func:`calibrate_plant_run`, and, where the target lies beyond the data, read against the
+    subsystems' fitted laws as there (:func:`plant_law_reference`).  ``method = "assessed"``."""
 
     from arxfdi.plant.diagnoser import PlantDiagnoser
 
@@ -1194,5 +1199,9 @@ def assess_plant_threshold(config, run, threshold: float | None = None) -> Calib
         n_monitored=K * n_scan,
         exceedance_per_million=float("nan"),
     )
-    cal = _finish(base, tail, method="assessed", derived=derived, floor=derived)
+    law: dict = {}
+    if fit is not None and _regime(K * target * n_scan / 1e6) == "extrapolated":
+        # read against the subsystems' fitted laws as calibrate_plant_run does
+        law = plant_law_reference(quiet, n_scan, K * target, float(tail["confirmed"]))
+    cal = _finish(base, tail, method="assessed", derived=derived, floor=derived, **law)
     return _per_subsystem(cal, fit, K)
