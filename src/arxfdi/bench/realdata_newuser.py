@@ -307,8 +307,9 @@ def step_levels(configs: dict, y, u, onsets, sigma_e: float, snr: float = 10.0) 
     reached: dict[str, list[float]] = {}
     noiseless: dict[str, list[tuple[float, float, float]]] = {}
     pos, sign = 0, 1.0
+    lead = 3 * m  # residuals before the onset: the long span's statistics from d on
     for d in onsets:
-        quiet.process(y[pos:d], u[pos:d], trace=False)
+        before = quiet.process(y[pos:d], u[pos:d], trace=True).trace["z"].to_numpy(dtype=float)
         pos = int(d)
         plant = Plant("real", 0, s_, quiet.theta, sigma_e, ())
         Hm = spec.bank.matrix(spec.structure, quiet.theta, 3 * m + 1)
@@ -324,12 +325,12 @@ def step_levels(configs: dict, y, u, onsets, sigma_e: float, snr: float = 10.0) 
             )  # fmt: skip
             fork = copy.deepcopy(quiet)
             tr = fork.process(yf[d:] + y0, uf[d:] + np.asarray(u0), trace=True).trace
-            z = tr["z"].to_numpy(dtype=float)
+            z = np.concatenate((before[-lead:], tr["z"].to_numpy(dtype=float)))
             scale = float(fork.noise_scale)
             best = 0.0
             for j, _span, g in residual_statistics(spec, law, fork.theta, z, scale, rate):
                 if j == i:
-                    win = g[: 2 * m + 1]  # statistics completed at d .. d + 2m
+                    win = g[lead : lead + 2 * m + 1]  # statistics completed at d .. d + 2m
                     if np.any(np.isfinite(win)):
                         best = max(best, float(np.nanmax(np.abs(win))))
             reached.setdefault(loc, []).append(best)
