@@ -64,10 +64,11 @@ with the same structure, ``theta(0)``, ``sigma1`` and ``p0`` as above:
 
 SKAB (labelled real faults, irregular timestamps)
 -------------------------------------------------
-Output ``Volume Flow RateRMS`` (renamed ``flow``: arxfdi names cannot contain spaces), inputs
-``Current``, ``Voltage``, ``Pressure``; ``[data] time = "datetime"``, period inferred (1 s),
-``interpolate = 1`` (the 2-s steps, 5-10 % of all steps, are one missing sample each and are
-filled; without filling, almost every 21-sample window would touch a missing residual).
+Output ``Volume Flow RateRMS`` (renamed ``flow``), inputs ``Current``, ``Voltage``,
+``Pressure``; ``[data] time = "datetime"``: whole-second stamps of a 1.05-1.07 s sampler, whose
+2-s steps (5-10 % of all steps) are spread evenly, so the rows are read as consecutive samples
+of the mean step (:func:`arxfdi.io.timebase.coarse_clock`, docs/data.md); read on the 1-s grid
+each would be a missing sample and almost every 21-sample window would touch one.
 
 The operating point differs between recording days (flow about 125 L/min anomaly-free, about
 32 in valve1) and the ARX model has no constant term, so **every file is centred on the means
