@@ -238,6 +238,8 @@ class Diagnoser:
         # operating point: subtracted from every sample at the input of update / process
         y0, u0 = mc.offset_vector()
         self.offsets = (y0, np.array(u0, dtype=float))
+        # update's shortcut: with no operating point, subtracting it changes no value
+        self._no_offsets = self.offsets if y0 == 0.0 and not np.any(self.offsets[1]) else None
         nc = config.noise
         try:
             ident0 = init_state(
@@ -390,7 +392,10 @@ class Diagnoser:
                 f"u has {u_arr.size} value(s), expected {self.structure.p} for inputs "
                 f"{list(self.structure.input_names)}"
             )
-        y_dev, u_dev = float(y) - self.offsets[0], u_arr - self.offsets[1]
+        if self.offsets is self._no_offsets and type(u) is list:  # u_arr is a new array
+            y_dev, u_dev = float(y), u_arr  # (x - 0.0 == x for every float, -0.0 and NaN too)
+        else:
+            y_dev, u_dev = float(y) - self.offsets[0], u_arr - self.offsets[1]
         dets = self._engine.step(y_dev, u_dev)
         events = [self._event(d, r) for d, r in dets] if dets else []
         if self._side is not None:

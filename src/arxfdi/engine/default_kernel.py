@@ -612,6 +612,28 @@ def _g_row(hz, hh, scale, out, f2, rob, hzr, hhr, fr2):
                 out[i] = r
 
 
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _g_absmax(hz, hh, scale, f2, rob, hzr, hhr, fr2):
+    """``max_i |g_i|`` of :func:`_g_row` (the same expressions), NaN if any ``g_i`` is NaN or
+    there is none: ``np.abs(row).max()`` of the row without building it."""
+    n = hz.shape[0]
+    if n == 0:
+        return np.nan
+    a = 0.0
+    for i in range(n):
+        g = hz[i] / (scale * np.sqrt(hh[i] * f2[i])) if hh[i] > 0.0 else 0.0
+        if rob and hhr[i] > 0.0:
+            r = hzr[i] / (scale * np.sqrt(hhr[i] * fr2[i]))
+            if abs(r) > abs(g):
+                g = r
+        v = abs(g)
+        if v != v:
+            return np.nan
+        if v > a:
+            a = v
+    return a
+
+
 @njit(cache=True, error_model="numpy", _nrt=False, inline="always")
 def _scale_dof(n, memory, ramp):
     """:func:`arxfdi.engine.default.scale_dof` (same integer arithmetic)."""
@@ -1185,6 +1207,8 @@ class DefaultKernelEngine:
         self._y1, self._u1 = np.zeros(1), np.zeros((1, p))
         self._norec = (np.empty(0), np.empty((0, npar)), np.empty((0, N)))
         self._entry = None  # the compiled entry point of _run for these argument types
+        self._absmax_entry = None  # the same for _g_absmax (last_t_absmax)
+        self._thr_at = (-1, np.nan)  # (scale updates, threshold) of the last threshold()
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -1285,6 +1309,20 @@ class DefaultKernelEngine:
             )
         return out
 
+    def last_t_absmax(self) -> float:
+        """``max |t_i|`` of :attr:`last_t_row`, NaN when it is None, empty or has a NaN: the
+        live monitor's per-sample statistic, computed without building the row."""
+        if self._iv[V_HASROW] != 1:
+            return np.nan
+        args = (self._trow[0], self._trow[1], self._fv[W_ROWSCALE], self._K[26],
+                self._K[0][C_ROBUST] == 1, self._X[10][0], self._X[10][1], self._K[28])  # fmt: skip
+        entry = self._absmax_entry
+        if entry is None:
+            value = _g_absmax(*args)  # compiles or loads, then resolves the entry point once
+            self._absmax_entry = _entry_point(_g_absmax, args)
+            return float(value)
+        return float(entry(*args))
+
     @property
     def scale(self) -> float:
         return float(np.sqrt(self._fv[W_SCALE2]))
@@ -1297,7 +1335,10 @@ class DefaultKernelEngine:
     def threshold(self) -> float:
         if self.fixed_threshold is not None:
             return self.fixed_threshold
-        return float(self._thr_table[scale_dof(int(self._iv[V_SCALEN]), self.K) - 1])
+        n = int(self._iv[V_SCALEN])
+        if n != self._thr_at[0]:  # the table's entry changes only with the scale's updates
+            self._thr_at = (n, float(self._thr_table[scale_dof(n, self.K) - 1]))
+        return self._thr_at[1]
 
     def _sig_theta(self) -> np.ndarray:
         return self.spec.ident0.theta if self.spec.fixed_h is not None else self._theta.copy()

@@ -72,6 +72,7 @@ class Aligner:
         self._open: dict[int, list] = {}
         self._newest_ts = [-math.inf] * self.n_signals
         self._newest_k = -1  # newest slot any signal delivered
+        self._order = list(range(self.n_signals))
         self.maybe_ready = False  # whether a slot may have closed since the last pop_ready
 
     # ------------------------------------------------------------------ input
@@ -111,6 +112,39 @@ class Aligner:
         counts["values"] += 1
         return status
 
+    def add_row(self, idx: list[int], ts: float, values: list[float]) -> list[float] | None:
+        """All signals' values of one time ``ts`` at once (``values[j]`` of signal ``idx[j]``)
+        when that is the usual case: a grid anchored, no slot open, the slot after the last
+        closed one or later, no signal newer than ``ts``.  Then the slot closes at once: its
+        values in signal order are returned, ``last_k`` is the slot and the counts are
+        exactly those of :meth:`add` called for each value followed by :meth:`pop_ready`
+        (the slots skipped are counted missing; the caller knows how many from ``last_k``
+        before).  Otherwise nothing changes and None is returned: call :meth:`add`."""
+        n = self.n_signals
+        if self._open or self.t0 is None or len(idx) != n:
+            return None
+        x = (ts - self.t0) / self.period
+        k = round(x)
+        if k <= self.last_k or ts < max(self._newest_ts):
+            return None
+        if idx == self._order:  # in signal order (a list comparison in C)
+            row = list(values)
+        elif len(set(idx)) != n:  # a signal twice: the one-by-one path counts the duplicate
+            return None
+        else:
+            row = [math.nan] * n
+            for i, v in zip(idx, values, strict=True):
+                row[i] = v
+        counts = self.counts
+        counts["values"] += n
+        if abs(x - k) > self.jitter:
+            counts["irregular"] += n
+        counts["missing"] += k - self.last_k - 1
+        self._newest_ts = [ts] * n
+        self._newest_k = self.last_k = k
+        self.maybe_ready = False
+        return row
+
     # ------------------------------------------------------------------ output
     def pop_ready(self) -> list[Slot]:
         """The slots that closed since the last call, in order."""
@@ -135,6 +169,11 @@ class Aligner:
         return float(self.t0 + k * self.period)
 
     # ------------------------------------------------------------------ state
+    @property
+    def has_open(self) -> bool:
+        """Whether any slot is open (values waiting for the slot to close)."""
+        return bool(self._open)
+
     def pending(self) -> list[list]:
         """The open slots as ``[k, values, have]`` lists (JSON-able) for the store."""
         return [

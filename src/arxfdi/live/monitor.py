@@ -132,7 +132,8 @@ class UnitRunner:
         lag = 1 if lateness is None else max(1, math.ceil(lateness / spec.period - 1e-9))
         self.aligner = Aligner(len(spec.signals), spec.period, lag=lag, jitter=spec.jitter)
         self.paper_mode = spec.kind == "subsystem" and self.diag.mode == "paper"
-        self.last_values: np.ndarray | None = None  # values of the last processed slot
+        self.n_signals = len(spec.signals)
+        self.last_values: list[float] | np.ndarray | None = None  # of the last processed slot
         self.checkpointed_k = -1
         self.checkpointed_at = -math.inf  # monotonic time of the last checkpoint
         self.written_t0: float | None = None  # what the store holds of the aligner's state
@@ -203,7 +204,7 @@ class UnitRunner:
             d = self.diag
             return {
                 self.name: {
-                    "theta": [_finite_or_none(v) for v in d.theta],
+                    "theta": [v if v - v == 0.0 else None for v in d.theta.tolist()],
                     "noise_scale": d.noise_scale,
                     "threshold": d.detection_threshold,
                     "last_sample": k,
@@ -258,14 +259,18 @@ class UnitRunner:
         return n
 
     def _process_slot(self, slot: Slot) -> int:
+        return self.process_row(slot.k, slot.values.tolist(), slot.missing_before)
+
+    def process_row(self, k: int, values: list[float], miss: int) -> int:
+        """Process the closed slot ``k`` (``values`` in signal order, NaN where missing) after
+        ``miss`` slots without any value; returns how many events it produced."""
         spec = self.spec
         n_before = len(self.out.events)
         segment = 0
-        miss = slot.missing_before
         if miss > 0:
-            k0 = slot.k - miss
+            k0 = k - miss
             if miss <= spec.interpolate and self.last_values is not None:
-                a, b = self.last_values, slot.values
+                a, b = np.asarray(self.last_values, float), np.asarray(values, float)
                 for j in range(1, miss + 1):
                     w = j / (miss + 1)
                     v = (1 - w) * a + w * b
@@ -277,13 +282,13 @@ class UnitRunner:
                 if miss > spec.max_missing:
                     segment = 1
                     t_a = self.aligner.time_of(k0)
-                    t_b = self.aligner.time_of(slot.k - 1)
+                    t_b = self.aligner.time_of(k - 1)
                     self.out.gaps.append(
                         (self.name, t_a, t_b, miss, f"{miss} missing samples > max_missing")
                     )
-                    self._new_segment(slot.k)
-        self._step(slot.k, slot.values, store=True, segment=segment)
-        self.last_values = slot.values
+                    self._new_segment(k)
+        self._step(k, values, store=True, segment=segment)
+        self.last_values = values
         return len(self.out.events) - n_before
 
     def _times(self, d: dict[str, Any]) -> dict[str, Any]:
@@ -303,10 +308,12 @@ class UnitRunner:
     def _new_segment(self, k: int) -> None:
         self._record(self.diag.new_segment(), k)
 
-    def _step(self, k: int, values: np.ndarray, *, store: bool, segment: int = 0) -> None:
+    def _step(
+        self, k: int, values: list[float] | np.ndarray, *, store: bool, segment: int = 0
+    ) -> None:
         """One ``update`` with the slot's values; its events, sample and trace rows."""
         spec = self.spec
-        vals = values.tolist()
+        vals = values if type(values) is list else values.tolist()
         x = [v if -MAX_ABS_VALUE <= v <= MAX_ABS_VALUE else math.nan for v in vals]  # data.md
         t = self.aligner.time_of(k)
         if spec.kind == "subsystem":
@@ -316,8 +323,12 @@ class UnitRunner:
                 self._record(events, k)
             # what Diagnoser.last_step reports, read without building it (no theta copy)
             eng = d._engine
-            t_row = eng.last_t_row
-            stat = float(np.abs(t_row).max()) if t_row is not None and t_row.size else np.nan
+            absmax = getattr(eng, "last_t_absmax", None)
+            if absmax is not None:
+                stat = absmax()
+            else:
+                t_row = eng.last_t_row
+                stat = float(np.abs(t_row).max()) if t_row is not None and t_row.size else np.nan
             sig = getattr(eng, "scale", None)
             sig = np.nan if sig is None else sig
             self.out.trace.append((self.name, k, t, eng.last_z, sig, stat, d.detection_threshold))
@@ -340,8 +351,13 @@ class UnitRunner:
                     )
                 )
         if store:  # the values as received (repr of a float round-trips); not finite: null
-            # = json.dumps(..., separators=(",", ":")), which writes floats with repr
-            text = "[" + ",".join([repr(v) if v - v == 0.0 else "null" for v in vals]) + "]"
+            # = json.dumps(..., separators=(",", ":")), which writes floats with repr; with
+            # every value finite (their sum is) the list's repr without its spaces
+            total = sum(vals)
+            if total - total == 0.0:
+                text = repr(vals).replace(" ", "")
+            else:
+                text = "[" + ",".join([repr(v) if v - v == 0.0 else "null" for v in vals]) + "]"
             self.out.samples.append((self.name, k, t, segment, text))
 
     # ------------------------------------------------------------------ restart
@@ -517,6 +533,47 @@ class Monitor:
         if arrival is not None:
             self.lag = arrival - ts
 
+    def put_values(
+        self, keys: list[str], times: list[float], values: list[float], arrival: float
+    ) -> None:
+        """:meth:`put_value` for each value in turn, with the same result; a run of one
+        value per signal of a unit at one time (a unit's sample as a PLC publishes it) goes
+        to the aligner at once (:meth:`Aligner.add_row`) and its slot to the diagnoser."""
+        route = self.route
+        n = len(keys)
+        j = 0
+        while j < n:
+            hit = route.get(keys[j])
+            if hit is not None:
+                r = hit[0]
+                e = j + r.n_signals
+                ts = times[j]
+                if e <= n and times[e - 1] == ts:
+                    idx = [hit[1]]
+                    for jj in range(j + 1, e):
+                        h = route.get(keys[jj])
+                        if h is None or h[0] is not r or times[jj] != ts:
+                            break
+                        idx.append(h[1])
+                    else:
+                        last = r.aligner.last_k
+                        row = r.aligner.add_row(idx, ts, values[j:e])
+                        if row is not None:
+                            r.touched = True
+                            before = len(r.out.samples)
+                            n_ev = r.process_row(r.aligner.last_k, row, r.aligner.last_k - last - 1)
+                            if n_ev:
+                                self._new_events += n_ev
+                                if self.timing:
+                                    self._stamp(r.out.events[-n_ev:], arrival)
+                            self._pending_samples += len(r.out.samples) - before
+                            j = e
+                            continue
+            self.put_value(keys[j], times[j], values[j], arrival)
+            j += 1
+        if n:
+            self.lag = arrival - times[-1]
+
     def _stamp(self, records: list[EventRecord], arrival: float | None) -> None:
         now = time.time()
         for rec in records:
@@ -590,8 +647,8 @@ class Monitor:
             if a.t0 is not None:
                 if r.written_t0 != a.t0:
                     b.meta[f"t0:{r.name}"] = a.t0
-                pend = a.pending()
-                if pend or r.written_pending:  # open slots, or none any more
+                if a.has_open or r.written_pending:  # open slots, or none any more
+                    pend = a.pending()
                     b.meta[f"pending:{r.name}"] = {"slots": pend, "newest_ts": a.newest_ts()}
             b.events += r.out.events
             b.samples += r.out.samples
@@ -784,6 +841,10 @@ class Monitor:
     def handle(self, item: tuple) -> bool:
         """Apply one source item; True for end of data."""
         kind = item[0]
+        if kind == "vals":
+            _, arrival, keys, times, values = item
+            self.put_values(keys, times, values, arrival)
+            return False
         if kind == "many":
             eof = False
             for it in item[1]:

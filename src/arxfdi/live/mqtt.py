@@ -229,6 +229,15 @@ class Packets:
         while n - pos >= 2:
             b0 = buf[pos]
             b1 = buf[pos + 1]
+            end = pos + 2 + b1
+            if b0 == 0x32 and 2 <= b1 < 0x80 and end <= n:  # the usual: a small, complete QoS 1
+                j = pos + 4 + ((buf[pos + 2] << 8) | buf[pos + 3])  # PUBLISH (no DUP, RETAIN)
+                if j + 3 <= end and buf[j + 2] == 0:  # no properties
+                    acks += b"\x40\x02"
+                    acks += buf[j : j + 2]
+                    pubs.append((buf[pos + 4 : j], buf[j + 3 : end]))
+                    pos = end
+                    continue  # anything else: the general reading below, with its checks
             if b1 < 0x80:  # remaining length in one byte: every small PUBLISH
                 rl, i = b1, pos + 2
             else:

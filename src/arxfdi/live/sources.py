@@ -14,7 +14,9 @@ Every source runs in a thread of its own and puts items on the monitor's queue:
 * ``("count", name, n)``: a counter (reconnects, values without a source timestamp);
 * ``("eof",)``: a replayed file is exhausted;
 * ``("many", items)``: several of the above at once, in order (one queue operation for a whole
-  batch of messages or a replayed row).
+  batch of messages or a replayed row);
+* ``("vals", arrival, keys, times, values)``: many ``"v"`` items of one arrival time as three
+  parallel lists (the lean MQTT source's batch of valid messages: no tuple per message).
 
 :class:`ReplaySource` plays a CSV/Parquet file; :class:`PahoMqttSource` (paho-mqtt 2.x, the
 default) and :class:`MqttSource` (arxfdi's lean MQTT 5 subscriber, :mod:`arxfdi.live.mqtt`,
@@ -30,6 +32,7 @@ import asyncio
 import json
 import logging
 import math
+import re
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -57,6 +60,18 @@ MAX_RECONNECT_DELAY = 2.0
 MAX_ABS = 1e150
 #: Most items in one ``("many", items)`` of a source (the queue's bound counts batches).
 BATCH = 64
+#: Most values in one ``("vals", ...)`` item of the lean MQTT source.
+VALUES_BATCH = 1024
+#: The usual payload exactly as ``json.dumps`` (or with ``separators=(",", ":")``) writes it,
+#: both numbers JSON floats (RFC 8259 section 6 with a fraction or an exponent): the numbers'
+#: text, which ``float()`` turns into exactly the floats ``json.loads`` gives (CPython's JSON
+#: scanner calls ``float`` on the same text).  Anything else takes the full parse.
+_USUAL = re.compile(
+    rb'\{"ts": ?(-?(?:0|[1-9][0-9]*)(?:\.[0-9]+(?:[eE][-+]?[0-9]+)?|[eE][-+]?[0-9]+)), ?'
+    rb'"value": ?(-?(?:0|[1-9][0-9]*)(?:\.[0-9]+(?:[eE][-+]?[0-9]+)?|[eE][-+]?[0-9]+))\}'
+)
+#: Payloads up to this length are tried against :data:`_USUAL` first (bytes).
+_USUAL_MAX = 160
 
 
 def _preview(payload: bytes | str, n: int = 120) -> str:
@@ -343,16 +358,37 @@ class MqttSource:
         log.warning("mqtt: disconnected from %s:%s (%s)", self.host, self.port, why)
 
     def _on_messages(self, pairs: list[tuple[bytes, bytes]], now: float) -> None:
+        """Put a batch of messages on the queue: the valid usual payloads (:data:`_USUAL`) as
+        ``("vals", ...)`` items of up to :data:`VALUES_BATCH` values, everything else through
+        :func:`parse_payload` (the full checks) in between, the order kept."""
         topics = self.topics
-        items: list[tuple] = []
+        match = _USUAL.fullmatch
+        top = now + MAX_FUTURE
+        keys: list[str] = []
+        times: list[float] = []
+        values: list[float] = []
         for topic, payload in pairs:
-            name = topic.decode("utf-8", errors="replace")
-            _message_items(items, name, topics.get(topic), payload, now)
-            if len(items) >= BATCH - 1:  # (a message adds at most 2) on its way at once
-                self._put(("many", items))
-                items = []
-        if items:
+            key = topics.get(topic)
+            if key is not None and len(payload) <= _USUAL_MAX:
+                m = match(payload)
+                if m is not None:
+                    ts, value = float(m[1]), float(m[2])
+                    if 0.0 <= ts <= top and -MAX_ABS <= value <= MAX_ABS:
+                        keys.append(key)
+                        times.append(ts)
+                        values.append(value)
+                        if len(keys) >= VALUES_BATCH:
+                            self._put(("vals", now, keys, times, values))
+                            keys, times, values = [], [], []
+                        continue
+            items: list[tuple] = []  # the full parse: a value, a bad payload, or both
+            _message_items(items, topic.decode("utf-8", errors="replace"), key, payload, now)
+            if keys:
+                self._put(("vals", now, keys, times, values))
+                keys, times, values = [], [], []
             self._put(("many", items))
+        if keys:
+            self._put(("vals", now, keys, times, values))
 
     def stop(self) -> None:
         self.client.stop()
