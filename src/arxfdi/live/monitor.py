@@ -133,6 +133,8 @@ class UnitRunner:
         self.aligner = Aligner(len(spec.signals), spec.period, lag=lag, jitter=spec.jitter)
         self.paper_mode = spec.kind == "subsystem" and self.diag.mode == "paper"
         self.n_signals = len(spec.signals)
+        self.keys = list(spec.keys)  # the signals' keys, in signal order
+        self.order = list(range(self.n_signals))
         self.last_values: list[float] | np.ndarray | None = None  # of the last processed slot
         self.checkpointed_k = -1
         self.checkpointed_at = -math.inf  # monotonic time of the last checkpoint
@@ -308,6 +310,17 @@ class UnitRunner:
     def _new_segment(self, k: int) -> None:
         self._record(self.diag.new_segment(), k)
 
+    def _probe(self, eng: Any) -> None:
+        """The engine's readers :meth:`_step` calls per sample, looked up once per engine:
+        ``last_t_absmax`` (the compiled engines) and ``threshold`` (what
+        ``Diagnoser.detection_threshold`` calls when the engine has it)."""
+        self._probed = eng
+        self._absmax = getattr(eng, "last_t_absmax", None)
+        thr = getattr(eng, "threshold", None)
+        self._threshold = thr if callable(thr) else None
+
+    _probed: Any = None
+
     def _step(
         self, k: int, values: list[float] | np.ndarray, *, store: bool, segment: int = 0
     ) -> None:
@@ -323,15 +336,17 @@ class UnitRunner:
                 self._record(events, k)
             # what Diagnoser.last_step reports, read without building it (no theta copy)
             eng = d._engine
-            absmax = getattr(eng, "last_t_absmax", None)
-            if absmax is not None:
-                stat = absmax()
+            if eng is not self._probed:
+                self._probe(eng)
+            if self._absmax is not None:
+                stat = self._absmax()
             else:
                 t_row = eng.last_t_row
                 stat = float(np.abs(t_row).max()) if t_row is not None and t_row.size else np.nan
             sig = getattr(eng, "scale", None)
             sig = np.nan if sig is None else sig
-            self.out.trace.append((self.name, k, t, eng.last_z, sig, stat, d.detection_threshold))
+            thr = d.threshold if self._threshold is None else float(self._threshold())
+            self.out.trace.append((self.name, k, t, eng.last_z, sig, stat, thr))
         else:
             p = self.diag
             events = p.update(np.array(x))
@@ -548,14 +563,18 @@ class Monitor:
                 r = hit[0]
                 e = j + r.n_signals
                 ts = times[j]
-                if e <= n and times[e - 1] == ts:
-                    idx = [hit[1]]
-                    for jj in range(j + 1, e):
-                        h = route.get(keys[jj])
-                        if h is None or h[0] is not r or times[jj] != ts:
-                            break
-                        idx.append(h[1])
+                run = times[j:e]
+                if e <= n and run.count(ts) == len(run):
+                    if hit[1] == 0 and keys[j:e] == r.keys:  # in signal order (compared in C)
+                        idx = r.order
                     else:
+                        idx = [hit[1]]
+                        for jj in range(j + 1, e):
+                            h = route.get(keys[jj])
+                            if h is None or h[0] is not r:
+                                break
+                            idx.append(h[1])
+                    if len(idx) == r.n_signals:
                         last = r.aligner.last_k
                         row = r.aligner.add_row(idx, ts, values[j:e])
                         if row is not None:

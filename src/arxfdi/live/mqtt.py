@@ -41,6 +41,9 @@ import threading
 import time
 from collections.abc import Callable
 
+import numpy as np
+from numba import njit
+
 __all__ = [
     "MqttProtocolError",
     "MqttSubscriber",
@@ -186,6 +189,41 @@ def subscribe_packet(packet_id: int, topic_filter: str, qos: int) -> bytes:
     return b"\x82" + varint(len(body)) + body
 
 
+@njit(cache=True, nogil=True)
+def _scan_usual(buf, pos, spans, acks):  # pragma: no cover - compiled
+    """The run of *usual* packets from ``buf[pos]``: complete QoS 1 PUBLISH packets without
+    DUP or RETAIN, a one-byte Remaining Length (under 128 bytes) and no properties (3.3).
+    ``spans[c]`` gets packet ``c``'s topic start and end and payload start and end,
+    ``acks[4c : 4c + 4]`` its PUBACK (3.4, short form); stops at the first other packet, an
+    incomplete one or a full ``spans``.  Returns ``(count, position after the run)``."""
+    n = buf.shape[0]
+    c = 0
+    while n - pos >= 2 and c < spans.shape[0]:
+        b1 = buf[pos + 1]
+        end = pos + 2 + b1
+        if buf[pos] != 0x32 or b1 < 2 or b1 >= 0x80 or end > n:
+            break
+        j = pos + 4 + ((np.int64(buf[pos + 2]) << 8) | buf[pos + 3])
+        if j + 3 > end or buf[j + 2] != 0:
+            break
+        spans[c, 0] = pos + 4
+        spans[c, 1] = j
+        spans[c, 2] = j + 3
+        spans[c, 3] = end
+        acks[4 * c] = 0x40
+        acks[4 * c + 1] = 0x02
+        acks[4 * c + 2] = buf[j]
+        acks[4 * c + 3] = buf[j + 1]
+        c += 1
+        pos = end
+    return c, pos
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the packet scanner before the first read."""
+    Packets().feed(publish_packet(b"t", b"{}", 1, 1))
+
+
 class Packets:
     """Cuts complete control packets out of a stream of bytes read in arbitrary pieces.
 
@@ -226,17 +264,20 @@ class Packets:
         pubs: list[tuple[bytes, bytes]] = []
         acks = bytearray()
         others: list[tuple] = []
+        view = spans = ack_buf = None
         while n - pos >= 2:
             b0 = buf[pos]
             b1 = buf[pos + 1]
-            end = pos + 2 + b1
-            if b0 == 0x32 and 2 <= b1 < 0x80 and end <= n:  # the usual: a small, complete QoS 1
-                j = pos + 4 + ((buf[pos + 2] << 8) | buf[pos + 3])  # PUBLISH (no DUP, RETAIN)
-                if j + 3 <= end and buf[j + 2] == 0:  # no properties
-                    acks += b"\x40\x02"
-                    acks += buf[j : j + 2]
-                    pubs.append((buf[pos + 4 : j], buf[j + 3 : end]))
-                    pos = end
+            if b0 == 0x32 and b1 < 0x80:  # a run of usual packets, cut by the compiled scan
+                if view is None:
+                    view = np.frombuffer(buf, dtype=np.uint8)
+                    spans = np.empty(((n - pos) // 7 + 1, 4), dtype=np.int64)
+                    ack_buf = np.empty(4 * spans.shape[0], dtype=np.uint8)
+                c, after = _scan_usual(view, pos, spans, ack_buf)
+                if c:
+                    pubs += [(buf[a:b], buf[p:e]) for a, b, p, e in spans[:c].tolist()]
+                    acks += ack_buf[: 4 * c].tobytes()
+                    pos = int(after)
                     continue  # anything else: the general reading below, with its checks
             if b1 < 0x80:  # remaining length in one byte: every small PUBLISH
                 rl, i = b1, pos + 2
@@ -327,6 +368,7 @@ class MqttSubscriber:
 
     # ------------------------------------------------------------------ control
     def start(self) -> None:
+        warm_up()  # the first read does not wait for a compilation
         self._thread = threading.Thread(target=self._run, name="arxfdi-mqtt", daemon=True)
         self._thread.start()
 
