@@ -840,7 +840,13 @@ class Monitor:
             if eof:
                 self.ended = True
                 break
-            if self.commit_due():
+            # a regular commit once the burst is over (the source quiet: the loop above ran
+            # out of items), or one interval overdue; not between the events of a burst, whose
+            # own commits would wait behind its transaction in the writer
+            over = item is None or time.monotonic() - self._last_commit >= (
+                2 * self.live.commit_interval
+            )
+            if over and self.commit_due():
                 self.commit()
             self.take_checkpoints(items)
         self.process()

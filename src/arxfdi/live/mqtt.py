@@ -7,7 +7,9 @@ messages per subsystem sample that was most of the monitor's CPU (docs/live.md, 
 This client reads whatever the socket holds in one ``recv``, cuts every complete packet out of
 the buffer, hands the batch of ``(topic, payload)`` pairs to one callback, and acknowledges the
 batch's QoS 1 messages with one ``send`` after the callback returned (as paho does, after
-``on_message``).  paho-mqtt is still what the benchmark and the tests publish with.
+``on_message``).  Runs of the usual packet (a small QoS 1 PUBLISH without properties) are cut by
+a compiled scan (:func:`_scan_usual`), everything else by the general reading in Python.
+paho-mqtt is still what the benchmark and the tests publish with.
 
 What it speaks (OASIS MQTT Version 5.0, 2019; section numbers of that standard):
 
