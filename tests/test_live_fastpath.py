@@ -284,3 +284,32 @@ def test_update_with_lists_equals_update_with_arrays_and_the_statistic_shortcut(
     assert [e.to_dict() for e in ev_list] == [e.to_dict() for e in ev_arr]
     assert len(ev_list) >= 2
     assert d_list.theta.tobytes() == d_arr.theta.tobytes()
+
+
+def test_a_shorter_signature_matrix_is_the_first_columns_of_a_longer_one(tmp_path):
+    """The isolation's second ``_signatures`` call is served from its first (the kernel's
+    ``_PrefixSignatures``): the same numbers bit for bit, with and without a noise model's
+    whitening, for seeded parameters and every order of lengths."""
+    from arxfdi.engine.default_kernel import _PrefixSignatures
+    from arxfdi.engine.noise import whiten_rows
+
+    d = _diagnoser(tmp_path)
+    spec = d._engine.spec
+    rng = np.random.default_rng(17)
+    n_cached = 0
+    for trial in range(40):
+        theta = spec.ident0.theta + rng.normal(scale=0.05, size=spec.ident0.theta.size)
+        cw = np.ones(1) if trial % 2 else np.array([1.0, *rng.normal(scale=0.4, size=3)])
+
+        def compute(length, theta=theta, cw=cw):
+            H = spec.bank.matrix(spec.structure, theta, length)
+            return H if cw.size == 1 else whiten_rows(H, cw)
+
+        sigs = _PrefixSignatures(compute, spec.structure.max_lag + 2)
+        for length in rng.integers(1, 120, size=6):
+            H = sigs.H
+            n_cached += H is not None and sigs.min_length <= length <= H.shape[1]
+            got = sigs(int(length))
+            want = compute(int(length))
+            assert got.shape == want.shape and got.tobytes() == want.tobytes(), (trial, length)
+    assert n_cached > 50  # served from a longer matrix

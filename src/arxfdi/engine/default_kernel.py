@@ -1068,6 +1068,29 @@ def _bound_factor(gram: np.ndarray) -> np.ndarray:
     return out
 
 
+class _PrefixSignatures:
+    """``DefaultEngine._signatures`` of one view (one ``theta``, one ``C(q)``), remembering the
+    longest matrix computed: a shorter one is its first columns, the same numbers (row ``i``
+    is ``(P_L * r_D)(0 .. length - 1)`` by ``np.convolve`` of the same operands in the same
+    order, each shape's response ``r_D`` a causal recursion from rest, the whitening a causal
+    filter along the row; ``tests/test_live_fastpath.py`` checks it bit for bit).  Lengths
+    below ``min_length`` (the polynomials' length and less) are always computed."""
+
+    def __init__(self, compute, min_length: int) -> None:
+        self.compute = compute
+        self.min_length = min_length
+        self.H: np.ndarray | None = None
+
+    def __call__(self, length: int) -> np.ndarray:
+        H = self.H
+        if H is not None and self.min_length <= length <= H.shape[1]:
+            return np.ascontiguousarray(H[:, :length])
+        out = self.compute(length)
+        if length >= self.min_length and (H is None or length > H.shape[1]):
+            self.H = out
+        return out
+
+
 class DefaultKernelEngine:
     """Compiled default-mode engine with the interface of
     :class:`~arxfdi.engine.default.DefaultEngine` (see the module docstring)."""
@@ -1377,6 +1400,7 @@ class DefaultKernelEngine:
         view.frozen = [(int(a), int(b)) for a, b in self._frozen[: int(iv[V_NFROZ])]]
         for name in ("_signatures", "_span_fits", "_candidate_set", "_fit_detection", "_taps"):
             setattr(view, name, partial(getattr(DefaultEngine, name), view))
+        view._signatures = _PrefixSignatures(view._signatures, self.spec.structure.max_lag + 2)
         view.threshold = self.threshold
         return view, zpos
 
