@@ -222,17 +222,27 @@ def test_a_units_values_at_once_give_what_they_give_one_by_one(tmp_path, seed):
     stream = _stream(np.random.default_rng(seed), 3, 420)
     rng = np.random.default_rng(seed + 50)
     results = {}
-    for way in ("one by one", "at once"):
+    sizes = rng.integers(1, 40, size=len(stream)).tolist()
+    n_rest = 0
+    for way in ("one by one", "at once", "at once, stopping at events"):
         store = Store.open(str(tmp_path / f"{way}.db"))
         mon = Monitor(cfg, store, writer=False)
         mon.resume()
+        mon._in_loop = way.endswith("events")  # as in Monitor._loop
         pos = 0
-        while pos < len(stream):
-            chunk = stream[pos : pos + int(rng.integers(1, 40))]
+        for size in sizes:
+            chunk = stream[pos : pos + size]
             pos += len(chunk)
-            if way == "at once":
+            if not chunk:
+                break
+            if way.startswith("at once"):
                 keys, times, values = (list(c) for c in zip(*chunk, strict=True))
                 mon.handle(("vals", T0, keys, times, values))
+                while mon._rest is not None:  # the event's commit first, then the rest
+                    n_rest += 1
+                    mon.process()
+                    item, mon._rest = mon._rest, None
+                    mon.handle(item)
             else:
                 mon.handle(("many", [("v", k, t, v, T0) for k, t, v in chunk]))
             mon.process()
@@ -243,11 +253,13 @@ def test_a_units_values_at_once_give_what_they_give_one_by_one(tmp_path, seed):
         ]
         results[way] = (json.dumps(events, sort_keys=True), _tables(tmp_path / f"{way}.db"))
         store.close()
-    a, b = results["one by one"], results["at once"]
-    assert a[0] == b[0]
+    a = results["one by one"]
     assert len(json.loads(a[0])) >= 6  # steps and outliers of three units
-    for name in a[1]:
-        assert a[1][name] == b[1][name], name
+    assert n_rest >= 3  # items ended early at an event
+    for b in (results["at once"], results["at once, stopping at events"]):
+        assert a[0] == b[0]
+        for name in a[1]:
+            assert a[1][name] == b[1][name], name
     counters = dict(a[1]["counters"])
     for key in ("duplicates", "late", "irregular", "missing", "unknown_topics"):
         assert counters.get(key, 0) > 0, key  # the stream held each case

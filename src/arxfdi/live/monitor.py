@@ -480,6 +480,8 @@ class Monitor:
         self._counts_seen: dict[str, dict[str, int]] = {}
         self._pending_samples = 0
         self._new_events = 0
+        self._rest: tuple | None = None  # a ("vals", ...) item's values after an event's
+        self._in_loop = False  # Monitor._loop is running (an event ends an item early)
         self._dirty = False
         self.lag = None
         self.total_events = 0
@@ -549,11 +551,19 @@ class Monitor:
             self.lag = arrival - ts
 
     def put_values(
-        self, keys: list[str], times: list[float], values: list[float], arrival: float
-    ) -> None:
+        self,
+        keys: list[str],
+        times: list[float],
+        values: list[float],
+        arrival: float,
+        *,
+        stop_at_event: bool = False,
+    ) -> int:
         """:meth:`put_value` for each value in turn, with the same result; a run of one
         value per signal of a unit at one time (a unit's sample as a PLC publishes it) goes
-        to the aligner at once (:meth:`Aligner.add_row`) and its slot to the diagnoser."""
+        to the aligner at once (:meth:`Aligner.add_row`) and its slot to the diagnoser.
+        ``stop_at_event``: return right after the values that produced an event (so that its
+        commit is not delayed by the rest of a burst).  Returns how many values were used."""
         route = self.route
         n = len(keys)
         j = 0
@@ -581,17 +591,23 @@ class Monitor:
                             r.touched = True
                             before = len(r.out.samples)
                             n_ev = r.process_row(r.aligner.last_k, row, r.aligner.last_k - last - 1)
+                            self._pending_samples += len(r.out.samples) - before
+                            j = e
                             if n_ev:
                                 self._new_events += n_ev
                                 if self.timing:
                                     self._stamp(r.out.events[-n_ev:], arrival)
-                            self._pending_samples += len(r.out.samples) - before
-                            j = e
+                                if stop_at_event:
+                                    break
                             continue
+            events_before = self._new_events
             self.put_value(keys[j], times[j], values[j], arrival)
             j += 1
-        if n:
-            self.lag = arrival - times[-1]
+            if stop_at_event and self._new_events > events_before:
+                break
+        if j:
+            self.lag = arrival - times[j - 1]
+        return j
 
     def _stamp(self, records: list[EventRecord], arrival: float | None) -> None:
         now = time.time()
@@ -813,16 +829,20 @@ class Monitor:
                 w.close(raise_error=ok)  # what was handed over is committed first
 
     def _loop(self, items: queue.Queue, should_stop: Callable[[], bool]) -> None:
+        self._in_loop = True
         while True:
             if should_stop():
                 break
             if self._writer is not None:
                 self._writer.check()
             timeout = max(0.01, self.live.commit_interval - (time.monotonic() - self._last_commit))
-            try:
-                item = items.get(timeout=min(timeout, 0.2))
-            except queue.Empty:
-                item = None
+            if self._rest is not None:  # the values after the last event's, first
+                item, self._rest = self._rest, None
+            else:
+                try:
+                    item = items.get(timeout=min(timeout, 0.2))
+                except queue.Empty:
+                    item = None
             eof = False
             n = 0
             while item is not None:
@@ -848,7 +868,12 @@ class Monitor:
             )
             if over and self.commit_due():
                 self.commit()
-            self.take_checkpoints(items)
+            if self._rest is None:
+                self.take_checkpoints(items)
+        self._in_loop = False
+        while self._rest is not None:  # (stopped right after an event)
+            item, self._rest = self._rest, None
+            self.handle(item)
         self.process()
         self.commit(final=True)
 
@@ -868,7 +893,9 @@ class Monitor:
         kind = item[0]
         if kind == "vals":
             _, arrival, keys, times, values = item
-            self.put_values(keys, times, values, arrival)
+            used = self.put_values(keys, times, values, arrival, stop_at_event=self._in_loop)
+            if used < len(keys):  # an event: committed first, the rest next (Monitor._loop)
+                self._rest = ("vals", arrival, keys[used:], times[used:], values[used:])
             return False
         if kind == "many":
             eof = False
