@@ -16,7 +16,9 @@ of the first 100 units (all of them when there are no more).
 * **CPU** of the monitor process: user + system time (``/proc/PID/stat``) over the window,
   divided by the window, per 1,000 subsystem samples per second;
 * **highest sustained rate**: samples of 100 units published as fast as the publisher can; the
-  rate the monitor processed them at, and whether it kept up.
+  rate the monitor processed them at, and whether it kept up;
+* **CPU of one burst** in the monitor's processing thread, in process and without a broker
+  (:mod:`arxfdi.bench.live_burst`): what a unit late in a burst waits for.
 """
 
 from __future__ import annotations
@@ -452,11 +454,18 @@ def bench_live(
         if baseline is not None:
             base_results.append(one(sc, baseline, " (baseline)"))
         results.append(one(sc, None, ""))
+    burst_units, burst_n = (100, 10) if quick else (1000, 20)
+    bursts = []  # (label, result) of live_burst.py: the baseline's first
+    for label, src in ([("before", baseline)] if baseline is not None else []) + [("after", None)]:
+        progress(f"burst cost ({label}): {burst_units} units, {burst_n} bursts")
+        bursts.append((label, _burst_cost(burst_units, burst_n, src)))
+        progress(f"  {bursts[-1][1]}")
     load_after = _uptime()
     out = Path("out/live-quick") if out is None else Path(out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "live.md"
     section = _section(results, load_before, load_after, time.monotonic() - t0, quick)
+    section += "\n" + _burst_section(bursts, baseline)
     if base_results:
         section += "\n" + _baseline_section(base_results, results, baseline)
     text = path.read_text(encoding="utf-8") if path.is_file() else "# Live monitoring\n\n"
@@ -467,6 +476,58 @@ def bench_live(
         text = text.rstrip("\n") + "\n\n" + START + "\n" + section + END + "\n"
     path.write_text(text, encoding="utf-8")
     return path
+
+
+def _burst_cost(units: int, bursts: int, src: Path | None) -> dict[str, float]:
+    """:func:`arxfdi.bench.live_burst.burst_cost` in a process of its own, with the arxfdi of
+    ``src`` (``PYTHONPATH``) or this one."""
+    env = dict(os.environ)
+    if src is not None:
+        env["PYTHONPATH"] = str(Path(src).resolve())
+    script = Path(__file__).with_name("live_burst.py")
+    out = subprocess.run(
+        [sys.executable, str(script), str(units), str(bursts)],
+        capture_output=True, text=True, env=env, check=False, timeout=1800,
+    )  # fmt: skip
+    if out.returncode != 0:
+        raise RuntimeError(f"live_burst.py failed: {out.stderr.strip().splitlines()[-1:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _burst_section(bursts: list[tuple[str, dict[str, float]]], src: Path | None) -> str:
+    """The table of :mod:`arxfdi.bench.live_burst` (this version, and the baseline's)."""
+    rows = []
+    for label, b in bursts:
+        who = f"before (`{src}`)" if label == "before" else "this version"
+        rows.append(
+            f"| {who} | {b['units']:,} | {b['bursts']} | {b['events']} | {b['read_ms']:.1f} | "
+            f"{b['process_ms']:.1f} | {b['total_ms']:.1f} / {b['total_p90_ms']:.1f} | "
+            f"{b['commit_ms']:.1f} | {b['load']:.1f} |"
+        )
+    ratio = ""
+    if len(bursts) == 2:
+        a, b = bursts[0][1], bursts[1][1]
+        ratio = (
+            f"\nBefore / after: {a['total_ms'] / b['total_ms']:.1f} x less CPU per burst "
+            f"(read + parse {a['read_ms'] / b['read_ms']:.1f} x, processing "
+            f"{a['process_ms'] / b['process_ms']:.1f} x).\n"
+        )
+    return "\n".join(
+        [
+            "CPU of one burst in the monitor's processing thread (`arxfdi.bench.live_burst`: "
+            "in process, no broker; the bytes a broker delivers for every unit's sample, five "
+            "QoS 1 PUBLISH packets each, read 256 KiB at a time; `time.thread_time`, so the "
+            "writer thread's transactions and other processes do not count; ms, median over "
+            "the bursts, total also its 90th percentile; *commit*: building the regular commit "
+            "after each burst):",
+            "",
+            "| monitor | units | bursts | events | read + parse | processing "
+            "| total p50 / p90 | commit | load average |",
+            "|---|---:|---:|---:|---:|---:|---|---:|---:|",
+            *rows,
+            ratio,
+        ]
+    )
 
 
 START = "<!-- arxfdi bench live: start (generated) -->"
