@@ -8,10 +8,11 @@ lean client's packet reading (``Packets.feed``), the MQTT source's message handl
 (``MqttSource._on_messages``, onto a queue) and the monitor (``Monitor.handle`` / ``process``;
 the commits of events are handed to its store writer thread, as in the service).  Measured with
 ``time.thread_time`` (the CPU time of this thread only, so the writer's transactions and other
-processes do not count): per burst, *read + parse* and *processing*; the regular commit after
-each burst (its building here; its transaction runs in the writer) apart.  The same annealing
-subsystems, warm-up burst and outliers (one in each of the first 100 units) as the live
-scenarios.
+processes do not count), with the objects built at the start frozen out of the garbage
+collector as ``arxfdi monitor`` does: per burst, *read + parse* and *processing*; the regular
+commit after each burst (its building here; its transaction runs in the writer) apart.  The
+same annealing subsystems, warm-up burst and outliers (one in each of the first 100 units) as
+the live scenarios.
 
 Run as a script, so that ``--baseline`` can measure another source tree's monitor with the same
 code (``PYTHONPATH``): ``python live_burst.py UNITS BURSTS`` prints one JSON line.
@@ -19,6 +20,7 @@ code (``PYTHONPATH``): ``python live_burst.py UNITS BURSTS`` prints one JSON lin
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import queue
@@ -48,6 +50,8 @@ def burst_cost(units: int, bursts: int, seed: int = 1) -> dict[str, float]:
         store = Store.open(str(Path(tmp) / "store.db"))
         mon = Monitor(cfg, store, timing=True)
         mon.resume()
+        gc.collect()  # as arxfdi monitor does (arxfdi.live.service)
+        gc.freeze()
         src = sources.MqttSource.__new__(sources.MqttSource)  # no connection: fed directly
         src.topics = {
             t.encode(): k for t, k in sources.topic_map(cfg.live.topic, cfg.units).items()
@@ -120,6 +124,7 @@ def burst_cost(units: int, bursts: int, seed: int = 1) -> dict[str, float]:
             w, mon._writer = mon._writer, None
             w.close()
             store.close()
+            gc.unfreeze()
     r = np.array(rows) * 1e3
     total = r.sum(axis=1)
     return {

@@ -6,6 +6,7 @@ processed, everything is committed (with a checkpoint), and the process exits wi
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import queue
@@ -121,6 +122,7 @@ def run_monitor(
     source_done = threading.Event()
     deliverer = None
     source = None
+    frozen = False
 
     def on_commit(info: dict[str, Any]) -> None:
         if commits:
@@ -160,6 +162,12 @@ def run_monitor(
             timing=timing_file is not None,
         )
         info = monitor.resume()
+        # the diagnosers and everything else built so far live as long as the process: out of
+        # the garbage collector's generations, so its full collections (tens of ms at a
+        # thousand units) no longer traverse them while bursts are processed
+        gc.collect()
+        gc.freeze()
+        frozen = True
         if info["rerun_samples"]:
             log.info(
                 "resumed: %d stored sample(s) re-run from the checkpoints", info["rerun_samples"]
@@ -218,5 +226,7 @@ def run_monitor(
         if timing_file is not None:
             timing_file.close()
         sys.setswitchinterval(old_switch)
+        if frozen:
+            gc.unfreeze()
         for sig, h in old_handlers.items():
             signal.signal(sig, h)
