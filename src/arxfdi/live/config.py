@@ -51,6 +51,9 @@ class LiveConfig(_Strict):
     topic: str | None = None  # mqtt: "PREFIX/{signal}" (and {unit} with several units)
     client_id: str | None = None  # mqtt: fixed client id of the persistent session
     qos: Literal[0, 1] = 1
+    # mqtt: acknowledge a QoS 1 value once the commit that holds it is durable ("commit": a
+    # killed monitor loses nothing, the broker delivers it again) or on receipt ("receipt")
+    ack: Literal["commit", "receipt"] = "commit"
     # mqtt: "paho" (paho-mqtt 2.x) or "lean" (arxfdi.live.mqtt: about a tenth of paho's CPU
     # per message, for a thousand subsystems and more on one core; docs/live.md)
     mqtt_client: Literal["paho", "lean"] = "paho"

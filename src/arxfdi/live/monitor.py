@@ -487,6 +487,9 @@ class Monitor:
         self.total_events = 0
         self.ended = False  # the source said end of data
         self.source: Any = None  # set by the service that runs it
+        # the newest ("ack", n) item handled: the source's values up to n are in the units
+        # (processed samples or open slots), so a regular commit makes them durable
+        self._ack_seen: int | None = None
 
     # ------------------------------------------------------------------ start
     def resume(self) -> dict[str, Any]:
@@ -745,6 +748,8 @@ class Monitor:
         self.total_events += len(b.events)
         info = {"samples": n_samples, "last_sample": last_k, "last_time": last_t,
                 "checkpoint": bool(b.checkpoints)}  # fmt: skip
+        if not urgent:  # every unit with new values is in it: the source may acknowledge
+            info["ack"] = self._ack_seen
         job = Job(b, info, prune)
         if self._writer is not None:
             self._writer.submit(job)  # blocks only while the writer is MAX_PENDING behind
@@ -753,7 +758,13 @@ class Monitor:
             write_jobs(self.store, [job], self._done)
 
     def _done(self, jobs: list[Job], merged: Batch, started: float, durable: float) -> None:
-        """After the transaction of ``jobs`` is durable (the writer's thread, or this one)."""
+        """After the transaction of ``jobs`` is durable (the writer's thread, or this one):
+        the source acknowledges what they hold (``[live] ack = "commit"``), events and the
+        commit are announced."""
+        acks = [j.info["ack"] for j in jobs if j.info.get("ack") is not None]
+        release = getattr(self.source, "release", None)
+        if acks and release is not None:
+            release(max(acks))
         if self.timing:
             for j in jobs:
                 for rec in j.batch.events:
@@ -924,6 +935,8 @@ class Monitor:
         elif kind == "count":
             self._count(item[1], item[2])
             self._dirty = True
+        elif kind == "ack":  # the source's values up to this batch are in the units
+            self._ack_seen = item[1]
         elif kind == "eof":
             return True
         return False

@@ -7,8 +7,11 @@ messages per subsystem sample that was most of the monitor's CPU (docs/live.md, 
 This client reads whatever the socket holds in one ``recv``, cuts every complete packet out of
 the buffer, hands the batch of ``(topic, payload)`` pairs to one callback, and acknowledges the
 batch's QoS 1 messages with one ``send`` after the callback returned (as paho does, after
-``on_message``).  Runs of the usual packet (a small QoS 1 PUBLISH without properties) are cut by
-a compiled scan (:func:`_scan_usual`), everything else by the general reading in Python.
+``on_message``), or, with ``ack_later``, once the monitor says the batch is stored
+(:meth:`MqttSubscriber.release`; 4.9 flow control: unacknowledged messages stay in flight up to
+the Receive Maximum, and a session resumed after a lost connection gets them again).  Runs of
+the usual packet (a small QoS 1 PUBLISH without properties) are cut by a compiled scan
+(:func:`_scan_usual`), everything else by the general reading in Python.
 paho-mqtt is still what the benchmark and the tests publish with.
 
 What it speaks (OASIS MQTT Version 5.0, 2019; section numbers of that standard):
@@ -327,10 +330,15 @@ class MqttSubscriber:
     """Subscribe to ``topic_filter`` on ``host:port`` in a thread of its own (module docstring).
 
     ``on_messages(pairs, arrival)`` gets every batch of ``(topic bytes, payload bytes)`` read at
-    once (``arrival`` its ``time.time()``); it runs in the client's thread and the batch is
-    acknowledged when it returns.  ``on_connect(session_present)`` and ``on_disconnect(why)``
-    are called on each connection and loss.  ``subscribed`` is set once the broker granted the
-    subscription of the current connection, ``connected`` while connected.
+    once (``arrival`` its ``time.time()``; :attr:`batch` its number, counted from 1); it runs in
+    the client's thread and the batch is acknowledged when it returns, or, with
+    ``ack_later``, when :meth:`release` is called with that number or a larger one (MQTT 5,
+    4.9: the broker sends up to the Receive Maximum, 65,535 when the CONNECT does not say,
+    unacknowledged; the acknowledgements owed on a connection that is lost are dropped, since
+    the broker delivers those messages again on the next).  ``on_connect(session_present)``
+    and ``on_disconnect(why)`` are called on each connection and loss.  ``subscribed`` is set
+    once the broker granted the subscription of the current connection, ``connected`` while
+    connected.
     """
 
     def __init__(
@@ -349,6 +357,7 @@ class MqttSubscriber:
         password: str | None = None,
         min_delay: float = 1.0,
         max_delay: float = 10.0,
+        ack_later: bool = False,
     ):
         if qos not in (0, 1):
             raise ValueError(f"qos {qos!r}: allowed 0 or 1")
@@ -367,12 +376,37 @@ class MqttSubscriber:
         self._stop = threading.Event()
         self._sock: socket.socket | None = None
         self._thread: threading.Thread | None = None
+        self.ack_later = bool(ack_later)
+        self.batch = 0  # the number of the batch on_messages is handling
+        self._owed: list[tuple[int, bytes]] = []  # (batch, its PUBACKs) not sent yet
+        self._lock = threading.Lock()  # _owed and _sock
+        self._send_lock = threading.Lock()  # one writer on the socket at a time
 
     # ------------------------------------------------------------------ control
     def start(self) -> None:
         warm_up()  # the first read does not wait for a compilation
         self._thread = threading.Thread(target=self._run, name="arxfdi-mqtt", daemon=True)
         self._thread.start()
+
+    def release(self, batch: int) -> None:
+        """Send the acknowledgements owed for batches up to ``batch`` (``ack_later``): called
+        once their values are stored, from any thread."""
+        with self._lock:
+            sock, owed = self._sock, self._owed
+            done = [acks for b, acks in owed if b <= batch]
+            if not done:
+                return
+            self._owed = [(b, acks) for b, acks in owed if b > batch]
+        if sock is None:
+            return
+        try:
+            self._send(sock, b"".join(done))
+        except OSError as exc:  # the reader thread sees the broken connection too
+            log.warning("mqtt: acknowledgements not sent: %s", exc)
+
+    def _send(self, sock: socket.socket, data: bytes) -> None:
+        with self._send_lock:
+            _sendall(sock, data, self._stop)
 
     def stop(self, timeout: float = 10.0) -> None:
         """Send DISCONNECT (the session stays), close the socket, join the thread."""
@@ -399,6 +433,8 @@ class MqttSubscriber:
                     log.exception("mqtt: error while handling messages")
                     why = f"error while handling messages: {exc!r}"
                 finally:
+                    with self._lock:  # the next connection's broker delivers those again
+                        self._sock, self._owed = None, []
                     if self.connected.is_set():
                         delay = self.min_delay
                     self.connected.clear()
@@ -436,6 +472,8 @@ class MqttSubscriber:
         keepalive = int(props.get(_SERVER_KEEP_ALIVE, self.keepalive))
         sock.sendall(subscribe_packet(1, self.topic_filter, self.qos))
         sock.setblocking(False)
+        with self._lock:  # what a lost connection owed, the broker delivers again
+            self._sock, self._owed = sock, []
         self.connected.set()
         log.info(
             "mqtt: connected to %s:%s (session present: %s), subscribing to %s",
@@ -453,16 +491,19 @@ class MqttSubscriber:
                     last_sent = time.monotonic()
                 data = None
             if self._stop.is_set():
+                with self._lock:
+                    self._sock = None
                 try:
-                    sock.setblocking(True)
-                    sock.settimeout(2.0)
-                    sock.sendall(DISCONNECT_PACKET)
+                    with self._send_lock:
+                        sock.setblocking(True)
+                        sock.settimeout(2.0)
+                        sock.sendall(DISCONNECT_PACKET)
                 except OSError:
                     pass
                 return
             now = time.monotonic()
             if keepalive and ping_sent is None and now - last_sent >= keepalive:
-                _sendall(sock, PINGREQ_PACKET, self._stop)
+                self._send(sock, PINGREQ_PACKET)
                 last_sent = ping_sent = now
             if ping_sent is not None and now - ping_sent > 1.5 * keepalive:
                 raise ConnectionError(f"no answer from the broker for {1.5 * keepalive:g} s")
@@ -481,12 +522,16 @@ class MqttSubscriber:
     def _handle(self, sock: socket.socket, pubs: list, acks: bytes, others: list) -> bool:
         """Deliver a batch, then acknowledge it; the other packets.  True if anything was sent."""
         if pubs:
+            self.batch += 1
             self.on_messages(pubs, time.time())
             if self._stop.is_set():  # the batch may not have reached the monitor: not
                 return False  # acknowledged, the persistent session delivers it again
         sent = False
-        if acks:
-            _sendall(sock, acks, self._stop)
+        if acks and self.ack_later:
+            with self._lock:
+                self._owed.append((self.batch, acks))
+        elif acks:
+            self._send(sock, acks)
             sent = True
         for ptype, _flags, body in others:
             if ptype == SUBACK:

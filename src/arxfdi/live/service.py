@@ -69,6 +69,7 @@ def build_source(cfg: MonitorConfig, resume_after: float | None):
             qos=live.qos,
             reconnect=live.reconnect,
             template=live.topic,
+            ack=live.ack,
         )
     return sources.OpcUaSource(live.url, live.nodes, period=cfg.period, reconnect=live.reconnect)
 
@@ -199,16 +200,16 @@ def run_monitor(
         )
         ended_by_eof = monitor.ended
         stop.set()
-        source.stop()  # no new values; those already received are processed and committed
-        source_done.set()
-        source = None
+        source_done.set()  # no new values; those already received are processed and committed
         while True:
             try:
                 monitor.handle(items.get_nowait())
             except queue.Empty:
                 break
         monitor.process()
-        monitor.commit(final=True)
+        monitor.commit(final=True)  # and acknowledged ([live] ack = "commit"), then
+        source.stop()  # the connection closes (what arrived since, the broker sends again)
+        source = None
         if deliverer is not None and ended_by_eof:
             deadline = time.monotonic() + drain
             while store.outbox(pending_only=True) and time.monotonic() < deadline:

@@ -311,12 +311,14 @@ class MqttSource:
     anyway, since a broker without persistence forgets sessions.  A lost connection is retried
     after ``reconnect`` seconds, doubling up to 10 s.  Every batch of messages read at once is
     parsed here and put on the monitor's queue as one ``("many", items)``, at most
-    :data:`BATCH` items each; the broker gets the batch's acknowledgements after that.
+    :data:`BATCH` items each; the broker gets the batch's acknowledgements after that, or, with
+    ``ack = "commit"`` (``[live] ack``, the default), an ``("ack", batch)`` item follows the
+    batch's items and :meth:`release` sends them once the commit holding them is durable.
     """
 
     def __init__(
         self, url: str, topics: dict[str, str], *, client_id: str, qos: int, reconnect: float,
-        template: str,
+        template: str, ack: str = "commit",
     ):  # fmt: skip
         from arxfdi.live.mqtt import MqttSubscriber
 
@@ -337,7 +339,9 @@ class MqttSource:
             password=password,
             min_delay=reconnect,
             max_delay=max(10.0, reconnect),
+            ack_later=ack == "commit" and qos == 1,
         )
+        self.ack_later = self.client.ack_later
         self.connected = self.client.connected
         self.subscribed = self.client.subscribed  # the broker granted the subscription
         self._down_since: float | None = None
@@ -389,6 +393,12 @@ class MqttSource:
             self._put(("many", items))
         if keys:
             self._put(("vals", now, keys, times, values))
+        if self.ack_later:
+            self._put(("ack", self.client.batch))
+
+    def release(self, batch: int) -> None:
+        """The values of batches up to ``batch`` are stored: acknowledge them."""
+        self.client.release(batch)
 
     def stop(self) -> None:
         self.client.stop()
@@ -407,7 +417,7 @@ class PahoMqttSource:
 
     def __init__(
         self, url: str, topics: dict[str, str], *, client_id: str, qos: int, reconnect: float,
-        template: str,
+        template: str, ack: str = "commit",
     ):  # fmt: skip
         import paho.mqtt.client as mqtt
 
@@ -416,11 +426,16 @@ class PahoMqttSource:
         self.filter = subscription_filter(template)
         self.qos = qos
         self._mqtt = mqtt
+        self.ack_later = ack == "commit" and qos == 1
         self.client = mqtt.Client(
             callback_api_version=mqtt.CallbackAPIVersion.VERSION2,
             client_id=client_id,
             protocol=mqtt.MQTTv5,
+            manual_ack=self.ack_later,  # client.ack() once the value is stored
         )
+        self._seq = 0  # messages numbered as they arrive (the ("ack", n) items)
+        self._owed: list[tuple[int, int]] = []  # (number, mid) not acknowledged yet
+        self._lock = threading.Lock()
         if user:
             self.client.username_pw_set(user, password)
         self.client.reconnect_delay_set(min_delay=max(1, int(reconnect)), max_delay=10)
@@ -469,6 +484,8 @@ class PahoMqttSource:
     def _on_disconnect(self, client, userdata, flags, reason_code, properties) -> None:
         self.connected.clear()
         self.subscribed.clear()
+        with self._lock:  # the broker delivers them again on the next connection
+            self._owed = []
         if self._down_since is None:
             self._down_since = time.time()
         log.warning("mqtt: disconnected from %s:%s (%s)", self.host, self.port, reason_code)
@@ -478,6 +495,21 @@ class PahoMqttSource:
         _message_items(items, msg.topic, self.topics.get(msg.topic), msg.payload, time.time())
         if items:
             self._put(("many", items))
+        if self.ack_later and msg.qos == 1:
+            with self._lock:
+                self._seq += 1
+                self._owed.append((self._seq, msg.mid))
+                n = self._seq
+            self._put(("ack", n))
+
+    def release(self, batch: int) -> None:
+        """The values of messages up to number ``batch`` are stored: acknowledge them
+        (``Client.ack``; those owed on a lost connection the broker delivers again)."""
+        with self._lock:
+            done = [mid for n, mid in self._owed if n <= batch]
+            self._owed = [(n, mid) for n, mid in self._owed if n > batch]
+        for mid in done:
+            self.client.ack(mid, 1)
 
     def stop(self) -> None:
         self.client.disconnect()
