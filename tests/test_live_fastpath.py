@@ -99,8 +99,10 @@ def test_the_usual_payload_shortcut_gives_what_the_full_parse_gives():
         topic = f"p/{sig}" if rng.random() > 0.02 else "p/unknown"
         pairs.append((topic.encode(), p))
     src._on_messages(pairs, now)
+    # [live] ack = "commit": the batch ends with the item that lets its commit acknowledge it
+    assert got[-1] == ("ack", src.client.batch)
     flat = []
-    for item in got:
+    for item in got[:-1]:
         if item[0] == "vals":
             _, arrival, keys, times, values = item
             flat += [("v", k, t, v, arrival) for k, t, v in zip(keys, times, values, strict=True)]
