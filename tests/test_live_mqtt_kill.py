@@ -4,6 +4,7 @@ monitor had not stored, and the store ends exactly as an uninterrupted offline d
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import sqlite3
@@ -157,3 +158,52 @@ def test_kill_9_on_mqtt_loses_no_value(tmp_path, mqtt_client):
         assert twice == 0
     finally:
         con.close()
+
+
+@pytest.mark.parametrize("mqtt_client", ["lean", "paho"])
+def test_the_broker_keeps_sending_while_acknowledgements_wait(tmp_path, mqtt_client):
+    """Acknowledging after the commit needs the broker to send on while many QoS 1 messages
+    are unacknowledged: each client says a Receive Maximum of 65,535 in its CONNECT, which
+    Mosquitto 2 honours even with its default ``max_inflight_messages 20`` (a client that says
+    none gets 20: the stream would stall between commits)."""
+    from arxfdi.live.sources import MqttSource, PahoMqttSource
+
+    broker = Mosquitto(tmp_path / "broker")
+    broker.conf.write_text(
+        broker.conf.read_text().replace("max_inflight_messages 0", "max_inflight_messages 20")
+    )
+    broker.start()
+    kind = MqttSource if mqtt_client == "lean" else PahoMqttSource
+    src = kind(
+        f"mqtt://127.0.0.1:{broker.port}", {"t/x": "x"}, client_id="s", qos=1, reconnect=1.0,
+        template="t/{signal}", ack="commit",
+    )  # fmt: skip
+    got: list[tuple] = []
+    pub = None
+    try:
+        src.start(got.append)
+        assert src.subscribed.wait(30), "not subscribed"
+        pub = publisher(broker.port, "p")
+        for info in [
+            pub.publish("t/x", json.dumps({"ts": 1.7e9 + i, "value": 1.0}), qos=1)
+            for i in range(2000)
+        ]:
+            info.wait_for_publish(timeout=60)
+
+        def values() -> int:
+            return sum(
+                len(it[2]) if it[0] == "vals" else sum(x[0] == "v" for x in it[1])
+                for it in list(got)
+                if it[0] in ("vals", "many")
+            )
+
+        deadline = time.monotonic() + 30
+        while values() < 2000 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert values() == 2000  # none acknowledged (release was never called), all delivered
+    finally:
+        src.stop()
+        if pub is not None:
+            pub.loop_stop()
+            pub.disconnect()
+        broker.stop()

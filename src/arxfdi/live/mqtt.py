@@ -18,7 +18,8 @@ What it speaks (OASIS MQTT Version 5.0, 2019; section numbers of that standard):
 
 * CONNECT (3.1) with a fixed client id, Clean Start 0 and a Session Expiry Interval of
   0xFFFFFFFF (the session never expires), so the broker keeps the subscription and queues QoS 1
-  messages while the monitor or the broker is away; optional user name and password;
+  messages while the monitor or the broker is away; a Receive Maximum of 65,535; optional
+  user name and password;
 * CONNACK (3.2): a reason code >= 0x80 refuses the connection; a Server Keep Alive replaces
   ours;
 * SUBSCRIBE (3.8) to one filter with maximum QoS ``qos``, made again after every
@@ -168,6 +169,10 @@ def connect_packet(
     flags = (0x80 if username is not None else 0) | (0x40 if password is not None else 0)
     flags |= 0x02 if clean_start else 0
     props = b"" if clean_start else b"\x11\xff\xff\xff\xff"
+    # Receive Maximum (3.1.2.11.3) 65,535, said explicitly: absent, the protocol's default is
+    # the same, but Mosquitto then applies its max_inflight_messages (default 20), which would
+    # stall a monitor that acknowledges after its commit
+    props += b"\x21\xff\xff"
     var = _utf8("MQTT") + b"\x05" + bytes([flags]) + keepalive.to_bytes(2, "big")
     var += varint(len(props)) + props
     payload = _utf8(client_id)

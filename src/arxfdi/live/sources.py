@@ -457,6 +457,9 @@ class PahoMqttSource:
         c.on_subscribe = self._on_subscribe
         props = Properties(PacketTypes.CONNECT)
         props.SessionExpiryInterval = 0xFFFFFFFF  # never expires
+        # said explicitly (absent, Mosquitto applies its max_inflight_messages, default 20,
+        # which stalls acknowledgements after the commit): arxfdi.live.mqtt.connect_packet
+        props.ReceiveMaximum = 65535
         c.connect_async(self.host, self.port, keepalive=10, clean_start=False, properties=props)
         c.loop_start()
 
