@@ -352,20 +352,25 @@ CAVEATS = [
 
 
 def _revision() -> str:
-    """``git describe --always --dirty`` of the repository (engines change; the page says which)."""
+    """``git describe --always`` of the repository, ``-dirty`` when ``src/`` differs from it
+    (engines change; the page says which; the study's own outputs, this page and the
+    identified configs, do not count)."""
     import subprocess
 
     try:
         out = subprocess.run(
-            ["git", "describe", "--always", "--dirty"],
-            cwd=repo_root(),
-            capture_output=True,
-            text=True,
-            timeout=10,
-        )
+            ["git", "describe", "--always"],
+            cwd=repo_root(), capture_output=True, text=True, timeout=10,
+        )  # fmt: skip
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no", "src"],
+            cwd=repo_root(), capture_output=True, text=True, timeout=10,
+        )  # fmt: skip
     except (OSError, subprocess.SubprocessError):
         return "unknown"
-    return f"`{out.stdout.strip()}`" if out.returncode == 0 and out.stdout.strip() else "unknown"
+    if out.returncode != 0 or not out.stdout.strip():
+        return "unknown"
+    return f"`{out.stdout.strip()}{'-dirty' if dirty.stdout.strip() else ''}`"
 
 
 def write_page(daisy: list[dict], skab: dict | None, out: Path, elapsed: float) -> None:
