@@ -53,6 +53,7 @@ def burst_cost(units: int, bursts: int, seed: int = 1) -> dict[str, float]:
         gc.collect()  # as arxfdi monitor does (arxfdi.live.service)
         gc.freeze()
         src = sources.MqttSource.__new__(sources.MqttSource)  # no connection: fed directly
+        src.ack_later = False  # (no client: nothing to acknowledge)
         src.topics = {
             t.encode(): k for t, k in sources.topic_map(cfg.live.topic, cfg.units).items()
         }
