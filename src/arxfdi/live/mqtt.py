@@ -61,6 +61,9 @@ __all__ = [
 
 log = logging.getLogger("arxfdi.live")
 
+#: Linux's TCP_QUICKACK (``None`` elsewhere): see :meth:`MqttSubscriber._session`.
+QUICKACK = getattr(socket, "TCP_QUICKACK", None)
+
 #: Control packet types (first 4 bits of the fixed header, 2.1.2).
 CONNACK, PUBLISH, PUBACK, PUBREC, PUBREL, PUBCOMP = 2, 3, 4, 5, 6, 7
 SUBACK, UNSUBACK, PINGRESP, DISCONNECT, AUTH = 9, 11, 13, 14, 15
@@ -517,6 +520,12 @@ class MqttSubscriber:
                 continue
             try:
                 data = sock.recv(READ_SIZE)
+                if QUICKACK is not None and self.ack_later:
+                    # the PUBACKs wait for the commit, so nothing carries the TCP ACK back:
+                    # a delayed ACK (40 ms on Linux) would hold the broker's next packets
+                    # behind Nagle's algorithm; quick-ACK mode is reset by the kernel, so
+                    # it is set again after every read
+                    sock.setsockopt(socket.IPPROTO_TCP, QUICKACK, 1)
             except BlockingIOError:
                 data = None
                 continue

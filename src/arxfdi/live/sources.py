@@ -29,10 +29,12 @@ reused client can hang), builds a new client and subscribes again after every fa
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import logging
 import math
 import re
+import socket
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -43,6 +45,7 @@ from urllib.parse import urlparse
 import numpy as np
 
 from arxfdi.errors import ConfigError
+from arxfdi.live.mqtt import QUICKACK
 
 __all__ = ["MqttSource", "OpcUaSource", "PahoMqttSource", "ReplaySource", "parse_payload"]
 
@@ -499,6 +502,10 @@ class PahoMqttSource:
         if items:
             self._put(("many", items))
         if self.ack_later and msg.qos == 1:
+            sock = client.socket()
+            if QUICKACK is not None and sock is not None:  # as arxfdi.live.mqtt does
+                with contextlib.suppress(OSError):
+                    sock.setsockopt(socket.IPPROTO_TCP, QUICKACK, 1)
             with self._lock:
                 self._seq += 1
                 self._owed.append((self._seq, msg.mid))
