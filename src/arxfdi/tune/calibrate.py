@@ -694,7 +694,6 @@ def law_reference(diag, n: int, target: float, phi: float) -> dict:
     the Gumbel tail fit's threshold for ``target`` (crossings confirmed with probability
     ``phi``) and the variance inflation ``k``.  Returns ``law_threshold`` and ``law_inflation``
     (their medians) and ``law_interval`` (the 5 % and 95 % quantiles of the threshold)."""
-    from arxfdi.tune.tail import fit_tail
 
     rng = np.random.default_rng(LAW_SEED)
     B = _block(diag.m)
@@ -702,17 +701,26 @@ def law_reference(diag, n: int, target: float, phi: float) -> dict:
     # one record of R n residuals (one evaluation of the statistics), cut into R records
     z = law_residuals(diag.noise_law, float(diag.noise_scale), R * n, rng)
     M_all, ks = _largest_statistic(diag, z, np.ones(R * n, dtype=bool), pieces=R)
+    records = (M_all[r * n : (r + 1) * n] for r in range(R))
+    return _law_fields(records, B, target * 1e-6 / phi, float(np.median(ks)))
+
+
+def _law_fields(records, B: int, rate: float, inflation: float) -> dict:
+    """The Gumbel tail fit's threshold for ``rate`` on each record of the fitted law (blocks
+    of ``B``): their median and 5 % / 95 % quantiles, with ``inflation``; ``{}`` when a
+    record has fewer than ``3 B`` finite statistics."""
+    from arxfdi.tune.tail import fit_tail
+
     hs = []
-    for r in range(R):
-        M = M_all[r * n : (r + 1) * n]
+    for M in records:
         M = M[np.isfinite(M)]
         if M.size < 3 * B:
             return {}
-        hs.append(fit_tail(M, B, shape="gumbel").threshold(target * 1e-6 / phi))
+        hs.append(fit_tail(M, B, shape="gumbel").threshold(rate))
     return {
         "law_threshold": float(np.median(hs)),
         "law_interval": (float(np.quantile(hs, 0.05)), float(np.quantile(hs, 0.95))),
-        "law_inflation": float(np.median(ks)),
+        "law_inflation": inflation,
     }
 
 
@@ -1136,22 +1144,11 @@ def plant_law_reference(diag, n: int, target: float, phi: float) -> dict:
     :data:`LAW_REPLICATES` seeded records of ``n`` samples of :func:`plant_law_statistics`;
     ``target`` per 10^6 plant samples.  Returns ``law_threshold`` (median), ``law_interval``
     (5 % and 95 %) and ``law_inflation`` (1: the plant path has no inflation term)."""
-    from arxfdi.tune.tail import fit_tail
 
     rng = np.random.default_rng(LAW_SEED)
     B = 2 * max(diag.spans)
-    hs = []
-    for _ in range(LAW_REPLICATES):
-        M = plant_law_statistics(diag, n, rng)
-        M = M[np.isfinite(M)]
-        if M.size < 3 * B:
-            return {}
-        hs.append(fit_tail(M, B, shape="gumbel").threshold(target * 1e-6 / phi))
-    return {
-        "law_threshold": float(np.median(hs)),
-        "law_interval": (float(np.quantile(hs, 0.05)), float(np.quantile(hs, 0.95))),
-        "law_inflation": 1.0,
-    }
+    records = (plant_law_statistics(diag, n, rng) for _ in range(LAW_REPLICATES))
+    return _law_fields(records, B, target * 1e-6 / phi, 1.0)
 
 
 def _plant_quiet(config, run):
