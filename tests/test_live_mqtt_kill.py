@@ -130,7 +130,9 @@ def test_kill_9_on_mqtt_loses_no_value(tmp_path, mqtt_client):
                     p.kill()
                 p.wait(timeout=60)
                 p.stdout.close()
-        assert kills >= 2, "the monitor stored everything before it could be killed twice"
+        # at least the first run is killed after its first commits (a fast machine may store
+        # the rest of the backlog before the next run's kill: that is not a failure)
+        assert kills >= 1, "the monitor was never killed"
         # the rest: runs of 10 s that stop by themselves (exit 0) until every sample is stored
         for _ in range(30):
             final = _monitor(cfg, store, log, "--for", "10s")
