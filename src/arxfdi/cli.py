@@ -563,6 +563,12 @@ def bench_stochastic(ctx: typer.Context) -> None:
     _study("stochastic", ctx)
 
 
+@bench_app.command("skab-baseline", context_settings=_PASSTHROUGH, add_help_option=False)
+def bench_skab_baseline(ctx: typer.Context) -> None:
+    """Regenerate docs/skab-baseline.md: a PCA T2/Q monitor on SKAB's labelled files (--help)."""
+    _study("skab_baseline", ctx)
+
+
 @bench_app.command("real-data", context_settings=_PASSTHROUGH, add_help_option=False)
 def bench_real_data(ctx: typer.Context) -> None:
     """Regenerate docs/real-data.md: DaISy and SKAB measurements (--help: options)."""

@@ -14,6 +14,7 @@
 ``fleet``           :mod:`~arxfdi.bench.fleet`      the measured part of docs/fleet.md
 ``live``            :mod:`~arxfdi.bench.live`       the measured section of docs/live.md
 ``stochastic``      :mod:`~arxfdi.bench.stochastic`  docs/stochastic.md
+``skab-baseline``   :mod:`~arxfdi.bench.skab_baseline`  docs/skab-baseline.md
 ==================  ==============================  =====================================
 
 Each is also ``python -m arxfdi.bench.<module>``.  Their shared parts: seeded scenarios that
