@@ -213,3 +213,86 @@ def test_flagged_outputs_are_kept_out_of_later_regressors():
     innov = np.mean([_sensor_rmse("student", s, lags=1, where="noise") for s in range(2)])
     innov0 = np.mean([_sensor_rmse("student", s, lags=0, where="noise") for s in range(2)])
     assert innov < 1.2 * innov0
+
+
+def _first_outliers(seed: int, n: int = 400, sigma: float = 0.5):
+    """P1 with 10-sigma outliers on the output sensor at samples 1 and 2 (the diffuse start's
+    exact fit) and at 5 % of the others."""
+    rng = np.random.default_rng([53, seed])
+    u = rng.standard_normal(n)
+    e = sigma * rng.standard_normal(n)
+    y = np.zeros(n)
+    for t in range(1, n):
+        y[t] = 0.8 * y[t - 1] + u[t - 1] + e[t]
+    o = np.zeros(n)
+    hit = rng.random(n) < 0.05
+    o[hit] = 10 * sigma * rng.choice([-1.0, 1.0], hit.sum())
+    o[1], o[2] = 10 * sigma, -10 * sigma
+    return y + o, u
+
+
+@pytest.mark.parametrize("robust", ["student", "huber"])
+def test_the_robust_start_recovers_from_outliers_among_the_first_samples(robust):
+    """From theta = 0, P0 = 100 I the filter fits its first samples exactly: with outliers
+    there it is far off after 100 samples; the robust start (MM-estimate on those 100 samples)
+    is not, and its noise variance is below the diffuse start's (which absorbed the misfit)."""
+    far, near = 0, 0
+    for seed in range(4):
+        ym, u = _first_outliers(seed)
+        ends = []
+        for start in (0, K.start_samples(2)):
+            opts = K.KalmanOptions((1e-6,), 4.0, robust, 0.999, 1.0, 5, output_lags=1,
+                                   start=start)  # fmt: skip
+            st = K.init_kalman(ident.init_state(2, p0=100.0, sigma1=0.5), opts)
+            for t in range(1, 101):
+                st, _, _ = K.update(st, np.array([ym[t - 1], u[t - 1]]), ym[t])
+            ends.append(st)
+        diffuse, started = ends
+        assert started.block is None and diffuse.block is None
+        far += np.max(np.abs(diffuse.theta - [0.8, 1.0])) > 0.3
+        near += np.max(np.abs(started.theta - [0.8, 1.0])) < 0.15 and started.s2 < diffuse.s2
+    assert far >= 3 and near == 4
+
+
+def test_the_mm_estimate_resists_leverage_points():
+    """30 % of the rows with a gross regressor and response (bad leverage points): least
+    squares is pulled away, the MM-estimate stays; on clean rows the two agree (95 %
+    efficiency)."""
+    rng = np.random.default_rng(61)
+    X = np.column_stack((rng.standard_normal(200), np.ones(200)))
+    y = X @ [2.0, -1.0] + 0.3 * rng.standard_normal(200)
+    theta, s = K.mm_estimate(X, y)
+    ls = np.linalg.lstsq(X, y, rcond=None)[0]
+    assert np.max(np.abs(theta - ls)) < 0.05 and 0.2 < s < 0.4
+    bad = rng.random(200) < 0.3
+    X[bad, 0] = 10.0 + rng.standard_normal(bad.sum())
+    y[bad] = -20.0 + rng.standard_normal(bad.sum())
+    theta, _ = K.mm_estimate(X, y)
+    ls = np.linalg.lstsq(X, y, rcond=None)[0]
+    assert np.max(np.abs(theta - [2.0, -1.0])) < 0.1
+    assert np.max(np.abs(ls - [2.0, -1.0])) > 1.0
+    assert K.mm_estimate(np.ones((50, 2)), np.ones(50)) is None  # rank 1: no start
+
+
+def test_the_diagnoser_starts_robustly_unless_theta_is_commissioned(tmp_path):
+    """No ``theta`` configured: the robust start on the first ``start_samples`` samples,
+    checkpointed with its rows (a checkpoint inside the block continues exactly); a
+    commissioned ``theta`` is an informed prior: no start."""
+    phis, ys = _data(600, 5, outliers=0.05)
+    y = np.concatenate(([0.0], ys))
+    u = np.concatenate((phis[:, 1], [0.0]))
+    cfg = _cfg("default")
+    whole = Diagnoser.from_config(cfg)
+    assert whole.spec.ident0.options.start == K.start_samples(2) == 100
+    res = whole.process(y, u, trace=False)
+    first = Diagnoser.from_config(cfg)
+    part = first.process(y[:50], u[:50], trace=False).events
+    first.save(tmp_path / "ck.npz")
+    again = Diagnoser.load(tmp_path / "ck.npz")
+    assert again._engine.ident.block is not None
+    rest = again.process(y[50:], u[50:], trace=False).events
+    assert [e.to_dict() for e in part + rest] == [e.to_dict() for e in res.events]
+    np.testing.assert_array_equal(again.theta, whole.theta)
+    np.testing.assert_allclose(whole.theta, [0.8, 1.0], atol=0.08)
+    cfg["identification"]["theta"] = [0.8, 1.0]
+    assert Diagnoser.from_config(cfg).spec.ident0.options.start == 0

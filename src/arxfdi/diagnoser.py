@@ -612,7 +612,7 @@ class Diagnoser:
             from arxfdi.engine.kalman import KalmanState
 
             self._engine.ident = KalmanState.wrap(
-                ident, self.spec.ident0.options, st.get("kalman_recent")
+                ident, self.spec.ident0.options, st.get("kalman_recent"), st.get("kalman_block")
             )
         if self._side is None or "side_ints" not in st:
             return  # no monitor, or a checkpoint written before it existed
@@ -648,6 +648,9 @@ class Diagnoser:
         recent = getattr(getattr(self._engine, "ident", None), "recent", None)
         if recent is not None:  # method = "kalman": the regressor cleaning's last outputs
             state["kalman_recent"] = np.asarray(recent, float)
+        block = getattr(getattr(self._engine, "ident", None), "block", None)
+        if block is not None:  # method = "kalman": the robust start's rows so far
+            state["kalman_block"] = np.asarray(block, float)
         return state
 
     @classmethod
@@ -764,7 +767,7 @@ def _with_kalman(ic, state, na: int):
     regressor, cleaned of flagged outputs)."""
     if ic.method != "kalman":
         return state
-    from arxfdi.engine.kalman import KalmanOptions, init_kalman
+    from arxfdi.engine.kalman import KalmanOptions, init_kalman, start_samples
 
     kc = ic.kalman
     if ic.forgetting != 1.0:
@@ -777,8 +780,10 @@ def _with_kalman(ic, state, na: int):
 
         kc = KalmanConfig()
     q = kc.process_noise if isinstance(kc.process_noise, list) else [kc.process_noise]
+    # no commissioned theta: the robust start on the first samples (arxfdi.engine.kalman)
+    start = start_samples(state.theta.size) if ic.theta is None else 0
     opts = KalmanOptions(tuple(float(x) for x in q), kc.dof, kc.robust, kc.noise_forgetting,
-                         kc.prior_strength, kc.iterations, int(na))  # fmt: skip
+                         kc.prior_strength, kc.iterations, int(na), start)  # fmt: skip
     return init_kalman(state, opts)
 
 

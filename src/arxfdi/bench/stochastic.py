@@ -850,7 +850,7 @@ def daisy_study(root: Path, log) -> pd.DataFrame:
 
 # ------------------------------------------------------------------------ Kalman study
 def _filter_run(
-    kind, n, seed, *, outliers=0.0, where="sensor", step=None, q=(1e-6, 1e-6), lam=0.99
+    kind, n, seed, *, outliers=0.0, where="sensor", step=None, q=(1e-6, 1e-6), lam=0.99, start=True
 ):
     """Parameter errors of one run: ``kind`` is ``student``, ``huber``, ``none`` (Kalman) or
     ``rls`` (plain RLS with forgetting ``lam``).  ``step = (t, delta)`` changes theta.
@@ -879,7 +879,9 @@ def _filter_run(
     if kind == "rls":
         st = st0
     else:
-        opts = kalman.KalmanOptions(tuple(q), 4.0, kind, 0.999, 1.0, 5, output_lags=1)  # na of P1
+        # na of P1; the robust start of a filter given no commissioned theta (as the diagnoser)
+        opts = kalman.KalmanOptions(tuple(q), 4.0, kind, 0.999, 1.0, 5, output_lags=1,
+                                    start=kalman.start_samples(2) if start else 0)  # fmt: skip
         st = kalman.init_kalman(st0, opts)
     err = np.empty((n - 1, 2))
     for t in range(1, n):
