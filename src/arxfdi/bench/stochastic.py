@@ -998,18 +998,23 @@ def kalman_tracking_study(s: Settings, log) -> dict:
     for name, delta in (("a1 +0.1", (0.1, 0.0)), ("b -0.2", (0.0, -0.2))):
         j = 0 if delta[0] else 1
         size = abs(delta[j])
+        boot = np.random.default_rng([31, j]).integers(0, runs, (200, runs))  # same for all
         for kind, q in (("rls", None), ("student", qbest["student"]), ("none", qbest["none"])):
-            errs = np.mean(
+            per = np.array(
                 [
-                    np.abs(_filter_run(kind, 4000, 900 + r, step=(2000, delta), q=q)[:, j])
+                    np.abs(_filter_run(kind, 4000, 900 + r, step=(2000, delta), q=q)[1999:, j])
                     for r in range(runs)
-                ],
-                axis=0,
+                ]
             )
-            after = errs[1999:]
+            after = per.mean(axis=0)
             t50, t90 = _first_below(after, 0.5 * size), _first_below(after, 0.1 * size)
             res[f"{name} {kind} t50"] = t50
             res[f"{name} {kind} t90"] = t90
+            # the run-to-run spread of t50: bootstrap over the runs (the same resamples for
+            # every filter, so differences are paired)
+            res[f"{name} {kind} t50 boot"] = [
+                _first_below(per[ix].mean(axis=0), 0.5 * size) for ix in boot
+            ]
     log(f"kalman tracking: {res}")
     return res
 
