@@ -947,9 +947,10 @@ def kalman_study(s: Settings, log) -> dict:
         )
         return float(np.sqrt(np.mean(e * e)))
 
-    def per_run(kind):
-        """Per run: RMSE over samples 1000..5000 and over the start-up, samples 1..500."""
-        errs = [_filter_run(kind, n, r, outliers=0.05) for r in range(runs)]
+    def per_run(kind, start=True):
+        """Per run: RMSE over samples 1000..5000 and over the start-up, samples 1..500
+        (``start = False``: from the diffuse prior theta = 0, P0 = 100 I, no robust start)."""
+        errs = [_filter_run(kind, n, r, outliers=0.05, start=start) for r in range(runs)]
         return ([float(np.sqrt(np.mean(e[1000:] ** 2))) for e in errs],
                 [float(np.sqrt(np.mean(e[:500] ** 2))) for e in errs])  # fmt: skip
 
@@ -961,8 +962,9 @@ def kalman_study(s: Settings, log) -> dict:
         "student_clean": rmse("student", 0.0),
         **kalman_noise_outliers(s),
     }
-    for kind in ("student", "huber"):  # sensor outliers, run by run (the cause of the misses)
+    for kind in ("student", "huber"):  # sensor outliers, run by run, with and without the start
         res[f"{kind}_runs"], res[f"{kind}_startup"] = per_run(kind)
+        res[f"{kind}_diffuse_runs"], res[f"{kind}_diffuse_startup"] = per_run(kind, False)
     log(f"kalman RMSE: {res}")
     return res
 
