@@ -1670,38 +1670,42 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
             row("robust, Huber", "sensor outliers", "huber_contaminated", True),
         ],
     )  # fmt: skip
-    if "student_runs" in k:
+    if "student_diffuse_runs" in k:
         parts = []
         for label, kind in (("Student-t", "student"), ("Huber", "huber")):
-            runs_, start = np.array(k[f"{kind}_runs"]), np.array(k[f"{kind}_startup"])
-            bad = start > 1.0  # the start-up failed: errors larger than theta itself (~1)
-            rest = float(np.sqrt(np.mean(runs_[~bad] ** 2))) if np.any(~bad) else np.nan
+            with_, without = np.array(k[f"{kind}_runs"]), np.array(k[f"{kind}_diffuse_runs"])
+            # equal run lengths: the pooled RMSE is the root mean square of the runs' RMSEs
+            pooled = float(np.sqrt(np.mean(without**2)))
             parts.append(
-                f"{label}: {int(bad.sum())} of {bad.size} runs (RMSE over samples 1..500 "
-                + ", ".join(f"{x:.2f}" for x in start[bad])
-                + "; after sample 1000 "
-                + ", ".join(f"{x:.3f}" for x in runs_[bad])
-                + f"), the other runs {rest:.4f} = {rest / c0:.2f}x, median run "
-                f"{np.median(runs_):.4f}"
+                f"{label} {pooled / c0:.2f}x from the diffuse prior against "
+                f"{k[f'{kind}_contaminated'] / c0:.2f}x with the robust start (the three "
+                "largest runs after sample 1000: "
+                + ", ".join(f"{x:.3f}" for x in np.sort(without)[::-1][:3])
+                + " against "
+                + ", ".join(f"{x:.3f}" for x in np.sort(with_)[::-1][:3])
+                + f"; median run {np.median(without):.4f} against {np.median(with_):.4f})"
             )
         L += [
             "",
-            "Where the sensor-outlier ratio comes from (run by run, same runs): "
+            "The robust filters given no commissioned theta start robustly (module "
+            "`arxfdi.engine.kalman`, *Robust start*): after the first 100 samples their state "
+            "is replaced by an MM-estimate of theta on those samples (least trimmed squares "
+            "start, bisquare M-scale and M-step at 95 % efficiency; Yohai 1987, Maronna, "
+            "Martin and Yohai 2006, ch. 5 and 8), the filter's own noise variance and weights "
+            "at that estimate and the covariance its update would have reached with those "
+            "weights, P = R (sum lambda_i phi_i phi_i')^-1 + (n / 3) Q. Same runs, sensor "
+            "outliers, started from the diffuse prior (theta = 0, P0 = 100 I) instead: "
             + "; ".join(parts)
-            + ". The misses are start-ups, not the weight or the noise adaptation: a filter "
-            "started from a diffuse prior (theta = 0, P0 = 100 I) fits its first n_params "
-            "samples exactly, so an outlier among them (or in y(0), the first regressor) "
-            "cannot be told; its fit leaves theta far off with P already small (a sensor "
-            "outlier in the regressor is a leverage point), and the variational noise "
-            "variance absorbs the misfit (R_hat 20 to 35 instead of 1 in the worst run), "
-            "which keeps the later outliers' weights near 1; the error then decays at the "
-            "speed of the random walk (memory sqrt(R / (q E[phi_j^2])) = 420 and 1000 samples for "
-            "a1 and b at process noise q = 1e-6). A "
-            "robust start (a robust batch estimate of theta and R on the first samples, as "
-            "robust filters of time series are started: Maronna, Martin and Yohai 2006, "
-            "ch. 8) would remove it; not built (the filter's state would have to hold the "
-            "start-up samples through checkpoints). A commissioned start (`arxfdi identify` "
-            "writes theta0 and its covariance) begins from an informed prior instead; not "
+            + ". What the start removes: a filter started from the diffuse prior fits its "
+            "first n_params samples exactly, so an outlier among them (or in y(0), the first "
+            "regressor) cannot be told; its fit leaves theta far off with P already small (a "
+            "sensor outlier in the regressor is a leverage point), the variational noise "
+            "variance absorbs the misfit, which keeps the later outliers' weights near 1, "
+            "and the error then decays at the speed of the random walk (memory "
+            "sqrt(R / (q E[phi_j^2])) = 420 and 1000 samples for a1 and b at process noise "
+            "q = 1e-6). The high-breakdown start gives leverage points weight 0 whatever the "
+            "order of the samples. A commissioned start (`arxfdi identify` writes theta and "
+            "its covariance) begins from that informed prior and has no robust start; not "
             "measured here.",
         ]
     L += [
@@ -1725,11 +1729,26 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
             k50, k90 = k[f"{name} {kind} t50"], k[f"{name} {kind} t90"]
             # inf = inf: both never reach the level; compare the 50 % times then
             ok = k50 <= r50 and (k90 <= r90 or not (np.isfinite(k90) or np.isfinite(r90)))
-            rows.append([name, label, f"{r50} / {r90}", f"{k50} / {k90}", _verdict(ok)])
+            spread = ""
+            if f"{name} {kind} t50 boot" in k:  # paired bootstrap over the runs
+                d = np.array(k[f"{name} {kind} t50 boot"], float) - np.array(
+                    k[f"{name} rls t50 boot"], float
+                )
+                lo, hi = np.percentile(d, [5, 95])
+                spread = f"{k50 - r50:+d} ({lo:+.0f} to {hi:+.0f})"
+            rows.append([name, label, f"{r50} / {r90}", f"{k50} / {k90}", spread,
+                         _verdict(ok)])  # fmt: skip
     L += _table(
         ["step", "Kalman filter", "RLS 0.99 (50 % / 10 %)", "Kalman (50 % / 10 %)",
-         "at least as fast"], rows,
+         "Kalman - RLS at 50 % (90 % bootstrap interval)", "at least as fast"], rows,
     )  # fmt: skip
+    if "b -0.2 rls t50 boot" in k:
+        L += [
+            "",
+            "*bootstrap interval*: the 50 % time recomputed on 200 resamples of the runs "
+            "(the same resamples for every filter, so the difference is paired): how far the "
+            "measured difference moves with the runs drawn.",
+        ]
     if "student_efficiency" in k:
         eta = k["student_efficiency"]
         L += [
