@@ -920,6 +920,22 @@ def student_efficiency(dof: float) -> float:
     return float(a * a / b)
 
 
+def student_scale(dof: float) -> float:
+    """The t scale ``R`` a Student-t filter learns from ``N(0, 1)`` errors: the fixed point of
+    its variational update ``R = E[lambda e^2]``, ``lambda = (dof + 1) / (dof + e^2 / R)``."""
+    from scipy import integrate, stats
+
+    nu, r = float(dof), 1.0
+    for _ in range(200):
+        new = integrate.quad(
+            lambda e, r=r: (nu + 1.0) * e * e / (nu + e * e / r) * stats.norm.pdf(e), -40, 40
+        )[0]
+        if abs(new - r) <= 1e-10:
+            return float(new)
+        r = new
+    return float(r)
+
+
 def kalman_noise_outliers(s: Settings) -> dict:
     """RMSE with 5 % equation-noise outliers (the filter's measurement noise), 5000 samples."""
     out = {}
@@ -1750,23 +1766,47 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
             "measured difference moves with the runs drawn.",
         ]
     if "student_efficiency" in k:
+        from scipy import stats
+
         eta = k["student_efficiency"]
+        effs = ", ".join(f"dof {d:g}: {student_efficiency(d):.3f}" for d in (8, 20, 50))
+        # the share of samples weighted below 1/2 (lambda = (dof + 1) / (dof + e^2 / R) < 1/2
+        # iff e^2 > (dof + 2) R), before and after a step that raises the residual variance
+        # by Delta' Sigma Delta, at the t scale R the filter learns from unit Gaussian errors
+        r_t = student_scale(4.0)
+        flag = {v: 2.0 * stats.norm.sf(np.sqrt(6.0 * r_t / v)) for v in (1.0, 1.04, 1.056)}
         L += [
             "",
-            "Why the robust filter is slower: at equal steady-state error a filter cannot "
-            "track faster than the information it keeps per sample allows. RLS with "
-            "forgetting and the Kalman filter of a random walk are both exponential memories "
-            "(the step's error decays at the rate at which the noise is averaged); a robust "
-            "weight keeps, at the Gaussian, the fraction eta = E[psi']^2 / E[psi^2] of each "
-            f"sample's information: eta = {eta:.3f} for the Student-t with dof 4 (Huber "
-            "1964), so at RLS's steady-state error its memory is 1 / eta times longer: "
-            f"{k['a1 +0.1 rls t50'] / eta:.0f} and {k['b -0.2 rls t50'] / eta:.0f} samples "
-            "to 50 % predicted from RLS's times. The plain filter (eta = 1; "
-            f"steady-state RMSE {k['plain_kalman_steady']:.4f}, process noise "
+            "Why the robust filter is slower, and what else was checked. RLS with forgetting "
+            "and the Kalman filter of a random walk are exponential memories: linearised, "
+            "theta moves by gamma P phi psi(e) per sample, so a step's error decays at the "
+            "rate gamma E[psi'] and the steady-state error variance is proportional to "
+            "gamma E[psi^2] / E[psi'] (Ljung and Soderstrom 1983, ch. 4; Huber 1964 for the "
+            "M-estimate's variance). At equal steady-state error the decay rate is therefore "
+            "the linear filter's times eta = E[psi']^2 / E[psi^2], whatever the scaling of "
+            "P and Q (the process noise calibration cannot recover it): eta = "
+            f"{eta:.3f} for the Student-t weight with dof 4, so its 50 % times are predicted "
+            f"at {k['a1 +0.1 rls t50'] / eta:.0f} and {k['b -0.2 rls t50'] / eta:.0f} samples "
+            "from RLS's. The measured differences are within their bootstrap intervals of "
+            "that prediction or not, as the table says; the spread of a 50 % time over 40 "
+            "runs is several samples. The other candidates are small by construction: the "
+            "process noise is proportional to 1 / E[phi_j^2], the same memory in both "
+            "directions, as RLS's forgetting has; the variational noise variance has a "
+            "memory of 1 / (1 - rho) = 1000 samples, and a step raises the residual variance "
+            "by Delta' Sigma Delta = 0.056 (a1 +0.1) or 0.040 (b -0.2), so in the 100 "
+            "samples after the step R rises by less than 0.6 % (the gain by less than "
+            "0.3 %); the step's residuals are not taken for outliers: the share of samples "
+            f"weighted below 1/2 goes from {100 * flag[1.0]:.1f} % to {100 * flag[1.04]:.1f} "
+            f"% (b) or {100 * flag[1.056]:.1f} % (a1) of the samples (unit Gaussian errors, "
+            f"at the t scale the filter learns from them, R = {r_t:.3f}: the fixed point of "
+            "R = E[lambda e^2]). No defect was found: the plain filter (eta = 1; steady-state RMSE "
+            f"{k['plain_kalman_steady']:.4f}, process noise "
             f"{k['plain_process_noise'][0]:.3g}, {k['plain_process_noise'][1]:.3g}) keeps "
-            "pace with RLS; the robust one pays 1 / eta for its protection against outliers "
-            "(section above). A robust filter at least as fast as RLS at equal steady-state "
-            "error would need eta = 1, which no bounded-influence weight has.",
+            "pace with RLS, the robust one pays 1 / eta for its protection against outliers "
+            "(section above). At least as fast as RLS at equal steady-state error needs "
+            "eta = 1, which no bounded-influence weight has; a larger dof comes closer "
+            f"({effs}) and protects less (a 10-sigma error keeps the weight (dof + 1) / "
+            "(dof + 100 / R) at R of a unit variance).",
         ]
     c = res["cost"]
     L += [

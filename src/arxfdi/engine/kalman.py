@@ -34,9 +34,10 @@ Maronna, Martin and Yohai 2006, ch. 8), provided that prediction is the better o
 variance ``phi' P^- phi`` below the noise variance ``R`` (not while theta is still far from
 learnt, when a prediction is worse than a measurement and cleaning with it would feed the filter
 its own error: in 2 of 40 runs of docs/stochastic.md the start-up then took thousands of
-samples).  The prediction does not depend on ``e_t``, so a clean
-sample replaced by mistake (``|e| > 2.45 sigma`` with ``dof = 4``: 1.4 % of Gaussian samples)
-adds noise to one later error, no bias.  The filter keeps the last ``na`` regressands it saw and
+samples).  The prediction does not depend on ``e_t``, so a clean sample replaced by mistake
+(``e^2 > (dof + 2) R``: with ``dof = 4`` and the t scale ``R = 0.69 sigma^2`` the filter learns
+from Gaussian errors, ``|e| > 2.04 sigma``, 4.2 % of Gaussian samples) adds noise to one later
+error, no bias.  The filter keeps the last ``na`` regressands it saw and
 their cleaned values; a regressor entry is replaced only when the ``na`` output entries of the
 regressor are exactly those regressands, one update later each (so skipped updates, gaps and an
 engine's own corrections of diagnosed faults never misalign it).  A large ``y_t`` may also be a
