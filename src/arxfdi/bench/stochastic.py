@@ -1774,6 +1774,18 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         # iff e^2 > (dof + 2) R), before and after a step that raises the residual variance
         # by Delta' Sigma Delta, at the t scale R the filter learns from unit Gaussian errors
         r_t = student_scale(4.0)
+        within = ""
+        if "b -0.2 rls t50 boot" in k:  # is the predicted difference inside the interval?
+            said = []
+            for name in ("a1 +0.1", "b -0.2"):
+                d = np.array(k[f"{name} student t50 boot"], float) - np.array(
+                    k[f"{name} rls t50 boot"], float
+                )
+                lo, hi = np.percentile(d, [5, 95])
+                pred = k[f"{name} rls t50"] * (1.0 / eta - 1.0)
+                where = "inside" if lo <= pred <= hi else "outside"
+                said.append(f"{name}: {pred:+.0f}, {where} the interval {lo:+.0f} to {hi:+.0f}")
+            within = " (differences to RLS predicted " + "; ".join(said) + " of the measured one)"
         flag = {v: 2.0 * stats.norm.sf(np.sqrt(6.0 * r_t / v)) for v in (1.0, 1.04, 1.056)}
         L += [
             "",
@@ -1781,15 +1793,14 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
             "and the Kalman filter of a random walk are exponential memories: linearised, "
             "theta moves by gamma P phi psi(e) per sample, so a step's error decays at the "
             "rate gamma E[psi'] and the steady-state error variance is proportional to "
-            "gamma E[psi^2] / E[psi'] (Ljung and Soderstrom 1983, ch. 4; Huber 1964 for the "
+            "gamma E[psi^2] / E[psi'] (Ljung and Gunnarsson 1990, the tracking survey in "
+            "Automatica 26(1); Huber 1964 for the "
             "M-estimate's variance). At equal steady-state error the decay rate is therefore "
             "the linear filter's times eta = E[psi']^2 / E[psi^2], whatever the scaling of "
             "P and Q (the process noise calibration cannot recover it): eta = "
             f"{eta:.3f} for the Student-t weight with dof 4, so its 50 % times are predicted "
             f"at {k['a1 +0.1 rls t50'] / eta:.0f} and {k['b -0.2 rls t50'] / eta:.0f} samples "
-            "from RLS's. The measured differences are within their bootstrap intervals of "
-            "that prediction or not, as the table says; the spread of a 50 % time over 40 "
-            "runs is several samples. The other candidates are small by construction: the "
+            f"from RLS's{within}. The other candidates are small by construction: the "
             "process noise is proportional to 1 / E[phi_j^2], the same memory in both "
             "directions, as RLS's forgetting has; the variational noise variance has a "
             "memory of 1 / (1 - rho) = 1000 samples, and a step raises the residual variance "
