@@ -1784,8 +1784,11 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
                 lo, hi = np.percentile(d, [5, 95])
                 pred = k[f"{name} rls t50"] * (1.0 / eta - 1.0)
                 where = "inside" if lo <= pred <= hi else "outside"
-                said.append(f"{name}: {pred:+.0f}, {where} the interval {lo:+.0f} to {hi:+.0f}")
-            within = " (differences to RLS predicted " + "; ".join(said) + " of the measured one)"
+                said.append(
+                    f"{name} {pred:+.0f}, {where} the measured difference's 90 % interval "
+                    f"{lo:+.0f} to {hi:+.0f}"
+                )
+            within = " (predicted differences to RLS: " + "; ".join(said) + ")"
         flag = {v: 2.0 * stats.norm.sf(np.sqrt(6.0 * r_t / v)) for v in (1.0, 1.04, 1.056)}
         L += [
             "",
