@@ -585,6 +585,83 @@ def parameter_study(s: Settings, log) -> dict:
     return out
 
 
+def _bank_delay(bank, delta, chains: int, seed: int, pre: int) -> tuple[float, float]:
+    """Mean delay (and its SE) of the union of ``bank``'s CUSUMs on P1 with the true theta and
+    unit noise (no diagnoser), the change ``delta`` after ``pre`` fault-free samples (a false
+    alarm among those restarts the CUSUMs)."""
+    rng = np.random.default_rng([23, seed])
+    th0 = np.array([0.8, 1.0])
+    var_y = 2.0 / (1 - 0.64)
+    y, u = rng.standard_normal(chains) * np.sqrt(var_y), rng.standard_normal(chains)
+    S = np.zeros((chains, bank.size))
+    for _ in range(pre):
+        e = rng.standard_normal(chains)
+        v = np.outer(y, bank.delta[:, 0]) + np.outer(u, bank.delta[:, 1])
+        S = np.maximum(0.0, S + v * e[:, None] - 0.5 * v * v)
+        S[np.any(S >= bank.h, axis=1)] = 0.0
+        y, u = th0[0] * y + th0[1] * u + e, rng.standard_normal(chains)
+    new = th0 + delta
+    stop = np.full(chains, -1)
+    t = 0
+    while np.any(stop < 0) and t < 20000:
+        t += 1
+        e = rng.standard_normal(chains)
+        yn = new[0] * y + new[1] * u + e
+        eps = yn - th0[0] * y - th0[1] * u
+        v = np.outer(y, bank.delta[:, 0]) + np.outer(u, bank.delta[:, 1])
+        S = np.maximum(0.0, S + v * eps[:, None] - 0.5 * v * v)
+        stop[np.any(S >= bank.h, axis=1) & (stop < 0)] = t
+        y, u = yn, rng.standard_normal(chains)
+    done = stop[stop > 0].astype(float)
+    return float(done.mean()), float(done.std(ddof=1) / np.sqrt(done.size))
+
+
+def parameter_parts_study(s: Settings, log) -> dict:
+    """Where the step delays go: the parameter bank alone (its designs and thresholds, the true
+    theta and noise scale, no diagnoser), and the diagnoser with the additive engine reduced to
+    equation-noise outliers (fixed reference, the parameter study's trials)."""
+    cfg = p1_config(("parameter", "parameter_drift"), method="fixed")
+    structure = Diagnoser.from_config(cfg).structure
+    Sigma = np.diag([2.0 / (1 - 0.64), 1.0])
+    steps = (("a1 +0.1", "a1", (0.1, 0.0)), ("b -0.2", "b_u_1", (0.0, -0.2)))
+    out: dict = {"bank": [], "reduced": []}
+    for label, changes in (("default designs", None),
+                           ("designs = the changes", {"a1": 0.1, "b_u_1": 0.2})):  # fmt: skip
+        bank = par.designs(structure, np.array([0.8, 1.0]), ["a1", "b_u_1"], Sigma, 1.0,
+                           changes=changes, rate=1.0 / ARL0, n_ref=np.inf,
+                           n_scale=float(s.commission))  # fmt: skip
+        for i, (name, _, delta) in enumerate(steps):
+            rest = _bank_delay(bank, np.array(delta), s.optimum_chains, i, 0)
+            head = _bank_delay(bank, np.array(delta), s.optimum_chains, 10 + i, PRE + 400)
+            out["bank"].append({"designs": label, "change": name, "cusums": bank.size,
+                                "rest": rest, "head": head})  # fmt: skip
+            log(f"parameter bank alone, {label}, {name}: {rest[0]:.1f} / {head[0]:.1f}")
+    reduced = p1_config(("parameter", "parameter_drift"), method="fixed")
+    reduced["faults"] = {"locations": ["noise"],
+                         "shapes": ["outlier", "parameter", "parameter_drift"]}  # fmt: skip
+    bases = _bases(reduced, s)
+    for name, loc, delta in steps:
+        bound = _optimum_parameter(np.array(delta), s, 3 if loc == "a1" else 4)
+        delays, additive = [], 0
+        for i in range(s.trials):
+            kw = {"a": 0.8 + delta[0]} if loc == "a1" else {"b": 1.0 + delta[1]}
+            events, onset = _trial(bases[i % 4], 20000 + i + (0 if loc == "a1" else 5000),
+                                   int(8 * bound["optimum"]),
+                                   settle=("parameter", "parameter_drift"), **kw)  # fmt: skip
+            ev, _, _ = _first(events, onset, ("parameter", "parameter_drift"))
+            if ev is not None:
+                delays.append(ev.detected_at - onset)
+                additive += sum(1 for e in events if e.shape in ADDITIVE and e.revision == 0
+                                and onset <= e.detected_at < ev.detected_at)  # fmt: skip
+        d = np.array(delays, float)
+        out["reduced"].append({"change": name, "trials": s.trials, "detected": int(d.size),
+                               "delay": float(d.mean()),
+                               "delay_se": float(d.std(ddof=1) / np.sqrt(max(d.size, 2))),
+                               "additive_before": additive / s.trials})  # fmt: skip
+        log(f"parameter, additive engine reduced, {name}: delay {d.mean():.1f}")
+    return out
+
+
 # ------------------------------------------------------------------------- stuck study
 def stuck_study(s: Settings, log) -> dict:
     """``u`` quantised so that its sample-to-sample variation is 3 quantisation steps."""
@@ -1058,6 +1135,48 @@ def _table(header, rows) -> list[str]:
     return out
 
 
+def _parameter_parts_text(pp: dict, prm: dict, s: Settings) -> list[str]:
+    """The paragraph of study ``parameter_parts``: where the fixed-reference step delays go."""
+    bank = {(r["designs"], r["change"]): r for r in pp["bank"]}
+    red = {r["change"]: r for r in pp["reduced"]}
+    diag = {(r["reference"], r["change"]): r for r in prm["steps"]}
+    parts = []
+    for name, bound in (("a1 +0.1", 240), ("b -0.2", 535)):
+        b8, b4 = bank[("default designs", name)], bank[("designs = the changes", name)]
+        d8, r8 = diag[("fixed", name)], red[name]
+        opt = d8["optimum"]
+        parts.append(
+            f"{name}: optimum {opt:.1f}; the bank alone {b8['head'][0]:.1f} +- "
+            f"{b8['head'][1]:.1f} ({b8['cusums']} CUSUMs; {b8['rest'][0]:.1f} from rest), "
+            f"{b4['head'][0]:.1f} with designs = the changes ({b4['cusums']} CUSUMs); through "
+            f"the diagnoser {d8['delay']:.1f} +- {d8['delay_se']:.1f} (table above), with "
+            f"the additive engine reduced {r8['delay']:.1f} +- {r8['delay_se']:.1f} "
+            f"({r8['additive_before']:.2f} additive reports per trial before the detection); "
+            f"bound {bound}: the bank alone {'meets' if b8['head'][0] <= bound else 'misses'} "
+            f"it; the union of the bank's CUSUMs costs {b8['head'][0] - opt:.0f} samples "
+            f"over the optimum, the diagnoser {d8['delay'] - b8['head'][0]:+.0f} over the "
+            "bank alone"
+        )
+    return [
+        "*Where the delays go* (study `parameter_parts`, fixed reference): the bank alone is "
+        "the monitor's designs and thresholds run on P1 with the true theta and noise scale, "
+        f"no diagnoser ({s.optimum_chains} chains, after {PRE + 400} fault-free samples, the "
+        "trials' head start); *additive engine reduced*: the diagnoser of the table above "
+        "with the additive shapes and locations cut to outliers of the equation noise, on "
+        "the same trials. "
+        + "; ".join(parts)
+        + ". (The four commissioned diagnosers each trial continues share their estimated "
+        "noise scale, so the diagnoser's rows can differ from the bank alone by more than "
+        "their standard errors, which count the trials only.) So a test that pays less than "
+        "the union for the unknown direction (a chi-square "
+        "or GLR of the score over the parameter vector; Basseville and Nikiforov 1993, ch. 7 "
+        "and 8; Lai 1995) can win at most the union's part. With a fixed theta the a1 change "
+        "leaves the residual 0.1 y(t-1), coloured like y, which the additive engine explains "
+        "as steps and drifts first (section *All shapes together*); b's 0.2 u(t-1) is white.",
+        "",
+    ]
+
+
 def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
     """The page from the studies' results; ``cost`` is ``{study: (seconds, load0, load1)}``."""
     seconds = sum(c[0] for c in cost.values())
@@ -1395,6 +1514,8 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         "(a bias stays a bias, at this price).",
         "",
     ]
+    if "parameter_parts" in res:
+        L += _parameter_parts_text(res["parameter_parts"], res["parameter"], s)
     st = res["stuck"]
     d = st["delays"]
     L += ["## Stuck signals", ""]
@@ -1891,7 +2012,8 @@ def cost_study(s: Settings, log) -> dict:
 
 #: The studies of the page, in the order they run (``--only`` names them).
 STUDIES = ("cost", "variance", "outliers", "parameter", "stuck", "together", "false_alarms",
-           "false_alarms_100", "daisy", "kalman", "kalman_tracking", "drift_reference")  # fmt: skip
+           "false_alarms_100", "daisy", "kalman", "kalman_tracking", "drift_reference",
+           "parameter_parts")  # fmt: skip
 
 
 def _study(name: str, s: Settings, root: Path, log):
@@ -1909,6 +2031,7 @@ def _study(name: str, s: Settings, root: Path, log):
         "kalman": kalman_study,
         "kalman_tracking": kalman_tracking_study,
         "drift_reference": drift_sequential_reference,
+        "parameter_parts": parameter_parts_study,
     }[name]
     return fn(s, log)
 
