@@ -1078,16 +1078,23 @@ def kalman_tracking_study(s: Settings, log) -> dict:
     res["rls_steady"] = target
     qbest = {}
     for kind in ("student", "none"):  # the robust default and the plain filter
-        lo, hi = 1e-7, 1e-2
-        for _ in range(14):  # bisection on the scale, in log
-            mid = np.sqrt(lo * hi)
-            if steady(kind, tuple(mid * shape)) < target:
-                lo = mid
-            else:
-                hi = mid
-        qbest[kind] = tuple(np.sqrt(lo * hi) * shape)
+        # theta is static here, so the filter's error is its gain's noise: variance ~ gain ~
+        # sqrt(q), RMSE ~ q^(1/4) (random-walk Kalman filter in steady state).  Secant steps
+        # on log RMSE against log q from that slope, on the same seeds (a smooth function of
+        # q), until the RMSE is within 0.1 % of RLS's
+        scale, slope = 1e-5, 0.25
+        got = steady(kind, tuple(scale * shape))
+        for _ in range(8):
+            if abs(got / target - 1.0) < 1e-3:
+                break
+            new = scale * (target / got) ** (1.0 / slope)
+            new_got = steady(kind, tuple(new * shape))
+            if new_got != got and new != scale:
+                slope = float(np.clip(np.log(new_got / got) / np.log(new / scale), 0.1, 1.0))
+            scale, got = new, new_got
+        qbest[kind] = tuple(scale * shape)
         key = "" if kind == "student" else "plain_"
-        res[f"{key}kalman_steady"] = steady(kind, qbest[kind])
+        res[f"{key}kalman_steady"] = got
         res[f"{key}process_noise"] = qbest[kind]
     res["student_efficiency"] = student_efficiency(4.0)
     for name, delta in (("a1 +0.1", (0.1, 0.0)), ("b -0.2", (0.0, -0.2))):
