@@ -1162,7 +1162,7 @@ def _parameter_parts_text(pp: dict, prm: dict, s: Settings) -> list[str]:
             f"bound {bound}: the bank alone {'meets' if b8['head'][0] <= bound else 'misses'} "
             f"it; the union of the bank's CUSUMs costs {b8['head'][0] - opt:.0f} samples "
             f"over the optimum, the diagnoser {d8['delay'] - b8['head'][0]:+.0f} over the "
-            "bank alone"
+            f"bank alone, {d8['delay'] - r8['delay']:+.0f} of them the additive engine's"
         )
     return [
         "*Where the delays go* (study `parameter_parts`, fixed reference): the bank alone is "
