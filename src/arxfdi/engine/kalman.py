@@ -78,12 +78,12 @@ with the state); at the ``start``-th update its state is replaced by
    ``P_tilde = P / R``; ``beta = alpha_n R``; ``tau`` = the block's samples with ``lambda < 1/2``;
    the last ``na`` regressands flagged so are cleaned from the next regressors as above.
 
-``start = START_SAMPLES`` by default: the warm-up of a model that is not commissioned
-(:data:`arxfdi.io.config.WARMUP_UNKNOWN`, samples in which the engines raise no alarm), and at
-least ``10 p``.  If the block's regressors do not determine ``theta`` (rank ``< p``: a constant
-input) the filter continues from its own state.  With ``robust = "none"`` (the textbook filter)
-and with a commissioned ``theta`` (``arxfdi identify`` writes it and its covariance, an informed
-prior) there is no such start.
+``start = start_samples(p) = max(100, 10 p)`` in the diagnoser: the warm-up of a model that is
+not commissioned (:data:`arxfdi.io.config.WARMUP_UNKNOWN`, samples in which the engines raise no
+alarm by default), and at least ``10 p``.  If the block's regressors do not determine ``theta``
+(rank ``< p``: a constant input) the filter continues from its own state.  With
+``robust = "none"`` (the textbook filter) and with a commissioned ``theta`` (``arxfdi identify``
+writes it and its covariance, an informed prior) there is no such start.
 
 ``rho`` (``noise_forgetting``) lets ``R`` follow slow changes (Sarkka and Nummenmaa's heuristic
 dynamics; memory about ``1 / (1 - rho)``); ``rho = 1`` accumulates.  With ``robust = "huber"``
