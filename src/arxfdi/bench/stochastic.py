@@ -1514,8 +1514,8 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         "change's own), and with a `robust` reference the thresholds also carry the "
         "commissioning's estimation error. At a1 +0.1 the split alone takes the optimum "
         f"({opt_a1:.0f}) to {opt_a1 + np.log(4) / i_a1:.0f} (4 CUSUMs) and "
-        f"{opt_a1 + np.log(8) / i_a1:.0f} (8): the bound 240 leaves almost no room for the "
-        "rest. With the additive shapes configured (as here), the additive "
+        f"{opt_a1 + np.log(8) / i_a1:.0f} (8), to first order (the bank alone is measured "
+        "below: less). With the additive shapes configured (as here), the additive "
         "engine sometimes explains part of the changed residual as an additive fault first; "
         "the monitor then corrects that and the parameter test loses those samples' evidence "
         "(a bias stays a bias, at this price).",
