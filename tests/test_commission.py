@@ -141,6 +141,19 @@ def test_level_messages_name_the_signal_and_the_operating_point():
     assert "2.71e+03 times the 0.09" in scale_message(244.0, 0.09, "d.csv")
 
 
+def test_level_messages_leave_a_set_point_at_its_operating_point_alone():
+    """A set-point at two levels (70 % / 30 % of the time) whose mean is the offset: its MAD is
+    one level's noise, so the median lies many robust SDs from the mean; not a level error
+    (the DaISy winding's I3 current gave such a warning on its second half)."""
+    rng = np.random.default_rng(15)
+    level = np.where(np.arange(1000) % 10 < 7, 0.6, -1.4)  # mean 0
+    sp = 687.4 + level + 0.05 * rng.standard_normal(1000)
+    assert level_messages(["I3"], [sp], {"I3": 687.4}, "d.csv") == []
+    # the same signal moved to another operating point is still named
+    msgs = level_messages(["I3"], [sp + 4.0], {"I3": 687.4}, "d.csv")
+    assert len(msgs) == 1 and "'I3' sits at 691.97" in msgs[0]
+
+
 # ----------------------------------------------------------------------------- identify
 def test_identify_learns_operating_point_covariance_and_noise():
     y, u = _arx(4000, 3, y0=94.6, u0=3.0)

@@ -148,3 +148,26 @@ def test_random_dropouts_are_rarely_taken_for_a_coarse_clock(rate):
     for phase in (0.0, 0.3, 0.7):
         t = np.floor(np.arange(1200) * (1 + rate) + phase)
         assert coarse_clock(t, 1.0) is not None
+
+
+def test_plant_data_say_when_few_samples_can_be_tested(tmp_path):
+    """The plant path names the subsystems that are left blind as the single path does: the
+    same 1.06 s sampler in whole seconds, forced onto the time grid, misses one sample in 17."""
+    from arxfdi.model.line import line_config, simulate_line
+    from arxfdi.plant import PlantDiagnoser, load_plant_data
+
+    X, _ = simulate_line(1200, n_zones=2, sigma_e=0.2, rng=7)
+    df = pd.DataFrame(X.to_numpy(), columns=X.columns)
+    df.insert(0, "time", pd.Timestamp("2026-01-01")
+              + pd.to_timedelta(np.floor(np.arange(len(df)) * 1.06), unit="s"))  # fmt: skip
+    path = tmp_path / "plant.csv"
+    df.to_csv(path, index=False)
+    cfg = line_config(2, warmup=50)
+    outputs = [s["output"] for s in cfg["subsystems"]]
+    for consecutive, blind in ((None, False), (False, True)):
+        cfg["data"] = {"time": "time"} | ({} if consecutive is None else {"consecutive": False})
+        plant = PlantDiagnoser.from_config(cfg)
+        text = " ".join(load_plant_data(path, plant).messages)
+        assert ("samples can be tested" in text) == blind, text
+        for out in outputs:
+            assert (f"(subsystem {out!r}): only" in text) == blind

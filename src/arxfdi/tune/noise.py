@@ -39,7 +39,7 @@ Colour
     gap are joined, a small approximation.
 
 Checks of new data against the commissioning (``arxfdi diagnose``)
-    :func:`level_messages`: a signal whose median lies more than :data:`LEVEL_SDS` robust SDs
+    :func:`level_messages`: a signal whose median lies more than :data:`LEVEL_SDS` SDs
     (in the new data) from its ``[model] offsets`` value; :func:`scale_message`: a noise scale
     at the end of the run more than :data:`SCALE_RATIO` times away from the commissioned one.
 """
@@ -217,7 +217,7 @@ def fit_noise_model(e: np.ndarray, *, max_ar: int = 5, level: float = 0.01) -> N
     )
 
 
-#: the data's median may lie this many robust SDs of the signal from the configured operating
+#: the data's median may lie this many SDs of the signal from the configured operating
 #: point before ``arxfdi diagnose`` warns (a plant at its operating point sits within about 1)
 LEVEL_SDS = 3.0
 #: ... and the noise scale at the end of a run this many times from the commissioned one
@@ -230,8 +230,11 @@ def level_messages(
     """Warnings for signals whose level in the data is far from the configured operating point.
 
     ``|median(x) - x0| > LEVEL_SDS * spread`` with ``x0`` the ``[model] offsets`` value (0 when
-    absent) and ``spread`` the robust SD ``1.4826 MAD`` of the signal in these data (its SD if
-    the MAD is 0, and at least ``1e-9 max(1, |x0|)``).
+    absent) and ``spread`` the larger of the robust SD ``1.4826 MAD`` and the SD of the signal
+    in these data (at least ``1e-9 max(1, |x0|)``).  The SD is there for signals that sit at a
+    few levels (a set-point, a switched input): their MAD is the spread of one level only, and
+    a set-point current of the DaISy winding record at its training mean, spending 70 % of the
+    time at one level, lay "3.3 robust SDs" from its operating point with the MAD alone.
     """
     out = []
     off = offsets or {}
@@ -242,15 +245,13 @@ def level_messages(
             continue
         x0 = float(off.get(name, 0.0))
         med = float(np.median(x))
-        spread = 1.4826 * float(np.median(np.abs(x - med)))
-        if spread == 0.0:
-            spread = float(x.std())
+        spread = max(1.4826 * float(np.median(np.abs(x - med))), float(x.std()))
         spread = max(spread, 1e-9 * max(1.0, abs(x0)))
         dist = abs(med - x0) / spread
         if dist > LEVEL_SDS:
             where = f"[model] offsets {name} = {x0:.6g}" if name in off else "no [model] offsets"
             out.append(
-                f"warning: {source}: signal {name!r} sits at {med:.6g} (robust SD "
+                f"warning: {source}: signal {name!r} sits at {med:.6g} (SD "
                 f"{spread:.3g}), {dist:.3g} SDs from the config's operating point ({where}): "
                 "the model works on deviations from it, so residuals will be dominated by the "
                 "level; identify on data from this operating point (`arxfdi identify` writes "
