@@ -23,6 +23,7 @@ from arxfdi.fleet.dataset import open_dataset
 from arxfdi.fleet.segment import ChainState, SegmentData, run_segment
 from arxfdi.fleet.store import Store, events_table
 from arxfdi.fleet.worker import Piece, new_diagnoser, read_segment, run_piece
+from arxfdi.io.timebase import build_timebase
 from arxfdi.model.line import line_config, simulate_line
 
 SHAPES = ("outlier", "step", "drift")
@@ -168,6 +169,35 @@ def test_one_pass_with_regular_time_equals_process(tmp_path):
     assert (st_.period, st_.t0, st_.time_kind) == (0.5, 0.0, "numeric")
     table = events_table(events, "single", st_)
     assert table.column("reported_time").to_pylist() == [0.5 * e.reported_at for e in events]
+
+
+@pytest.mark.parametrize("setting", [None, True, False])
+def test_a_coarse_clock_is_decided_as_diagnose_decides_it(tmp_path, setting):
+    """A 1.06 s sampler stamped in whole seconds (2 s steps evenly spread): with ``[data]
+    consecutive`` absent the fleet reads the rows as consecutive samples, as ``arxfdi
+    diagnose`` does (its events equal ``process()`` on the rows, in one pass and chained, where
+    a chained segment's overlap row is not processed twice); ``false`` keeps the time grid,
+    on which one sample in 17 is missing."""
+    cfg, frame = loop_data(5, 2500)
+    values = frame.to_numpy()
+    ref = arxfdi.Diagnoser.from_config(cfg).process(values[:, 0], values[:, 1:], trace=False)
+    assert len(ref.events) > 0
+    cfg["data"] = {"time": "t"} | ({} if setting is None else {"consecutive": setting})
+    t = 1.7e9 + np.floor(np.arange(len(values)) * 1.06)
+    one, _, _ = chain(cfg, values, [0, len(values)], tmp_path / "one", times=t)
+    cut, _, _ = chain(cfg, values, [0, 800, 801, 1900, len(values)], tmp_path / "cut", times=t)
+    assert one == cut
+    assert (one == ref.events) == (setting is not False)
+    state = Store(tmp_path / "cut").read_state("x", len(values))
+    assert state.consecutive == (setting is not False) and state.rows == len(values)
+    # the decision is diagnose's: build_timebase on the same stamps
+    from arxfdi.fleet.segment import rows_are_samples
+    from arxfdi.io.config import load_config
+
+    dc = load_config(cfg).data
+    tb = build_timebase(t, t.size, period=None, jitter=dc.jitter, interpolate=0,
+                        max_missing=dc.max_missing, consecutive=dc.consecutive)  # fmt: skip
+    assert rows_are_samples(t, dc) == (tb.row_seconds is not None)
 
 
 # ---------------------------------------------------------------------- checkpoints, pieces

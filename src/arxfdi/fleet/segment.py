@@ -30,9 +30,16 @@ import pandas as pd
 
 from arxfdi.errors import DataError
 from arxfdi.fleet.configs import LoopConfig
-from arxfdi.io.timebase import _to_grid, build_timebase
+from arxfdi.io.timebase import _to_grid, build_timebase, coarse_clock
 
-__all__ = ["PERIOD_ROWS", "ChainState", "SegmentData", "SegmentOutput", "run_segment"]
+__all__ = [
+    "PERIOD_ROWS",
+    "ChainState",
+    "SegmentData",
+    "SegmentOutput",
+    "rows_are_samples",
+    "run_segment",
+]
 
 #: The sampling period, when ``[data] period`` is not given, is the median step of this many
 #: leading rows of the loop (docs/fleet.md).
@@ -56,6 +63,9 @@ class ChainState:
     t0: float | None = None
     period: float | None = None
     last_time: float | None = None
+    #: rows read as consecutive samples: ``[data] consecutive``, or decided by the first
+    #: segment from the loop's first :data:`PERIOD_ROWS` time stamps (``None`` before that)
+    consecutive: bool | None = None
 
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), sort_keys=True)
@@ -106,6 +116,25 @@ def infer_period(times: np.ndarray, source: str) -> float:
     return float(np.median(steps))
 
 
+def rows_are_samples(head: np.ndarray, dc) -> bool:
+    """Whether a loop's rows are read as consecutive samples, decided as ``arxfdi diagnose``
+    decides it (:func:`arxfdi.io.timebase.build_timebase`): ``[data] consecutive`` when set;
+    otherwise when the period is inferred (or configured between the median step ``q`` and
+    ``2 q``) and the loop's first :data:`PERIOD_ROWS` time stamps show a sampler slower than
+    the clock that stamps it (:func:`arxfdi.io.timebase.coarse_clock`).  A loop of at most
+    that many rows is decided on all its stamps, as ``diagnose`` decides a file."""
+    if dc.consecutive is not None:
+        return bool(dc.consecutive)
+    times = np.asarray(head[:PERIOD_ROWS], dtype=float)
+    steps = np.diff(times)
+    if steps.size == 0 or np.any(~(steps > 0)):
+        return False  # build_timebase names the problem
+    q = float(np.median(steps))
+    if dc.period is not None and not q < dc.period < 2 * q:
+        return False
+    return coarse_clock(times, q) is not None
+
+
 def run_segment(
     diag,
     loop: LoopConfig,
@@ -120,19 +149,28 @@ def run_segment(
     ``diag`` is the loop's :class:`arxfdi.Diagnoser` or :class:`arxfdi.PlantDiagnoser` after
     the previous segment (a fresh one for the first), ``state`` the matching chain state.
     """
-    if data.times is None or loop.data.consecutive is True:
-        # without a time column, or with [data] consecutive = true: every row is the next
-        # sample (events carry data rows; the fleet maps times only onto a regular grid; it
-        # does not decide consecutive from the stamps: a segment sees only part of them)
-        events, tr, skipped = _process(diag, loop.kind, data.values, trace)
+    dc = loop.data
+    consecutive = state.consecutive
+    if data.times is not None and state.rows == 0:
+        head = data.head_times if data.head_times is not None else data.times
+        consecutive = rows_are_samples(head, dc)
+    if data.times is None or consecutive:
+        # without a time column, or with rows read as consecutive samples ([data] consecutive
+        # = true, or a clock as coarse as the sampling, decided on the loop's first rows):
+        # every row is the next sample (events carry data rows; the fleet maps times only onto
+        # a regular grid).  The previous segment's last row, read for the time grid, is not
+        # processed again.
+        values = data.values[1:] if data.overlap else data.values
+        events, tr, skipped = _process(diag, loop.kind, values, trace)
         new = dataclasses.replace(
             state,
             rows=state.rows + data.n_new,
             samples=diag.n_samples,
             events=state.events + len(events),
+            consecutive=consecutive,
+            last_time=None if data.times is None else float(data.times[-1]),
         )
         return SegmentOutput(events, tr if trace else None, new, skipped)
-    dc = loop.data
     t0, period = state.t0, state.period
     if state.rows == 0:
         t0 = float(data.times[0])
@@ -174,6 +212,7 @@ def run_segment(
         t0=t0,
         period=period,
         last_time=float(data.times[-1]),
+        consecutive=False,
     )
     frame = None
     if trace:
