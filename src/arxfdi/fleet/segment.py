@@ -30,7 +30,7 @@ import pandas as pd
 
 from arxfdi.errors import DataError
 from arxfdi.fleet.configs import LoopConfig
-from arxfdi.io.timebase import _to_grid, build_timebase, coarse_clock
+from arxfdi.io.timebase import _to_grid, build_timebase, coarse_clock, time_seconds
 
 __all__ = [
     "PERIOD_ROWS",
@@ -274,15 +274,8 @@ def table_times(tables: list, column: str, source: str) -> tuple[np.ndarray, str
             raise DataError(f"{source}: row {row}, column {column!r}: empty time")
         return ns.astype(np.int64) / 1e9, "datetime"
     s = pd.concat([x.to_pandas().astype(object) for x in cols], ignore_index=True)
-    num = pd.to_numeric(s, errors="coerce")
-    if num.notna().all():
-        return num.to_numpy(dtype=float), "numeric"
-    parsed = pd.to_datetime(s, errors="coerce")
-    bad = parsed.isna()
-    if bad.any():
-        row = int(np.flatnonzero(bad.to_numpy())[0])
-        raise DataError(f"{source}: row {row}, column {column!r}: {s.iloc[row]!r} is not a time")
-    return parsed.astype("datetime64[ns]").astype("int64").to_numpy() / 1e9, "datetime"
+    seconds, kind, _ = time_seconds(s, column, source)  # times with a zone: in UTC
+    return seconds, kind
 
 
 def event_columns(events: list, kind: str) -> dict[str, list]:

@@ -16,17 +16,90 @@ from arxfdi.errors import DataError
 __all__ = ["read_table", "signals_from_frame"]
 
 
+def _sniff_separator(path: Path, name: str) -> str:
+    """The field separator of a text table: tab for ``.tsv``; otherwise the one of ``,``
+    ``;`` and tab that splits the header line into the most fields (``,`` on a tie).  A
+    semicolon-separated export (the convention where the decimal separator is a comma) is
+    read as such."""
+    if name.endswith(".tsv"):
+        return "\t"
+    import gzip
+
+    opener = gzip.open if name.endswith(".gz") else open
+    with opener(path, "rt", encoding="utf-8", errors="replace") as fh:
+        header = ""
+        for line in fh:
+            if line.strip():
+                header = line
+                break
+    counts = {sep: header.count(sep) for sep in (",", ";", "\t")}
+    best = max(counts, key=lambda k: (counts[k], k == ","))
+    return best if counts[best] > 0 else ","
+
+
+def _drop_non_data_rows(df: pd.DataFrame, source: str) -> pd.DataFrame:
+    """Rows of a CSV that are not data, dropped and said: a repeated header (every cell its
+    column's name: exports appended to each other) and a units row right below the header
+    (every filled cell text that is not a number, at least half of them filled, the next
+    rows numbers).  The file line of each
+    remaining row is kept for messages (``attrs["file_lines"]``)."""
+    if df.empty:
+        return df
+    cols = [str(c) for c in df.columns]
+    cells = df.astype("string").apply(lambda c: c.str.strip())
+    header = np.all(cells.to_numpy() == np.asarray(cols, dtype=object), axis=1)
+    drop = np.asarray(header, dtype=bool).copy()
+    msgs = []
+    if drop.any():
+        lines = ", ".join(str(int(i) + 2) for i in np.flatnonzero(drop)[:5])
+        more = " ..." if drop.sum() > 5 else ""
+        msgs.append(f"{source}: {int(drop.sum())} repeated header row(s) skipped (file line(s) "
+                    f"{lines}{more})")  # fmt: skip
+    first = cells.iloc[0]
+    filled = first.notna() & (first != "")
+    textual = filled & pd.to_numeric(first, errors="coerce").isna()
+    units_like = bool((textual == filled).all()) and 2 * int(filled.sum()) >= len(cols)
+    if not drop[0] and len(df) > 1 and units_like:
+        nxt = cells.iloc[1:].head(20)
+        numeric_below = [
+            pd.to_numeric(nxt[c].replace("", np.nan).dropna(), errors="coerce").notna().all()
+            for c in nxt.columns
+        ]
+        if sum(numeric_below) >= max(1, len(cols) - 1):  # a time column may be text
+            drop[0] = True
+            units = ", ".join(
+                f"{c} [{u}]" for c, u in zip(cols[:4], first.tolist()[:4], strict=False)
+            )
+            msgs.append(f"{source}: file line 2 read as units, not data ({units}"
+                        f"{' ...' if len(cols) > 4 else ''})")  # fmt: skip
+    if not drop.any():
+        return df
+    lines = np.flatnonzero(~drop) + 2
+    out = df.loc[~drop].reset_index(drop=True)
+    out.attrs["file_lines"] = lines
+    out.attrs["messages"] = msgs
+    return out
+
+
 def read_table(path: str | Path) -> pd.DataFrame:
-    """Read a CSV (``.csv``, ``.txt``, ``.csv.gz``) or Parquet (``.parquet``, ``.pq``) table."""
+    """Read a CSV (``.csv``, ``.txt``, ``.tsv``, ``.csv.gz``) or Parquet (``.parquet``, ``.pq``)
+    table.
+
+    CSV: the separator is sniffed from the header line (``,``, ``;`` or tab,
+    :func:`_sniff_separator`); with ``;`` or tab a decimal comma is read as a decimal point
+    (:func:`_numeric_column`); repeated header rows and a units row below the header are
+    skipped and said (``attrs["messages"]``, which the commands print).
+    """
     path = Path(path)
     if not path.is_file():
         raise DataError(f"{path}: data file not found")
     name = path.name.lower()
+    sep = ","
     try:
         if name.endswith((".parquet", ".pq")):
             df = pd.read_parquet(path)
         elif name.endswith((".csv", ".txt", ".csv.gz", ".tsv")):
-            sep = "\t" if name.endswith(".tsv") else ","
+            sep = _sniff_separator(path, name)
             df = pd.read_csv(path, sep=sep, dtype=str, keep_default_na=False)
         else:
             raise DataError(f"{path}: unknown data format; use .csv, .tsv or .parquet")
@@ -34,8 +107,12 @@ def read_table(path: str | Path) -> pd.DataFrame:
         raise
     except Exception as exc:  # pandas/pyarrow raise many types for unreadable files
         raise DataError(f"{path}: cannot read the table: {str(exc).splitlines()[0]}") from None
+    csv = not name.endswith((".parquet", ".pq"))
+    if csv:
+        df = _drop_non_data_rows(df, str(path))
     df.attrs["source"] = str(path)
-    df.attrs["csv"] = not name.endswith((".parquet", ".pq"))
+    df.attrs["csv"] = csv
+    df.attrs["decimal_comma"] = csv and sep != ","
     return df
 
 
@@ -62,11 +139,17 @@ def _numeric_column(df: pd.DataFrame, col: str, source: str) -> np.ndarray:
     if pd.api.types.is_numeric_dtype(s) and not pd.api.types.is_bool_dtype(s):
         return s.to_numpy(dtype=float, na_value=np.nan)
     text = s.astype("string").str.strip()
+    if df.attrs.get("decimal_comma"):  # "12,5" and "1,2e-3" of a ;-separated export
+        comma = text.str.fullmatch(r"[+-]?\d*,\d+(?:[eE][+-]?\d+)?").fillna(False)
+        if comma.any():
+            text = text.where(~comma, text.str.replace(",", ".", regex=False))
     values = pd.to_numeric(text, errors="coerce")
     bad = values.isna() & ~text.isna() & ~text.isin(_NA_TEXT)
     if bad.any():
         row = int(np.flatnonzero(bad.to_numpy())[0])
-        line = f" (file line {row + 2})" if df.attrs.get("csv") else ""
+        lines = df.attrs.get("file_lines")
+        file_line = int(lines[row]) if lines is not None else row + 2
+        line = f" (file line {file_line})" if df.attrs.get("csv") else ""
         raise DataError(
             f"{source}: row {row}{line}, column {col!r}: {text.iloc[row]!r} is not a number"
         )

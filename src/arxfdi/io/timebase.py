@@ -55,6 +55,8 @@ class TimeBase:
     messages: list[str] = field(default_factory=list)
     #: the time of each data row in seconds when the rows are the grid (``[data] consecutive``)
     row_seconds: np.ndarray | None = None
+    #: the times carried a zone: they are UTC and events say so (``+00:00``)
+    utc: bool = False
 
     def row_of_grid(self, k: int) -> int:
         """The data row at grid index ``k``, or the next data row after it (for missing samples)."""
@@ -70,7 +72,7 @@ class TimeBase:
         else:
             value = self.t0 + k * self.period
         if self.time_kind == "datetime":
-            return pd.Timestamp(round(value * 1e9)).isoformat()
+            return pd.Timestamp(round(value * 1e9), tz="UTC" if self.utc else None).isoformat()
         return float(value)
 
 
@@ -86,23 +88,61 @@ class RunData:
         return self.timebase.messages
 
 
-def _time_seconds(df: pd.DataFrame, col: str, source: str) -> tuple[np.ndarray, str]:
+#: day-first dates as European historians write them ("17.12.2026 08:00:01")
+_DOTTED_DAY_FIRST = r"^\d{1,2}\.\d{1,2}\.\d{2,4}(?:[ T]|$)"
+#: a time with a zone: "...Z", "...+01:00", "...-0500"
+_WITH_ZONE = r"(?:Z|[+-]\d{2}:?\d{2})$"
+
+
+def time_seconds(s: pd.Series, col: str, source: str) -> tuple[np.ndarray, str, bool]:
+    """A time column as ``(seconds, kind, utc)``: numbers are seconds (``kind = "numeric"``,
+    e.g. epoch seconds), date-times (a date-time column, or text) seconds since 1970 in UTC
+    (``"datetime"``); ``utc`` says the times carried a zone (converted to UTC; events then
+    carry UTC times with ``+00:00``).  Text is read by the format of its first row, else as
+    ISO 8601, else row by row; dates written ``dd.mm.yyyy`` are read day first (as every
+    historian that writes dots means them).  A cell that is none of these is an error naming
+    its row."""
+    if pd.api.types.is_datetime64_any_dtype(s):
+        aware = getattr(s.dt, "tz", None) is not None
+        if aware:
+            s = s.dt.tz_convert("UTC").dt.tz_localize(None)
+        if s.isna().any():
+            row = int(np.flatnonzero(s.isna().to_numpy())[0])
+            raise DataError(f"{source}: row {row}, column {col!r}: empty time")
+        return s.astype("datetime64[ns]").astype("int64").to_numpy() / 1e9, "datetime", aware
+    num = pd.to_numeric(s, errors="coerce")
+    if num.notna().all():
+        return num.to_numpy(dtype=float), "numeric", False
+    text = s.astype("string").str.strip()
+    dayfirst = bool(text.str.match(_DOTTED_DAY_FIRST).fillna(False).all())
+    parsed = None
+    for fmt in (None, "ISO8601", "mixed"):
+        try:
+            parsed = pd.to_datetime(text, errors="coerce", utc=True, dayfirst=dayfirst, format=fmt)
+        except (ValueError, TypeError, OverflowError):
+            continue
+        if parsed.notna().all():
+            break
+    bad = parsed.isna() if parsed is not None else pd.Series(True, index=s.index)
+    if bad.any():
+        row = int(np.flatnonzero(bad.to_numpy())[0])
+        what = (
+            "empty time"
+            if pd.isna(text.iloc[row]) or text.iloc[row] in ("", "nan", "NaN")
+            else (f"{s.iloc[row]!r} is not a time")
+        )
+        raise DataError(f"{source}: row {row}, column {col!r}: {what}")
+    aware = bool(text.str.contains(_WITH_ZONE, regex=True).fillna(False).any())
+    ns = parsed.dt.tz_localize(None).astype("datetime64[ns]").astype("int64").to_numpy()
+    return ns / 1e9, "datetime", aware
+
+
+def _time_seconds(df: pd.DataFrame, col: str, source: str) -> tuple[np.ndarray, str, bool]:
     if col not in df.columns:
         raise DataError(
             f"{source}: time column {col!r} not found; the table has {list(df.columns)}"
         )
-    s = df[col]
-    if pd.api.types.is_datetime64_any_dtype(s):
-        return s.astype("datetime64[ns]").astype("int64").to_numpy() / 1e9, "datetime"
-    num = pd.to_numeric(s, errors="coerce")
-    if num.notna().all():
-        return num.to_numpy(dtype=float), "numeric"
-    parsed = pd.to_datetime(s, errors="coerce")
-    bad = parsed.isna()
-    if bad.any():
-        row = int(np.flatnonzero(bad.to_numpy())[0])
-        raise DataError(f"{source}: row {row}, column {col!r}: {s.iloc[row]!r} is not a time")
-    return parsed.astype("datetime64[ns]").astype("int64").to_numpy() / 1e9, "datetime"
+    return time_seconds(df[col], col, source)
 
 
 def build_timebase(
@@ -292,9 +332,9 @@ def _to_grid(values: np.ndarray, tb: TimeBase, interpolate: int) -> np.ndarray:
 
 def frame_timebase(frame: pd.DataFrame, dc, source: str) -> TimeBase:
     """The sample grid of ``frame`` under the ``[data]`` settings ``dc`` (docs/data.md)."""
-    times, kind = (None, "rows")
+    times, kind, utc = (None, "rows", False)
     if dc.time is not None:
-        times, kind = _time_seconds(frame, dc.time, source)
+        times, kind, utc = _time_seconds(frame, dc.time, source)
     tb = build_timebase(
         times,
         len(frame),
@@ -308,6 +348,8 @@ def frame_timebase(frame: pd.DataFrame, dc, source: str) -> TimeBase:
     )
     if times is not None:
         tb.time_values = frame[dc.time].to_numpy()
+        tb.utc = utc
+    tb.messages[:0] = frame.attrs.get("messages", [])  # what reading the file skipped
     return tb
 
 

@@ -1,0 +1,117 @@
+"""Historian exports read as they come (issue 15, the new user's path): time stamps as ISO
+strings with a zone, epoch seconds or day-first dotted dates; ``;``-separated files with
+decimal commas; a units row and repeated header rows; Parquet with zoned date-times.  Every
+form gives the same signals and the same time base as the plain CSV."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from arxfdi import DataError
+from arxfdi.io.data import read_table, signals_from_frame
+from arxfdi.io.timebase import build_timebase, time_seconds
+
+N = 400
+
+
+def _frame(seed: int = 15) -> pd.DataFrame:
+    rng = np.random.default_rng(seed)
+    # 0.5 s sampling across the end of daylight-saving time in Berlin (01:00 UTC: 03:00 CEST
+    # -> 02:00 CET), where the zone's offset changes from +02:00 to +01:00
+    t = pd.Timestamp("2026-10-25 00:58:20", tz="UTC") + pd.to_timedelta(np.arange(N) * 0.5, "s")
+    return pd.DataFrame(
+        {
+            "time": t,
+            "Flow rate.PV": 126.0 + rng.standard_normal(N),
+            "T 2": 94.6 + 0.12 * rng.standard_normal(N),
+        }
+    )
+
+
+def _read(path, col="time"):
+    df = read_table(path)
+    y, u = signals_from_frame(df, "T 2", ("Flow rate.PV",))
+    seconds, kind, utc = time_seconds(df[col], col, str(path))
+    return df, y, u[:, 0], seconds, kind, utc
+
+
+def test_every_export_form_gives_the_same_signals_and_times(tmp_path):
+    df = _frame()
+    ref_s = df["time"].astype("int64").to_numpy() / 1e9
+    local = df["time"].dt.tz_convert("Europe/Berlin")
+    forms = {}
+    # ISO 8601 with the zone (the offset changes at the DST end; the first row has no
+    # fraction, the next ones do: a format inferred from the first row alone fails)
+    a = df.copy()
+    a["time"] = local.map(lambda x: x.isoformat())
+    forms["iso.csv"] = a
+    a = df.copy()
+    a["time"] = ref_s
+    forms["epoch.csv"] = a
+    b = df.copy()
+    b["time"] = df["time"].dt.strftime("%d.%m.%Y %H:%M:%S.%f").str[:-3]  # UTC, day first
+    forms["dotted.csv"] = b
+    for name, frame in forms.items():
+        frame.to_csv(tmp_path / name, index=False)
+    b.to_csv(tmp_path / "semicolon.csv", index=False, sep=";", decimal=",")
+    with open(tmp_path / "units.csv", "w") as fh:  # a units row and an appended export
+        cols = ",".join(df.columns)
+        fh.write(cols + "\n" + "UTC,l/min,degC\n")
+        for k, chunk in enumerate(np.array_split(np.arange(N), 2)):
+            if k:
+                fh.write(cols + "\n")
+            b.iloc[chunk].to_csv(fh, index=False, header=False)
+    df.to_parquet(tmp_path / "zoned.parquet")
+    y0, u0 = df["T 2"].to_numpy(), df["Flow rate.PV"].to_numpy()
+    for name in [*forms, "semicolon.csv", "units.csv", "zoned.parquet"]:
+        frame, y, u, s, kind, utc = _read(tmp_path / name)
+        assert len(frame) == N, name
+        np.testing.assert_allclose(y, y0, rtol=1e-12, err_msg=name)
+        np.testing.assert_allclose(u, u0, rtol=1e-12, err_msg=name)
+        np.testing.assert_allclose(s, ref_s, atol=1e-6, err_msg=name)
+        assert kind == ("numeric" if name == "epoch.csv" else "datetime"), name
+        assert utc == (name in ("iso.csv", "zoned.parquet")), name
+        tb = build_timebase(s, N, period=None, jitter=0.2, interpolate=0, max_missing=5)
+        assert tb.period == pytest.approx(0.5) and tb.missing == 0 and tb.n_grid == N, name
+    assert {x[-6:] for x in local.map(lambda x: x.isoformat())} == {"+02:00", "+01:00"}
+    # dotted dates are day first even where the day could be a month
+    days = pd.Series(["01.11.2026 23:59:59", "02.11.2026 00:00:00", "02.11.2026 00:00:01"])
+    s, _, _ = time_seconds(days, "time", "d.csv")
+    assert s[1] - s[0] == 1.0 and s[0] == pd.Timestamp("2026-11-01 23:59:59").value / 1e9
+    msgs = read_table(tmp_path / "units.csv").attrs["messages"]
+    assert "1 repeated header row(s) skipped (file line(s) 203)" in msgs[0]
+    assert "file line 2 read as units" in msgs[1] and "T 2 [degC]" in msgs[1]
+
+
+def test_local_stamps_without_a_zone_name_the_row_where_time_repeats(tmp_path):
+    """Wall-clock stamps without a zone repeat an hour at the end of daylight-saving time:
+    an error naming the row (never a silent reordering)."""
+    df = _frame()
+    t = pd.Timestamp("2026-10-25 02:59:00") + pd.to_timedelta(np.arange(N), "s")
+    t = t.where(t < pd.Timestamp("2026-10-25 03:00:00"), t - pd.Timedelta(hours=1))
+    df["time"] = t.strftime("%d.%m.%Y %H:%M:%S")
+    s, _, _ = time_seconds(df["time"], "time", "d.csv")
+    with pytest.raises(DataError, match=r"d.csv: row 60: time does not increase"):
+        build_timebase(s, N, period=None, jitter=0.2, interpolate=0, max_missing=5, source="d.csv")
+
+
+def test_bad_cells_name_their_file_line_after_skipped_rows(tmp_path):
+    df = _frame()
+    df["time"] = df["time"].dt.strftime("%Y-%m-%d %H:%M:%S.%f")
+    df = df.astype(str)
+    df.loc[250, "T 2"] = "Bad Input"
+    path = tmp_path / "d.csv"
+    with open(path, "w") as fh:
+        fh.write(",".join(df.columns) + "\n" + "UTC,l/min,degC\n")
+        df.to_csv(fh, index=False, header=False)
+    frame = read_table(path)
+    with pytest.raises(DataError, match=r"row 250 \(file line 253\), column 'T 2': 'Bad Input'"):
+        signals_from_frame(frame, "T 2", ("Flow rate.PV",))
+    frame.loc[7, "time"] = "soon"
+    with pytest.raises(DataError, match=r"row 7, column 'time': 'soon' is not a time"):
+        time_seconds(frame["time"], "time", "d.csv")
+    frame.loc[7, "time"] = ""
+    with pytest.raises(DataError, match=r"row 7, column 'time': empty time"):
+        time_seconds(frame["time"], "time", "d.csv")
