@@ -190,6 +190,9 @@ def newuser_daisy(spec, root: Path, examples: Path, onsets) -> dict:
             )
             extra["null"] = law_null_check(com["model"], train)
             extra["spikes"] = residual_spikes(com["model"], path)
+            extra["variance_context"] = variance_context(
+                com["model"], path, variance["variance test, default ratios"], n_est
+            )
     return {"spec": spec, "n_test": n - n_est, **com, "fa": fa, "trials": trials,
             "variance": variance, **extra}  # fmt: skip
 
@@ -379,6 +382,40 @@ def residual_spikes(cfg, path: Path, rows=(1200, 1480), width: int = 10, level: 
         if top > level:
             out.append((a, top))
     return out
+
+
+def variance_context(cfg, path: Path, record: dict, n_est: int, level: float = 5.0) -> dict:
+    """What the variance test's reports on the winding are (module docstring, item 8): the
+    commissioned model's residual ``z`` (detection off, the whole file) in robust scales
+    ``s = [noise] scale``: per report (rows of the file) the largest ``|z| / s`` at its onset ..
+    onset + 2, the mean square of ``z / s`` over onset .. detection and over the previous
+    report's detection .. this onset (the rows its re-commissioning saw); and the training
+    half's mean square of ``z / s`` (the test's reference ``sigma_0^2`` in ``s^2``), also
+    without the residuals above ``level`` scales, and the bank's downward design ratio."""
+    from arxfdi.engine.variance import default_ratios
+    from arxfdi.tune.calibrate import NO_ALARM, _with_detection
+
+    quiet = Diagnoser(_with_detection(cfg, threshold=NO_ALARM))
+    y, u = _arrays(path, quiet)
+    x = quiet.process(y, u, trace=True).trace["z"].to_numpy(dtype=float) / float(cfg.noise.scale)
+    train = x[:n_est][np.isfinite(x[:n_est])]
+    alarms = []
+    previous = None
+    for det, onset, _loc, _shape, ratio in record["events"]:
+        r, o = int(det) + n_est, int(onset) + n_est
+        # after a report the monitor re-commissions its reference on the rows that follow
+        after = None if previous is None or previous >= o else float(np.nanmean(x[previous:o] ** 2))
+        alarms.append({"row": r, "onset": o, "ratio": float(ratio),
+                       "peak": float(np.nanmax(np.abs(x[o : o + 3]))),
+                       "ms": float(np.nanmean(x[o : r + 1] ** 2)), "previous": previous,
+                       "ms_after_previous": after})  # fmt: skip
+        previous = r
+    return {
+        "alarms": alarms,
+        "ms_train": float(np.mean(train**2)),
+        "ms_trimmed": float(np.mean(train[np.abs(train) <= level] ** 2)),
+        "down": float(min(default_ratios())),
+    }
 
 
 def law_null_check(cfg, train: Path, n: int = 1_000_000, seed: int = 7) -> dict:
@@ -749,9 +786,13 @@ def _winding_section(rec: dict) -> list[str]:
             "statistic can find a step at SNR 10; its evidence is capped at 3 scales per "
             "sample, and a step scaled to SNR 10 over `m + 1` samples puts most of it in "
             "the first samples, above the cap. On the real second half the statistic "
-            "reached is well below its noise-free value (compare the columns; the cause is "
-            "not isolated here: the on-line identification and the noise scale keep "
-            "updating during the fault, detection being off): it crosses the derived "
+            "reached is well below its noise-free value (compare the columns). Not because "
+            "the identification or the noise scale adapt during the fault (the same values "
+            "came out with the on-line estimate frozen, session 7), but by the scoring "
+            "window: the statistics completed at `d .. d + 2m` are scored, and the long "
+            "span's (`3m + 1` samples) then holds at most `2m + 1` samples of the step, while "
+            "the noise-free column fills the span; and the plant's own noise adds to or "
+            "takes from each trial: it crosses the derived "
             "threshold at the fractions shown and the calibrated one (7.9, raised by the "
             "training half's tail) almost never. Where `h(3m) / max h` is about 0 (the "
             "input's `B(q)` sums to about zero) a step is a pulse "
@@ -810,6 +851,46 @@ def _variance_section(daisy: list[dict]) -> list[str]:
                 f"| {rec['spec'].title if k == 0 else ''} | {label} | {v['n']}{extra} | "
                 f"{evs or '-'} |"
             )
+    for rec in daisy:
+        ctx = rec.get("variance_context")
+        if ctx:
+            cells = "; ".join(
+                f"{c['row']} (onset {c['onset']}, ratio {c['ratio']:.3g}): largest `|z| / s` "
+                f"{c['peak']:.1f} at onset .. onset + 2, mean square `{c['ms']:.2f} s^2` over "
+                "onset .. detection"
+                + (
+                    f" (`{c['ms_after_previous']:.2f} s^2` over {c['previous']} .. "
+                    f"{c['onset'] - 1}, after the report at {c['previous']})"
+                    if c["ms_after_previous"] is not None
+                    else ""
+                )
+                for c in ctx["alarms"]
+            )
+            out += [
+                "",
+                "What the winding's variance-test reports are (the commissioned model's "
+                "residual `z` over the whole file, `s` = `[noise] scale`; "
+                f"`variance_context` in `src/arxfdi/bench/realdata_newuser.py`): {cells}. The "
+                "variance test's reference `sigma_0^2` is the residual's mean square over its "
+                "commissioning rows (the commissioned model's on the training half: "
+                f"{ctx['ms_train']:.2f} `s^2`), of which "
+                f"the plant's normal spikes carry a large part: without the residuals above 5 "
+                f"`s` it is {ctx['ms_trimmed']:.2f} `s^2`, and one large spike starts an "
+                "increase (its square is clipped at `5 sigma_0`, so raised samples after it "
+                "finish it). After a report the monitor re-commissions its reference on the "
+                "rows that follow (docs/stochastic.md, *Accommodation*): after the report at "
+                "the burst's start those rows are the burst itself, and the plant's normal "
+                "noise after it reads as a decrease (compare the mean squares above; the "
+                f"downward design ratio is {ctx['down']:.3f}). So: the first report is the "
+                "start of the real disturbance (its first spike, 14 rows before the marked "
+                "window), the decrease is its consequence (the reference learned on the "
+                "burst), and the report at the largest spike of the second half is the "
+                "plant's heavy tails (excess kurtosis about 60): the variance test assumes "
+                "Gaussian equation noise and makes no use of the fitted Student-t law. Not "
+                "changed here (engine/monitor.py, engine/variance.py: a re-commissioning that "
+                "does not learn the burst it reported, or the t law's likelihood ratio, would "
+                "be the change).",
+            ]
     for rec in daisy:
         if rec.get("spikes"):
             cells = ", ".join(f"{a}-{a + 9}: {top:.1f}" for a, top in rec["spikes"])
