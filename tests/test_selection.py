@@ -259,3 +259,20 @@ def test_identify_plant_start_config_without_orders(tmp_path):
     sub = plant.subsystems[0]
     assert sub.na == s.na and results[0].structure.na == s.na
     assert [(i.nb, i.delay) for i in sub.inputs] == [(i.nb, i.delay) for i in s.inputs]
+
+
+def test_identify_takes_short_training_data_the_diagnoser_could_not_warm_up_on(tmp_path):
+    """100 training rows (half of the DaISy power plant's 200): identification needs no
+    detection warm-up (the start config's default 100 refused them: 'at least 122
+    consecutive samples'), and the commissioned model diagnoses from its first window."""
+    _s, _th, y, u, _ = _plant(0, p=2, n=100)
+    df = pd.DataFrame({"y": y + 40.0, "u1": u[:, 0] - 3.0, "u2": u[:, 1]})
+    data, cfg, out = tmp_path / "d.csv", tmp_path / "c.toml", tmp_path / "m.toml"
+    df.to_csv(data, index=False)
+    cfg.write_text('[model]\noutput = "y"\ninputs = ["u1", "u2"]\n')
+    res = CliRunner().invoke(app, ["identify", str(data), "--config", str(cfg), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    new = load_config(out)
+    assert new.model.offsets["y"] == pytest.approx(float(np.mean(y)) + 40.0)
+    res = CliRunner().invoke(app, ["diagnose", str(data), "--config", str(out)])
+    assert res.exit_code == 0 and "warm-up 0 (derived: commissioned model)" in res.output

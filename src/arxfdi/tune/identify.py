@@ -621,6 +621,10 @@ def identify_file(
     probe.get("identification", {}).pop("theta", None)
     if probe.get("identification", {}).get("method") == "fixed":
         probe["identification"]["method"] = "robust"
+    # reading only: no detection runs on the probe, so its warm-up (100 for a model not yet
+    # commissioned) must not make short training data too short (200 rows of the DaISy power
+    # plant: "at least 122 consecutive samples are needed")
+    probe.setdefault("detection", {})["warmup"] = 0
     diag = Diagnoser.from_config(probe)
     run = load_run_data(data, diag)
     start = ARXStructure(mc.output, mc.na, [i.model_dump() for i in mc.inputs])
