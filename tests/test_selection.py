@@ -276,3 +276,25 @@ def test_identify_takes_short_training_data_the_diagnoser_could_not_warm_up_on(t
     assert new.model.offsets["y"] == pytest.approx(float(np.mean(y)) + 40.0)
     res = CliRunner().invoke(app, ["diagnose", str(data), "--config", str(out)])
     assert res.exit_code == 0 and "warm-up 0 (derived: commissioned model)" in res.output
+
+
+def test_identify_names_a_constant_signal(tmp_path):
+    """A signal held constant over the training rows cannot be identified: a one-line error
+    naming the file, the signal and the remedy (it once got a coefficient of -2.6e-15, a
+    collinear covariance and p0 = 1e4 written without a word)."""
+    _s, _th, y, u, _ = _plant(0, p=2, n=400)
+    df = pd.DataFrame({"y": y + 40.0, "u1": u[:, 0], "u2": 275.0})
+    data, cfg = tmp_path / "d.csv", tmp_path / "c.toml"
+    df.to_csv(data, index=False)
+    cfg.write_text('[model]\noutput = "y"\ninputs = ["u1", "u2"]\n')
+    res = CliRunner().invoke(app, ["identify", str(data), "--config", str(cfg)])
+    assert res.exit_code == 2 and "Traceback" not in res.output
+    line = " ".join(res.output.split())
+    assert f"{data.name}: signal 'u2' (an input) is constant (275) on every training row" in line
+    assert "remove it from the inputs" in line
+    plant = tmp_path / "p.toml"
+    plant.write_text('[[subsystems]]\noutput = "y"\ninputs = ["u1", "u2"]\n')
+    res = CliRunner().invoke(app, ["identify", str(data), "--config", str(plant)])
+    assert res.exit_code == 2 and "subsystem 'y': signal 'u2' (an input) is constant" in " ".join(
+        res.output.split()
+    )

@@ -425,6 +425,19 @@ def select_structure(
         vals = col[np.isfinite(col)]
         mean = float(vals.mean()) if vals.size else 0.0
         signal_sd[name] = float(vals.std()) if vals.size else math.nan
+        if vals.size and float(np.ptp(vals)) <= 1e-12 * max(1.0, abs(mean)):
+            # a constant column is collinear with nothing to learn: its coefficients would be
+            # noise, and the covariance of theta (p0) could not be written
+            role = "the output" if j == 0 else "an input"
+            raise DataError(
+                f"signal {name!r} ({role}) is constant ({mean:.6g}) on every training row: "
+                + (
+                    "there is nothing to identify; give training data where it moves"
+                    if j == 0
+                    else "its coefficients cannot be identified; remove it from the inputs "
+                    "or give training data where it moves"
+                )
+            )
         far = vals.size and abs(mean) > 0.1 * max(vals.std(), 1e-300)
         if centre:
             offsets[name] = mean
@@ -628,18 +641,21 @@ def identify_file(
     diag = Diagnoser.from_config(probe)
     run = load_run_data(data, diag)
     start = ARXStructure(mc.output, mc.na, [i.model_dump() for i in mc.inputs])
-    result = select_structure(
-        run.y,
-        run.u,
-        output=mc.output,
-        inputs=[i.name for i in mc.inputs],
-        criterion=criterion,
-        max_order=max_order,
-        max_delay=max_delay,
-        start=start,
-        full_grid_limit=full_grid_limit,
-        centre=centre,
-    )
+    try:
+        result = select_structure(
+            run.y,
+            run.u,
+            output=mc.output,
+            inputs=[i.name for i in mc.inputs],
+            criterion=criterion,
+            max_order=max_order,
+            max_delay=max_delay,
+            start=start,
+            full_grid_limit=full_grid_limit,
+            centre=centre,
+        )
+    except DataError as exc:  # name the file
+        raise DataError(f"{data}: {exc}") from None
     return result, base, [*run.messages, *result.messages]
 
 
@@ -680,18 +696,21 @@ def identify_plant_file(
     for k, sub in enumerate(plant.subsystems):
         inputs = [i.name for i in sub.inputs]
         start = ARXStructure(sub.output, sub.na, [i.model_dump() for i in sub.inputs])
-        res = select_structure(
-            X[:, pos[sub.output]],
-            X[:, [pos[n] for n in inputs]].reshape(len(X), len(inputs)),
-            output=sub.output,
-            inputs=inputs,
-            criterion=criterion,
-            max_order=max_order,
-            max_delay=max_delay,
-            start=start,
-            full_grid_limit=full_grid_limit,
-            centre=True,
-        )
+        try:
+            res = select_structure(
+                X[:, pos[sub.output]],
+                X[:, [pos[n] for n in inputs]].reshape(len(X), len(inputs)),
+                output=sub.output,
+                inputs=inputs,
+                criterion=criterion,
+                max_order=max_order,
+                max_delay=max_delay,
+                start=start,
+                full_grid_limit=full_grid_limit,
+                centre=True,
+            )
+        except DataError as exc:  # name the file and the subsystem
+            raise DataError(f"{data}: subsystem {sub.label!r}: {exc}") from None
         results.append(res)
         for msg in res.messages:  # a signal's operating point once, the rest per subsystem
             text = msg if msg.startswith("signal ") else f"subsystem {sub.label!r}: {msg}"
