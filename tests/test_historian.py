@@ -5,6 +5,8 @@ form gives the same signals and the same time base as the plain CSV."""
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -80,6 +82,12 @@ def test_every_export_form_gives_the_same_signals_and_times(tmp_path):
     days = pd.Series(["01.11.2026 23:59:59", "02.11.2026 00:00:00", "02.11.2026 00:00:01"])
     s, _, _ = time_seconds(days, "time", "d.csv")
     assert s[1] - s[0] == 1.0 and s[0] == pd.Timestamp("2026-11-01 23:59:59").value / 1e9
+    # a decimal comma in the seconds, and no pandas warning on the way
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        s, _, _ = time_seconds(pd.Series(["17.12.2026 08:00:01,123", "17.12.2026 08:00:01,223"]),
+                               "time", "d.csv")  # fmt: skip
+    assert s[1] - s[0] == pytest.approx(0.1, abs=1e-6)
     msgs = read_table(tmp_path / "units.csv").attrs["messages"]
     assert "1 repeated header row(s) skipped (file line(s) 203)" in msgs[0]
     assert "file line 2 read as units" in msgs[1] and "T 2 [degC]" in msgs[1]

@@ -25,6 +25,7 @@ data rows (0-based) and carry the timestamps.
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -114,11 +115,17 @@ def time_seconds(s: pd.Series, col: str, source: str) -> tuple[np.ndarray, str, 
     if num.notna().all():
         return num.to_numpy(dtype=float), "numeric", False
     text = s.astype("string").str.strip()
+    # a decimal comma in the seconds ("08:00:01,123", allowed by ISO 8601) as a point
+    text = text.str.replace(r"(\d:\d\d),(\d)", r"\1.\2", regex=True)
     dayfirst = bool(text.str.match(_DOTTED_DAY_FIRST).fillna(False).all())
     parsed = None
     for fmt in (None, "ISO8601", "mixed"):
         try:
-            parsed = pd.to_datetime(text, errors="coerce", utc=True, dayfirst=dayfirst, format=fmt)
+            with warnings.catch_warnings():  # "could not infer format": the next try says more
+                warnings.simplefilter("ignore", UserWarning)
+                parsed = pd.to_datetime(
+                    text, errors="coerce", utc=True, dayfirst=dayfirst, format=fmt
+                )
         except (ValueError, TypeError, OverflowError):
             continue
         if parsed.notna().all():
