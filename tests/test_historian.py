@@ -123,3 +123,28 @@ def test_bad_cells_name_their_file_line_after_skipped_rows(tmp_path):
     frame.loc[7, "time"] = ""
     with pytest.raises(DataError, match=r"row 7, column 'time': empty time"):
         time_seconds(frame["time"], "time", "d.csv")
+
+
+def test_events_of_zoned_stamps_carry_utc_times(tmp_path):
+    """A fault found on data stamped with a zone (local time, +01:00) carries its onset's
+    time in UTC, said as such (+00:00)."""
+    from arxfdi import Diagnoser
+    from arxfdi.io.timebase import load_run_data
+    from arxfdi.model.annealing import ANNEALING_STRUCTURE as S
+    from arxfdi.model.annealing import annealing_config, simulate_annealing
+    from arxfdi.model.faults import inject_fault
+
+    y, u = simulate_annealing(900, sigma_e=0.1, rng=4)
+    y, u = inject_fault(S, y, u, location="T2", shape="step", onset=600, omega=2.0)
+    df = pd.DataFrame(np.column_stack([y, u]), columns=[S.output, *S.input_names])
+    utc = pd.Timestamp("2026-12-17 07:00:00", tz="UTC") + pd.to_timedelta(np.arange(900), "s")
+    df.insert(0, "stamp", utc.tz_convert("Europe/Berlin").map(lambda x: x.isoformat()))
+    path = tmp_path / "d.csv"
+    df.to_csv(path, index=False, sep=";", decimal=",")
+    cfg = annealing_config(warmup=50)
+    cfg["data"] = {"time": "stamp"}
+    diag = Diagnoser.from_config(cfg)
+    res = diag.process_run(load_run_data(path, diag))
+    ev = next(e for e in res.events if e.location == "T2" and e.shape == "step")
+    assert ev.occurred_at == 600
+    assert ev.extra["occurred_time"] == "2026-12-17T07:10:00+00:00"
