@@ -154,6 +154,30 @@ def test_level_messages_leave_a_set_point_at_its_operating_point_alone():
     assert len(msgs) == 1 and "'I3' sits at 691.97" in msgs[0]
 
 
+def test_level_messages_read_the_levels_through_the_model():
+    """y(t) = 0.7 y(t-1) + 0.5 u(t-1): a move of the input by 4 and of the output by its
+    steady-state answer 20 / 3 is an operating point the model describes (one note, no warning);
+    the output moved alone is a residual shift of 0.3 * (20 / 3) / 0.1 = 20 noise scales (warned,
+    with the shift)."""
+    from arxfdi.model.structure import ARXStructure
+    from arxfdi.tune.noise import steady_state_shift
+
+    s = ARXStructure("y", 1, [{"name": "u", "nb": 1, "delay": 1}])
+    theta = [0.7, 0.5]
+    assert steady_state_shift(s, theta, [5.0, 3.0]) == pytest.approx(0.0, abs=1e-12)
+    assert steady_state_shift(s, theta, [5.0, 0.0]) == pytest.approx(1.5)
+    y, u = _arx(2000, 3, y0=94.6 + 20.0 / 3.0, u0=10.0 + 4.0)
+    kw = {"structure": s, "theta": theta, "scale": 0.1}
+    msgs = level_messages(["y", "u"], [y, u], {"y": 94.6, "u": 10.0}, "d.csv", **kw)
+    assert len(msgs) == 1 and not msgs[0].startswith("warning")
+    assert "explained by the model" in msgs[0] and "'y'" in msgs[0] and "'u'" in msgs[0]
+    y, u = _arx(2000, 3, y0=94.6 + 20.0 / 3.0, u0=10.0)
+    msgs = level_messages(["y", "u"], [y, u], {"y": 94.6, "u": 10.0}, "d.csv", **kw)
+    assert len(msgs) == 1 and msgs[0].startswith("warning: d.csv: signal 'y'")
+    shift = float(msgs[0].split("residual by ")[1].split(" noise")[0])
+    assert shift == pytest.approx(20.0, rel=0.1)
+
+
 # ----------------------------------------------------------------------------- identify
 def test_identify_learns_operating_point_covariance_and_noise():
     y, u = _arx(4000, 3, y0=94.6, u0=3.0)

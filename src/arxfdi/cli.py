@@ -89,11 +89,15 @@ def _diagnose(
     for line in run.messages:
         say(line)
     s = diag.structure
+    ic, nc = diag.config.identification, diag.config.noise
     for line in level_messages(
         [s.output, *s.input_names],
         [run.y, *run.u.T],
         diag.config.model.offsets,
         data.name,
+        structure=s,
+        theta=ic.theta,
+        scale=nc.scale if nc.scale is not None else ic.sigma1,
     ):
         say(line)
     result = diag.process_run(run)

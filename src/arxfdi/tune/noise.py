@@ -60,6 +60,7 @@ __all__ = [
     "level_messages",
     "robust_scale",
     "scale_message",
+    "steady_state_shift",
 ]
 
 #: E[min(Z^2, 9)] for standard normal Z (the engine's constant, arxfdi.engine.default.KAPPA)
@@ -225,7 +226,14 @@ SCALE_RATIO = 3.0
 
 
 def level_messages(
-    names: list[str], columns: list[np.ndarray], offsets: dict[str, float] | None, source: str
+    names: list[str],
+    columns: list[np.ndarray],
+    offsets: dict[str, float] | None,
+    source: str,
+    *,
+    structure=None,
+    theta=None,
+    scale: float | None = None,
 ) -> list[str]:
     """Warnings for signals whose level in the data is far from the configured operating point.
 
@@ -235,29 +243,72 @@ def level_messages(
     few levels (a set-point, a switched input): their MAD is the spread of one level only, and
     a set-point current of the DaISy winding record at its training mean, spending 70 % of the
     time at one level, lay "3.3 robust SDs" from its operating point with the MAD alone.
+
+    With the model (``structure``, ``theta``, noise ``scale``; ``names`` in the structure's
+    order, output first) the levels are also read through it: the residual of constant
+    deviations ``Delta_x = median(x) - x0`` of every signal at once is the steady-state shift
+    ``b = A(1) Delta_y - sum_j B_j(1) Delta_u_j`` (:func:`steady_state_shift`).  When it stays
+    within ``LEVEL_SDS`` noise scales the model explains the levels (the plant at another
+    operating point it describes, such as the second half of the DaISy dryer record, 3.6 SDs
+    up in temperature with 0 false alarms): one note instead of the warnings.
     """
-    out = []
+    far = []
     off = offsets or {}
+    delta = []
     for name, x in zip(names, columns, strict=True):
         x = np.asarray(x, dtype=float)
         x = x[np.isfinite(x)]
-        if x.size < 2:
-            continue
         x0 = float(off.get(name, 0.0))
+        if x.size < 2:
+            delta.append(0.0)
+            continue
         med = float(np.median(x))
+        delta.append(med - x0)
         spread = max(1.4826 * float(np.median(np.abs(x - med))), float(x.std()))
         spread = max(spread, 1e-9 * max(1.0, abs(x0)))
         dist = abs(med - x0) / spread
         if dist > LEVEL_SDS:
-            where = f"[model] offsets {name} = {x0:.6g}" if name in off else "no [model] offsets"
-            out.append(
-                f"warning: {source}: signal {name!r} sits at {med:.6g} (SD "
-                f"{spread:.3g}), {dist:.3g} SDs from the config's operating point ({where}): "
-                "the model works on deviations from it, so residuals will be dominated by the "
-                "level; identify on data from this operating point (`arxfdi identify` writes "
-                "[model] offsets) or set [model] offsets"
-            )
+            far.append((name, med, spread, dist, x0))
+    if not far:
+        return []
+    shift = None
+    if structure is not None and theta is not None and scale and np.isfinite(scale):
+        shift = steady_state_shift(structure, theta, delta) / float(scale)
+        if abs(shift) <= LEVEL_SDS:
+            listed = ", ".join(f"{n!r} {d:.3g} SDs" for n, _m, _s, d, _x in far)
+            return [
+                f"{source}: the level of {listed} from the config's operating point is "
+                f"explained by the model: the steady-state residual moves by {shift:.2g} "
+                "noise scales (the plant at another operating point the model describes)"
+            ]
+    out = []
+    for name, med, spread, dist, x0 in far:
+        where = f"[model] offsets {name} = {x0:.6g}" if name in off else "no [model] offsets"
+        moved = (
+            f"; the levels move the steady-state residual by {shift:.3g} noise scales"
+            if shift is not None
+            else ""
+        )
+        out.append(
+            f"warning: {source}: signal {name!r} sits at {med:.6g} (SD {spread:.3g}), "
+            f"{dist:.3g} SDs from the config's operating point ({where}){moved}: the model "
+            "works on deviations from it, so residuals will be dominated by the level; "
+            "identify on data from this operating point (`arxfdi identify` writes [model] "
+            "offsets) or set [model] offsets"
+        )
     return out
+
+
+def steady_state_shift(structure, theta, delta) -> float:
+    """The residual ``y - phi' theta`` of constant deviations ``delta`` (output first, then the
+    inputs in the structure's order) held long enough: ``A(1) Delta_y - sum_j B_j(1)
+    Delta_u_j``, computed from the structure's own regressor (docs/conventions.md signs)."""
+    n = structure.max_lag + 1
+    d = np.asarray(delta, dtype=float)
+    y = np.full(n, d[0])
+    u = np.tile(d[1:], (n, 1)).reshape(n, structure.p)
+    phi = structure.regressor_matrix(y, u)[-1]
+    return float(d[0] - phi @ np.asarray(theta, dtype=float))
 
 
 def scale_message(scale: float | None, expected: float | None, source: str) -> str | None:
