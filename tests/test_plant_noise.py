@@ -131,6 +131,9 @@ def test_calibrate_reads_the_plant_scan_against_the_fitted_laws():
     assert cal.method == "extrapolated"
     assert np.isfinite(cal.law_threshold) and cal.law_interval[0] <= cal.law_threshold
     assert cal.threshold >= cal.derived - 1e-9
+    # what calibrate prints names no inflation (the plant path has none), and no NaN
+    text = " ".join(cal.summary_lines())
+    assert "nan" not in text and "inflation" not in text and "the laws' own" in text
     # the commissioning report's assessment reads the same tail against the same laws
     assessed = assess_plant_threshold(cfg, run, cal.threshold)
     assert assessed.law_threshold == pytest.approx(cal.law_threshold, rel=1e-12)

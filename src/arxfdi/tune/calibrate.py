@@ -367,6 +367,14 @@ class Calibration:
                 f"{self.law_threshold:.3f} and sqrt(max(1, inflation {self.inflation:.2f} / "
                 f"the law's {self.law_inflation:.2f})); never below the derived threshold "
                 "without the data to show it"
+            )
+            if np.isfinite(self.inflation)
+            # a plant's scan has no inflation term (calibrate_plant_run)
+            else (
+                f"extrapolated against the fitted noise laws: derived {self.derived:.3f} x "
+                f"tail fit {self.tail_threshold:.3f} / the laws' own {self.law_threshold:.3f} "
+                "where that exceeds 1; never below the derived threshold without the data to "
+                "show it"
             ),
             "assessed": "as configured",
             "derived": "derived: the threshold the target gives by theory; too few samples "
@@ -405,8 +413,9 @@ class Calibration:
             lines.append(
                 f"the same extrapolation on {LAW_REPLICATES} records of the fitted noise law "
                 f"(as long as these data): threshold {self.law_threshold:.3f} (90 % of them "
-                f"{lo_l:.3f} .. {hi_l:.3f}), k = {self.law_inflation:.2f}; these data's tail "
-                f"fit {self.tail_threshold:.3f}"
+                f"{lo_l:.3f} .. {hi_l:.3f})"
+                + (f", k = {self.law_inflation:.2f}" if np.isfinite(self.inflation) else "")
+                + f"; these data's tail fit {self.tail_threshold:.3f}"
             )
         if self.method not in ("count", "assessed"):
             lines.append(
