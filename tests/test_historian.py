@@ -88,6 +88,13 @@ def test_every_export_form_gives_the_same_signals_and_times(tmp_path):
         s, _, _ = time_seconds(pd.Series(["17.12.2026 08:00:01,123", "17.12.2026 08:00:01,223"]),
                                "time", "d.csv")  # fmt: skip
     assert s[1] - s[0] == pytest.approx(0.1, abs=1e-6)
+    # names with commas in a ;-separated file with decimal commas (',' splits every line alike)
+    rows = "".join(f"{a:.3f};{b:.3f}\n".replace(".", ",") for a, b in zip(u0, y0, strict=True))
+    (tmp_path / "commas.csv").write_text("Flow, l/min;T, degC\n" + rows)
+    frame = read_table(tmp_path / "commas.csv")
+    y, u = signals_from_frame(frame, "T, degC", ("Flow, l/min",))
+    np.testing.assert_allclose(y, y0, atol=5e-4)
+    np.testing.assert_allclose(u[:, 0], u0, atol=5e-4)
     msgs = read_table(tmp_path / "units.csv").attrs["messages"]
     assert "1 repeated header row(s) skipped (file line(s) 203)" in msgs[0]
     assert "file line 2 read as units" in msgs[1] and "T 2 [degC]" in msgs[1]

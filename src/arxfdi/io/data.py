@@ -17,22 +17,31 @@ __all__ = ["read_table", "signals_from_frame"]
 
 
 def _sniff_separator(path: Path, name: str) -> str:
-    """The field separator of a text table: tab for ``.tsv``; otherwise the one of ``,``
-    ``;`` and tab that splits the header line into the most fields (``,`` on a tie).  A
-    semicolon-separated export (the convention where the decimal separator is a comma) is
-    read as such."""
+    """The field separator of a text table: tab for ``.tsv``; otherwise, of ``;``, tab and
+    ``,`` (in that order of preference), one that splits the first lines into the same number
+    (> 1) of fields; failing that, the one that splits the header line into the most fields
+    (``,`` on a tie).  A ``;`` that splits every line alike is the separator even where the
+    names hold commas (``Flow, l/min;T, degC`` with decimal commas in the rows, where ``,``
+    would split every line alike too)."""
     if name.endswith(".tsv"):
         return "\t"
     import gzip
 
     opener = gzip.open if name.endswith(".gz") else open
+    lines: list[str] = []
     with opener(path, "rt", encoding="utf-8", errors="replace") as fh:
-        header = ""
         for line in fh:
             if line.strip():
-                header = line
+                lines.append(line.rstrip("\r\n"))
+            if len(lines) >= 20:
                 break
-    counts = {sep: header.count(sep) for sep in (",", ";", "\t")}
+    if not lines:
+        return ","
+    for sep in (";", "\t", ","):
+        counts = {line.count(sep) for line in lines}
+        if len(counts) == 1 and counts.pop() > 0:
+            return sep
+    counts = {sep: lines[0].count(sep) for sep in (",", ";", "\t")}
     best = max(counts, key=lambda k: (counts[k], k == ","))
     return best if counts[best] > 0 else ","
 
@@ -85,7 +94,7 @@ def read_table(path: str | Path) -> pd.DataFrame:
     """Read a CSV (``.csv``, ``.txt``, ``.tsv``, ``.csv.gz``) or Parquet (``.parquet``, ``.pq``)
     table.
 
-    CSV: the separator is sniffed from the header line (``,``, ``;`` or tab,
+    CSV: the separator is sniffed from the first lines (``;``, tab or ``,``,
     :func:`_sniff_separator`); with ``;`` or tab a decimal comma is read as a decimal point
     (:func:`_numeric_column`); repeated header rows and a units row below the header are
     skipped and said (``attrs["messages"]``, which the commands print).
