@@ -155,3 +155,21 @@ def test_events_of_zoned_stamps_carry_utc_times(tmp_path):
     ev = next(e for e in res.events if e.location == "T2" and e.shape == "step")
     assert ev.occurred_at == 600
     assert ev.extra["occurred_time"] == "2026-12-17T07:10:00+00:00"
+
+
+def test_a_period_inferred_from_date_times_is_exact(tmp_path):
+    """0.1 s stamps of 2026 as seconds since 1970 resolve 2.4e-7 s only: the median step was
+    0.0999999 s, and the grid's times drifted by one sample in 10^6; taken on the exact
+    nanoseconds it is 0.1."""
+    from arxfdi.io.config import load_config
+    from arxfdi.io.timebase import frame_timebase
+
+    t = pd.Timestamp("2026-12-17 08:00:00", tz="UTC") + pd.to_timedelta(np.arange(2000) * 0.1, "s")
+    df = pd.DataFrame({"time": t.map(lambda x: x.isoformat()), "y": 1.0, "u": 2.0})
+    df.to_csv(tmp_path / "d.csv", index=False)
+    dc = load_config({"model": {"output": "y", "na": 1, "inputs": [{"name": "u", "nb": 1}]},
+                      "data": {"time": "time"}}).data  # fmt: skip
+    tb = frame_timebase(read_table(tmp_path / "d.csv"), dc, "d.csv")
+    assert tb.period == 0.1 and tb.missing == 0 and tb.irregular == 0
+    late = pd.Timestamp(tb.time_of_grid(10**6))
+    assert late == pd.Timestamp("2026-12-18 11:46:40", tz="UTC")

@@ -103,6 +103,12 @@ def time_seconds(s: pd.Series, col: str, source: str) -> tuple[np.ndarray, str, 
     ISO 8601, else row by row; dates written ``dd.mm.yyyy`` are read day first (as every
     historian that writes dots means them).  A cell that is none of these is an error naming
     its row."""
+    values, kind, utc = _parse_times(s, col, source)
+    return (values / 1e9 if kind == "datetime" else values), kind, utc
+
+
+def _parse_times(s: pd.Series, col: str, source: str) -> tuple[np.ndarray, str, bool]:
+    """:func:`time_seconds` with date-times as int64 nanoseconds (exact steps)."""
     if pd.api.types.is_datetime64_any_dtype(s):
         aware = getattr(s.dt, "tz", None) is not None
         if aware:
@@ -110,7 +116,7 @@ def time_seconds(s: pd.Series, col: str, source: str) -> tuple[np.ndarray, str, 
         if s.isna().any():
             row = int(np.flatnonzero(s.isna().to_numpy())[0])
             raise DataError(f"{source}: row {row}, column {col!r}: empty time")
-        return s.astype("datetime64[ns]").astype("int64").to_numpy() / 1e9, "datetime", aware
+        return s.astype("datetime64[ns]").astype("int64").to_numpy(), "datetime", aware
     num = pd.to_numeric(s, errors="coerce")
     if num.notna().all():
         return num.to_numpy(dtype=float), "numeric", False
@@ -141,15 +147,26 @@ def time_seconds(s: pd.Series, col: str, source: str) -> tuple[np.ndarray, str, 
         raise DataError(f"{source}: row {row}, column {col!r}: {what}")
     aware = bool(text.str.contains(_WITH_ZONE, regex=True).fillna(False).any())
     ns = parsed.dt.tz_localize(None).astype("datetime64[ns]").astype("int64").to_numpy()
-    return ns / 1e9, "datetime", aware
+    return ns, "datetime", aware
 
 
-def _time_seconds(df: pd.DataFrame, col: str, source: str) -> tuple[np.ndarray, str, bool]:
+def _time_seconds(
+    df: pd.DataFrame, col: str, source: str
+) -> tuple[np.ndarray, str, bool, float | None]:
+    """``(seconds, kind, utc, median step)``; for date-times the median step is taken on the
+    exact nanoseconds: seconds since 1970 as floats resolve 2.4e-7 s only, and a 0.1 s
+    sampler's median step came out as 0.0999999 s (its grid times drifting by one sample
+    every 10^6 samples)."""
     if col not in df.columns:
         raise DataError(
             f"{source}: time column {col!r} not found; the table has {list(df.columns)}"
         )
-    return time_seconds(df[col], col, source)
+    values, kind, utc = _parse_times(df[col], col, source)
+    if kind != "datetime":
+        return values, kind, utc, None
+    steps = np.diff(values)
+    step = float(np.median(steps)) / 1e9 if steps.size and np.all(steps > 0) else None
+    return values / 1e9, kind, utc, step
 
 
 def build_timebase(
@@ -163,12 +180,14 @@ def build_timebase(
     source: str = "data",
     time_kind: str = "numeric",
     consecutive: bool | None = None,
+    median_step: float | None = None,
 ) -> TimeBase:
     """Place data rows on a regular grid following the documented time policy.
 
     ``consecutive``: ``True`` reads the rows as consecutive samples (steps up to twice the
     median step are one period), ``None`` decides it from the time stamps (a clock as coarse
-    as the sampling, :func:`coarse_clock`), ``False`` never.
+    as the sampling, :func:`coarse_clock`), ``False`` never.  ``median_step``: the median
+    step computed exactly (date-times in nanoseconds), used instead of the float one.
     """
     if times is None:
         return TimeBase(np.arange(n_rows), n_rows, [0])
@@ -183,6 +202,8 @@ def build_timebase(
     if steps.size == 0 and period is None:
         raise DataError(f"{source}: cannot infer a sampling period from one row; set [data] period")
     q = float(np.median(steps)) if steps.size else float(period)
+    if median_step is not None and steps.size:
+        q = float(median_step)
     short = steps <= 2 * q * (1 + 1e-9)  # a coarse clock's steps: one period each
     # a configured period between one and two clock steps is the same question
     maybe = inferred or (period is not None and q < period < 2 * q)
@@ -339,9 +360,9 @@ def _to_grid(values: np.ndarray, tb: TimeBase, interpolate: int) -> np.ndarray:
 
 def frame_timebase(frame: pd.DataFrame, dc, source: str) -> TimeBase:
     """The sample grid of ``frame`` under the ``[data]`` settings ``dc`` (docs/data.md)."""
-    times, kind, utc = (None, "rows", False)
+    times, kind, utc, step = (None, "rows", False, None)
     if dc.time is not None:
-        times, kind, utc = _time_seconds(frame, dc.time, source)
+        times, kind, utc, step = _time_seconds(frame, dc.time, source)
     tb = build_timebase(
         times,
         len(frame),
@@ -352,6 +373,7 @@ def frame_timebase(frame: pd.DataFrame, dc, source: str) -> TimeBase:
         source=source,
         time_kind=kind,
         consecutive=dc.consecutive,
+        median_step=step,
     )
     if times is not None:
         tb.time_values = frame[dc.time].to_numpy()
