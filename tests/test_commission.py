@@ -321,6 +321,15 @@ def test_help_keeps_brackets_and_every_docstring_word():
     assert "([model])" in res.output and "([[subsystems]])" in res.output
     res = runner.invoke(app, ["identify", "--help"], terminal_width=300)
     assert "[model] offsets" in res.output and "[identification] theta" in res.output
+    # the options' help texts too (rich markup swallowed "[data]", "[live]", "[fusion]")
+
+    def flat(args: list[str]) -> str:  # the help as words, without the boxes' wrapping
+        out = runner.invoke(app, [*args, "--help"], terminal_width=300).output
+        return " ".join(out.replace("\u2502", " ").split())
+
+    assert "naming output, inputs and [data] time" in flat(["identify"])
+    assert "plant config with [live]" in flat(["monitor"])
+    assert "([detection], or [fusion] for a plant)" in flat(["calibrate"])
 
 
 def test_cli_import_does_not_load_the_numerics():

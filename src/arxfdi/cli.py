@@ -1045,13 +1045,23 @@ def _literal_help(*apps: typer.Typer) -> None:
                 # paragraphs as flowing text (rich keeps the docstring's line breaks)
                 flowing = "\n\n".join(" ".join(p.split()) for p in text.split("\n\n"))
                 info.help = _Escaped(escape(flowing))
+            callback = getattr(info, "callback", None)
+            if not callable(callback):
+                continue
+            for param in inspect.signature(callback).parameters.values():
+                # the options' and arguments' help ("[data] time", "[live]") alike
+                opt = param.default
+                if isinstance(getattr(opt, "help", None), str) and not isinstance(
+                    opt.help, _Escaped
+                ):
+                    opt.help = _Escaped(escape(opt.help))
 
 
 class _Escaped(str):
     """A help text already escaped by :func:`_literal_help`."""
 
 
-_literal_help(app, demo_app, bench_app)
+_literal_help(app, demo_app, bench_app, fleet_app, alarms_app)
 
 
 def main() -> None:  # console-script entry point
