@@ -182,3 +182,13 @@ def test_diagnose_accepts_a_plant_configuration(tmp_path):
         "report.html: already exists",
         "--force",
     )
+
+
+@pytest.mark.parametrize("args", [["list"], ["kpi"], ["ack", "s/1", "--user", "me"], []])
+def test_alarm_commands_never_create_a_store(tmp_path, args):
+    """A mistyped --store names itself (exit 2) instead of becoming an empty store."""
+    path = tmp_path / "typo.db"
+    res = runner.invoke(app, ["alarms", "--store", str(path), *args])
+    assert res.exit_code == 2, res.output
+    assert f"{path}: store not found" in res.output
+    assert not path.exists()

@@ -767,10 +767,19 @@ def events(
     guarded(run)
 
 
-def _alarm_store(ctx: typer.Context):
+def _open_existing_store(where: str):
+    """A monitor's store for the alarm commands: written to (acknowledgements), but never
+    created: a mistyped path names itself instead of becoming an empty store."""
+    from arxfdi.errors import ConfigError
     from arxfdi.live.store import Store
 
-    return Store.open(ctx.obj["store"])
+    if not where.startswith(("postgresql://", "postgres://")) and not Path(where).is_file():
+        raise ConfigError(f"{where}: store not found")
+    return Store.open(where)
+
+
+def _alarm_store(ctx: typer.Context):
+    return _open_existing_store(ctx.obj["store"])
 
 
 @alarms_app.callback()
@@ -788,9 +797,8 @@ def _alarms_list(store: str, state: str | None) -> None:
     from rich.table import Table
 
     from arxfdi.live.commands import alarm_rows
-    from arxfdi.live.store import Store
 
-    with Store.open(store) as s:
+    with _open_existing_store(store) as s:
         s.expire_shelves()
         rows = alarm_rows(s, state)
     table = Table(title=f"Alarms in {store}")
