@@ -7,6 +7,7 @@ import math
 import subprocess
 import sys
 import tomllib
+import warnings
 
 import numpy as np
 import pandas as pd
@@ -139,6 +140,17 @@ def test_level_messages_name_the_signal_and_the_operating_point():
     assert level_messages(["y", "u"], [y, u], {"y": 94.6, "u": 10.0}, "data.csv") == []
     assert scale_message(0.1, 0.09, "d.csv") is None
     assert "2.71e+03 times the 0.09" in scale_message(244.0, 0.09, "d.csv")
+
+
+def test_level_messages_read_a_sentinel_as_missing():
+    """A 1e300 cell is a missing sample (docs/data.md): it moves no level, leaks no warning."""
+    y, u = _arx(500, 2, y0=94.6, u0=10.0)
+    y[[10, 200]] = 1e300
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert level_messages(["y", "u"], [y, u], {"y": 94.6, "u": 10.0}, "data.csv") == []
+        msgs = level_messages(["y"], [y], None, "data.csv")
+    assert len(msgs) == 1 and "'y' sits at 94.5" in msgs[0]
 
 
 def test_level_messages_leave_a_set_point_at_its_operating_point_alone():

@@ -52,6 +52,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats
 
+from arxfdi.engine.paper import MAX_ABS_VALUE
+
 __all__ = [
     "KAPPA",
     "NoiseModel",
@@ -257,7 +259,8 @@ def level_messages(
     delta = []
     for name, x in zip(names, columns, strict=True):
         x = np.asarray(x, dtype=float)
-        x = x[np.isfinite(x)]
+        # values beyond +-1e150 are missing samples (docs/data.md), as for the diagnosers
+        x = x[np.isfinite(x) & (np.abs(x) <= MAX_ABS_VALUE)]
         x0 = float(off.get(name, 0.0))
         if x.size < 2:
             delta.append(0.0)
