@@ -174,6 +174,8 @@ def test_new_segment_restarts_regressors_and_warmup():
         ({"identification": {"theta": [0.0] * 3}}, "theta has 3 values, expected 11"),
         ({"faults": {"locations": ["T9"]}}, r"unknown fault location 'T9'; allowed"),
         ({"faults": {"shapes": ["ramp"]}}, r"unknown fault shape 'ramp'; allowed"),
+        # every shape the diagnoser accepts is listed, the stochastic ones too
+        ({"faults": {"shapes": ["ramp"]}}, r"allowed: \[.*'parameter_drift'.*'variance'\]"),
         ({"bogus": {}}, r"unknown key 'bogus'; allowed"),
     ],
 )
@@ -183,6 +185,23 @@ def test_config_errors_name_the_key(patch, match):
         cfg.setdefault(section, {}).update(values)
     with pytest.raises(ConfigError, match=match):
         Diagnoser.from_config(cfg)
+
+
+def test_a_misspelt_section_is_named_not_reported_missing():
+    cfg = annealing_config()
+    cfg["modl"] = cfg.pop("model")
+    with pytest.raises(ConfigError, match=r"unknown key 'modl'; allowed: \[.*'model'"):
+        Diagnoser.from_config(cfg)
+
+
+@pytest.mark.parametrize("mode", ["default", "paper"])
+def test_kernel_refusal_names_the_key(mode):
+    cfg = annealing_config()
+    cfg["identification"] = {**cfg.get("identification", {}), "method": "kalman"}
+    cfg["detection"] = {**cfg.get("detection", {}), "mode": mode}
+    with pytest.raises(ConfigError, match=r"\[identification\] method = 'kalman'"):
+        Diagnoser.from_config(cfg, engine="kernel")
+    assert Diagnoser.from_config(cfg, engine="auto") is not None
 
 
 def test_update_checks_input_length_and_engine_name():

@@ -216,7 +216,7 @@ class Diagnoser:
             name: FaultShape.rational(name, s.num, s.den)
             for name, s in config.faults.custom.items()
         }
-        shapes = resolve_shapes(_additive_shapes(config, custom), custom)
+        shapes = resolve_shapes(_additive_shapes(config, custom), custom, others=STOCHASTIC_SHAPES)
         locations = config.faults.locations
         if locations is None:
             locations = [self.structure.output, *self.structure.input_names]
@@ -721,7 +721,7 @@ def _make_default_engine(spec: EngineSpec, engine: str, dc, sigma1: float, noise
             if supports_default(spec):
                 return DefaultKernelEngine(spec, **kwargs)
             if engine == "kernel":
-                raise ConfigError("the compiled kernel does not support this configuration")
+                raise ConfigError(_kernel_refusal(spec))
     return DefaultEngine(spec, **kwargs)
 
 
@@ -741,8 +741,24 @@ def _make_engine(spec: EngineSpec, engine: str):
             if supports(spec):
                 return KernelEngine(spec)
             if engine == "kernel":
-                raise ConfigError("the compiled kernel does not support this configuration")
+                raise ConfigError(_kernel_refusal(spec))
     return ReferenceEngine(spec)
+
+
+def _kernel_refusal(spec: EngineSpec) -> str:
+    """Why ``engine = "kernel"`` cannot run ``spec`` (the compiled engines' ``supports``)."""
+    if spec.method not in ("robust", "rls", "fixed"):
+        why = (
+            f"[identification] method = {spec.method!r} (the kernels run 'robust', 'rls' "
+            "and 'fixed')"
+        )
+    elif not 0.0 < spec.forgetting <= 1.0:
+        why = f"[identification] forgetting = {spec.forgetting!r} (the kernels need 0 < it <= 1)"
+    elif spec.m < 1:
+        why = f"a window of m = {spec.m} (the kernels need m >= 1)"
+    else:
+        why = "a fault bank without signatures"
+    return f"the compiled kernel does not support {why}; use engine='auto' or 'reference'"
 
 
 # ------------------------------------------------------------ issue 19: stochastic faults

@@ -237,7 +237,9 @@ def derived_warmup(config: Config) -> int:
 
 
 def _format_error(err: ValidationError, source: str) -> str:
-    first = err.errors()[0]
+    errors = err.errors()
+    # an unknown key first: beside a missing one it is usually its misspelling ([modl])
+    first = next((e for e in errors if e["type"] == "extra_forbidden"), errors[0])
     loc = [str(x) for x in first["loc"]]
     msg = first["msg"]
     if first["type"] == "extra_forbidden":

@@ -84,15 +84,20 @@ BUILTIN_SHAPES: dict[str, FaultShape] = {
 
 
 def resolve_shapes(
-    names: Iterable[str], custom: dict[str, FaultShape] | None = None
+    names: Iterable[str],
+    custom: dict[str, FaultShape] | None = None,
+    *,
+    others: Iterable[str] = (),
 ) -> list[FaultShape]:
-    """Look up shape names among the built-in and the user's rational shapes."""
+    """Look up shape names among the built-in and the user's rational shapes; ``others`` are
+    names the caller accepts elsewhere (the stochastic shapes), listed as allowed in the error."""
     table = dict(BUILTIN_SHAPES)
     table.update(custom or {})
     shapes = []
     for name in names:
         if name not in table:
-            raise ConfigError(f"unknown fault shape {name!r}; allowed: {sorted(table)}")
+            allowed = sorted({*table, *others})
+            raise ConfigError(f"unknown fault shape {name!r}; allowed: {allowed}")
         shapes.append(table[name])
     if not shapes:
         raise ConfigError("at least one fault shape is needed")

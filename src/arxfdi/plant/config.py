@@ -330,7 +330,9 @@ def _path(loc: Sequence[Any]) -> str:
 
 
 def _format_error(err: ValidationError, source: str) -> str:
-    first = err.errors()[0]
+    errors = err.errors()
+    # an unknown key first: beside a missing one it is usually its misspelling
+    first = next((e for e in errors if e["type"] == "extra_forbidden"), errors[0])
     loc = list(first["loc"])
     if first["type"] == "extra_forbidden":
         section = _section_at(loc[:-1])
