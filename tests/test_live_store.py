@@ -263,6 +263,19 @@ def test_an_alarm_first_is_active_until_its_isolation_says_otherwise(store):
         "T2/0": "rtn_unack", "T2/1": "rtn_unack", "T2/2": "active_unack",
     }  # fmt: skip
     assert [e["isolation"] for e in store.event("T2", 1)] == ["pending", "withdrawn"]
+    # the history says what happened at each change
+    steps = [(h["to_state"], h["comment"]) for h in store.alarm_history("T2/0")]
+    assert steps == [
+        ("active_unack", "fault detected"),
+        ("rtn_unack", "revision 1: returned to normal"),
+    ]
+    assert [h["comment"] for h in store.alarm_history("T2/2")] == ["fault detected"]
+
+
+def test_an_alarm_raised_and_returned_at_once_says_both(store):
+    store.commit(Batch(events=[EventRecord("T2", 1, 1.0, _event(0, shape="outlier"))]))
+    steps = [(h["to_state"], h["comment"]) for h in store.alarm_history("T2/0")]
+    assert steps == [("active_unack", "fault detected"), ("rtn_unack", "returned to normal")]
 
 
 def test_changes_interleave_events_and_alarms_in_row_order(store):

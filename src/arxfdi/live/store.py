@@ -609,8 +609,11 @@ class Store:
             (row_id, str(d.get("location", "")), str(d.get("shape", "")), alarm_id),
         )
         user = "monitor"
-        comment = f"revision {rev}" if rev else "fault detected"
         for new in steps:
+            # what the monitor saw: a fault (or its revision) active, or its return to normal
+            comment = "fault detected" if new.active else "returned to normal"
+            if rev:
+                comment = f"revision {rev}: {comment}" if not new.active else f"revision {rev}"
             self._set_alarm(cur, alarm_id, flags, new, now, user, comment, rec.sample_time, hooks)
             flags = new
 
