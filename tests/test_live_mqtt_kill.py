@@ -150,6 +150,8 @@ def test_kill_9_on_mqtt_loses_no_value(tmp_path, mqtt_client):
     with Store.open(store, readonly=True) as s:
         m = s.metrics()
     assert m["samples"] == N and m["missing"] == 0 and m["gaps"] == 0
+    # what the broker sent again after a kill (DUP) is counted apart: nothing came late
+    assert m["late"] == 0 and m["duplicates"] == 0
     con = sqlite3.connect(store)
     try:
         assert con.execute("PRAGMA integrity_check").fetchone()[0] == "ok"

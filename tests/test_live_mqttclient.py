@@ -85,6 +85,28 @@ def test_packets_are_cut_the_same_whatever_the_reads(chunks):
     assert p.buf == bytearray()
 
 
+def test_the_dup_flag_is_reported_by_position_whatever_the_reads():
+    # MQTT 5, 3.3.1.1: DUP is bit 3 of the fixed header; the broker sets it on a QoS 1
+    # message it sends again (a session resumed after a crash of the monitor)
+    rng = np.random.default_rng(11)
+    packets, want = [], []
+    for k in range(300):
+        pk = publish_packet(f"p/u{k % 9}/T1", b'{"ts": 1.5, "value": 2.5}', 1, 1 + k)
+        if rng.random() < 0.3:
+            pk = bytes([pk[0] | 0x08]) + pk[1:]
+            want.append(k)
+        packets.append(pk)
+    data = b"".join(packets)
+    for cut in (len(data), 1, 97):
+        p, got, n = Packets(), [], 0
+        for a in range(0, len(data), cut):
+            pubs, _acks, _others = p.feed(data[a : a + cut])
+            got += [n + j for j in p.dups]
+            n += len(pubs)
+        assert n == 300
+        assert got == want
+
+
 def test_a_qos_2_publish_or_a_malformed_length_is_a_protocol_error():
     with pytest.raises(MqttProtocolError, match="QoS 2"):
         Packets().feed(publish_packet("a", b"1", 2, 5))
@@ -118,10 +140,13 @@ def _paho_publisher(port: int):
 class Received:
     def __init__(self):
         self.pairs: list[tuple[bytes, bytes]] = []
+        self.dup: list[bool] = []  # each message's DUP flag
         self.lock = threading.Lock()
 
-    def __call__(self, pairs, arrival):
+    def __call__(self, pairs, arrival, dups):
         with self.lock:
+            again = set(dups)
+            self.dup += [j in again for j in range(len(pairs))]
             self.pairs += pairs
 
     def wait(self, n: int, timeout: float = 120.0) -> None:
@@ -168,6 +193,35 @@ def test_persistent_session_keeps_what_was_published_while_away(tmp_path):
         broker.stop()
     assert [int(p) for _, p in got.pairs] == list(range(3500))
     assert got.pairs[-1][0] == b"t/late"
+
+
+@needs_broker
+def test_what_was_not_acknowledged_comes_again_with_the_dup_flag(tmp_path):
+    # acknowledgements after the commit (ack_later): a subscriber that goes away before
+    # releasing gets the messages again in its resumed session, flagged DUP by the broker
+    broker = Mosquitto(tmp_path / "broker").start()
+    got = Received()
+    kw = dict(client_id="test-lean-dup", topic_filter="t/#", qos=1, min_delay=0.2, ack_later=True)
+    sub = MqttSubscriber("127.0.0.1", broker.port, on_messages=got, **kw)
+    pub = _paho_publisher(broker.port)
+    try:
+        sub.start()
+        assert sub.subscribed.wait(60), "no SUBACK"
+        for info in [pub.publish("t/a", b"%d" % i, qos=1) for i in range(200)]:
+            info.wait_for_publish(timeout=60)
+        got.wait(200)
+        sub.stop()  # nothing released: the broker keeps the 200 in flight for the session
+        sub = MqttSubscriber("127.0.0.1", broker.port, on_messages=got, **kw)
+        sub.start()
+        got.wait(400)
+        sub.release(sub.batch)
+    finally:
+        sub.stop()
+        pub.loop_stop()
+        pub.disconnect()
+        broker.stop()
+    assert [int(p) for _, p in got.pairs] == list(range(200)) * 2
+    assert got.dup == [False] * 200 + [True] * 200
 
 
 @needs_broker

@@ -725,7 +725,8 @@ def monitor(
         m = out["metrics"]
         err_console.print(
             f"stopped: {m['samples']} sample(s), {m['events']} event(s) in {store}; "
-            f"bad inputs {m['bad_payloads']}, late {m['late']}, duplicates {m['duplicates']}, "
+            f"bad inputs {m['bad_payloads']}, late {m['late']}, redelivered {m['redelivered']}, "
+            f"duplicates {m['duplicates']}, "
             f"out of order {m['out_of_order']}, gaps {m['gaps']}",
             highlight=False,
         )

@@ -15,6 +15,10 @@ closed in order.  The counts are those of docs/data.md for files:
 * ``duplicates``: a second value of a signal for one slot (the first one is kept);
 * ``out_of_order``: a value older than the newest of its signal, for a slot still open (used);
 * ``late``: a value for a slot already closed, or before ``t0`` (dropped);
+* ``redelivered``: a value its source says it delivers again (MQTT's DUP flag: the broker
+  resends what was not acknowledged, as after a restart of the monitor) for a slot already
+  closed or a signal its open slot already holds: dropped, counted here instead of ``late``
+  or ``duplicates``;
 * ``irregular``: a time more than ``jitter`` periods from its slot (used);
 * ``missing``: slots without any value at all (a missing row), reported with the next closed
   slot as ``missing_before``; the caller turns a run longer than ``[data] max_missing`` into a
@@ -60,6 +64,7 @@ class Aligner:
             "duplicates": 0,
             "out_of_order": 0,
             "late": 0,
+            "redelivered": 0,
             "irregular": 0,
             "missing": 0,
         }
@@ -76,19 +81,26 @@ class Aligner:
         self.maybe_ready = False  # whether a slot may have closed since the last pop_ready
 
     # ------------------------------------------------------------------ input
-    def add(self, i: int, ts: float, value: float) -> str:
-        """Take a value of signal ``i``; returns ``"ok"``, ``"out_of_order"``, ``"duplicate"``
-        or ``"late"`` (what was counted)."""
+    def add(self, i: int, ts: float, value: float, redelivered: bool = False) -> str:
+        """Take a value of signal ``i``; returns ``"ok"``, ``"out_of_order"``, ``"duplicate"``,
+        ``"late"`` or ``"redelivered"`` (what was counted).  ``redelivered``: the source
+        delivers the value again (module docstring)."""
         if self.t0 is None:
             self.t0 = float(ts)
         x = (ts - self.t0) / self.period
         k = round(x)
         counts = self.counts
         if k <= self.last_k:
+            if redelivered:
+                counts["redelivered"] += 1
+                return "redelivered"
             counts["late"] += 1
             return "late"
         slot = self._open.get(k)
         if slot is not None and slot[1][i]:
+            if redelivered:
+                counts["redelivered"] += 1
+                return "redelivered"
             counts["duplicates"] += 1
             return "duplicate"
         if abs(x - k) > self.jitter:

@@ -532,14 +532,23 @@ class Monitor:
         return {"rerun_samples": rerun, "resume_after": min(times) if times else None}
 
     # ------------------------------------------------------------------ input
-    def put_value(self, key: str, ts: float, value: float, arrival: float | None = None) -> None:
+    def put_value(
+        self,
+        key: str,
+        ts: float,
+        value: float,
+        arrival: float | None = None,
+        redelivered: bool = False,
+    ) -> None:
+        """One value of signal ``key``; ``redelivered``: the source delivers it again (MQTT's
+        DUP flag), counted ``redelivered`` instead of late or duplicate if it is stored."""
         hit = self.route.get(key)
         if hit is None:
             self.put_bad(key, "unknown signal", "")
             self._count("unknown_topics")
             return
         r, i = hit
-        r.aligner.add(i, ts, value)
+        r.aligner.add(i, ts, value, redelivered)
         r.touched = True
         # close slots at once: what counts as late or duplicate depends only on the order
         if r.aligner.maybe_ready:
@@ -919,6 +928,9 @@ class Monitor:
         if kind == "v":
             _, key, ts, value, arrival = item
             self.put_value(key, ts, value, arrival)
+        elif kind == "vr":  # a value the source delivers again (MQTT DUP)
+            _, key, ts, value, arrival = item
+            self.put_value(key, ts, value, arrival, redelivered=True)
         elif kind == "vi":
             _, key, ts, value, arrival = item
             hit = self.route.get(key)

@@ -244,11 +244,15 @@ class Packets:
     ``publishes`` the ``(topic bytes, payload bytes)`` of every complete PUBLISH, ``acks`` the
     PUBACK packets owed for the QoS 1 ones (one ``bytes``), ``others`` the ``(type, flags,
     body)`` of the other packets.  An incomplete packet stays buffered for the next read.
+    After each :meth:`feed`, ``dups`` lists the positions in ``publishes`` of the packets with
+    the DUP flag (3.3.1.1: the broker sends them again, as after a reconnection); the
+    compiled scan takes none of them, so they are found by the general reading.
     """
 
     def __init__(self) -> None:
         self.buf = bytearray()  # the start of a packet still incomplete
         self._need = 0  # bytes it needs in all, when its header says (else 0)
+        self.dups: list[int] = []
 
     def take_first(self, data: bytes) -> tuple[int, int, bytes] | None:
         """Append ``data``; the ``(type, flags, body)`` of the first packet if it is complete
@@ -265,6 +269,8 @@ class Packets:
         return out
 
     def feed(self, data: bytes) -> tuple[list[tuple[bytes, bytes]], bytes, list[tuple]]:
+        dups: list[int] = []
+        self.dups = dups
         if self.buf:
             self.buf += data
             if len(self.buf) < self._need:  # a large packet arriving in pieces
@@ -324,6 +330,8 @@ class Packets:
                     j += plen
                 if j > end or plen < 0:
                     raise MqttProtocolError("PUBLISH header runs past the packet")
+                if b0 & 0x08:  # DUP
+                    dups.append(len(pubs))
                 pubs.append((topic, buf[j:end]))
             else:
                 others.append((b0 >> 4, b0 & 0x0F, buf[i:end]))
@@ -337,8 +345,9 @@ class Packets:
 class MqttSubscriber:
     """Subscribe to ``topic_filter`` on ``host:port`` in a thread of its own (module docstring).
 
-    ``on_messages(pairs, arrival)`` gets every batch of ``(topic bytes, payload bytes)`` read at
-    once (``arrival`` its ``time.time()``; :attr:`batch` its number, counted from 1); it runs in
+    ``on_messages(pairs, arrival, dups)`` gets every batch of ``(topic bytes, payload bytes)``
+    read at once (``arrival`` its ``time.time()``, ``dups`` the positions of the messages with
+    the DUP flag, :attr:`Packets.dups`; :attr:`batch` its number, counted from 1); it runs in
     the client's thread and the batch is acknowledged when it returns, or, with
     ``ack_later``, when :meth:`release` is called with that number or a larger one (MQTT 5,
     4.9: the broker sends up to the Receive Maximum, 65,535 when the CONNECT does not say,
@@ -357,7 +366,7 @@ class MqttSubscriber:
         client_id: str,
         topic_filter: str,
         qos: int = 1,
-        on_messages: Callable[[list[tuple[bytes, bytes]], float], None],
+        on_messages: Callable[[list[tuple[bytes, bytes]], float, list[int]], None],
         on_connect: Callable[[bool], None] | None = None,
         on_disconnect: Callable[[str], None] | None = None,
         keepalive: int = 10,
@@ -495,7 +504,7 @@ class MqttSubscriber:
         while True:
             if data is not None:
                 pubs, acks, others = packets.feed(data)
-                if self._handle(sock, pubs, acks, others):
+                if self._handle(sock, pubs, acks, others, packets.dups):
                     last_sent = time.monotonic()
                 data = None
             if self._stop.is_set():
@@ -533,11 +542,13 @@ class MqttSubscriber:
                 raise ConnectionError("connection closed by the broker")
             ping_sent = None  # any packet from the broker shows the connection is alive
 
-    def _handle(self, sock: socket.socket, pubs: list, acks: bytes, others: list) -> bool:
+    def _handle(
+        self, sock: socket.socket, pubs: list, acks: bytes, others: list, dups: list[int]
+    ) -> bool:
         """Deliver a batch, then acknowledge it; the other packets.  True if anything was sent."""
         if pubs:
             self.batch += 1
-            self.on_messages(pubs, time.time())
+            self.on_messages(pubs, time.time(), dups)
             if self._stop.is_set():  # the batch may not have reached the monitor: not
                 return False  # acknowledged, the persistent session delivers it again
         sent = False

@@ -5,6 +5,9 @@ Every source runs in a thread of its own and puts items on the monitor's queue:
 * ``("v", key, ts, value, arrival)``: a value of signal ``key`` at source time ``ts`` (seconds
   since the epoch), ``value`` a float, NaN for a missing or bad value (``null``, quality
   ``"bad"``, a bad OPC UA StatusCode, a non-finite or out-of-range number);
+* ``("vr", key, ts, value, arrival)``: a ``"v"`` the source delivers again (an MQTT message
+  with the DUP flag, 3.3.1.1: the broker resends what was not acknowledged); counted
+  ``redelivered`` instead of late or duplicate when its slot is stored already;
 * ``("vi", key, ts, value, arrival)``: the value an OPC UA monitored item reports when it is
   created (the server's current value, possibly old): used like ``"v"`` once the unit has a
   grid, skipped before (it must not anchor the grid at a stale time);
@@ -290,10 +293,16 @@ def _broker(url: str) -> tuple[str, int, str | None, str | None]:
 
 
 def _message_items(
-    items: list[tuple], topic: str, key: str | None, payload: bytes, now: float
+    items: list[tuple],
+    topic: str,
+    key: str | None,
+    payload: bytes,
+    now: float,
+    redelivered: bool = False,
 ) -> None:
     """Append to ``items`` what one MQTT message of ``topic`` (signal ``key``, ``None`` for a
-    topic that names no signal) puts on the monitor's queue: a value, a bad payload, or both."""
+    topic that names no signal) puts on the monitor's queue: a value, a bad payload, or both;
+    ``redelivered``: the message has the DUP flag (a ``"vr"`` value)."""
     if key is None:
         items.append(("bad", topic, "unknown topic", _preview(payload), now))
         items.append(("count", "unknown_topics", 1))
@@ -302,7 +311,7 @@ def _message_items(
     if problem is not None:
         items.append(("bad", topic, problem, _preview(payload), now))
     if ts is not None:
-        items.append(("v", key, ts, value, now))
+        items.append(("vr" if redelivered else "v", key, ts, value, now))
 
 
 class MqttSource:
@@ -364,10 +373,28 @@ class MqttSource:
             self._down_since = time.time()
         log.warning("mqtt: disconnected from %s:%s (%s)", self.host, self.port, why)
 
-    def _on_messages(self, pairs: list[tuple[bytes, bytes]], now: float) -> None:
+    def _on_messages(
+        self, pairs: list[tuple[bytes, bytes]], now: float, redelivered: Sequence[int] = ()
+    ) -> None:
         """Put a batch of messages on the queue: the valid usual payloads (:data:`_USUAL`) as
         ``("vals", ...)`` items of up to :data:`VALUES_BATCH` values, everything else through
-        :func:`parse_payload` (the full checks) in between, the order kept."""
+        :func:`parse_payload` (the full checks) in between, the order kept.  ``redelivered``:
+        the positions in ``pairs`` of messages with the DUP flag; a batch with any (after a
+        reconnection) goes message by message through the full checks, those as ``"vr"``."""
+        if redelivered:
+            again = set(redelivered)
+            for a in range(0, len(pairs), BATCH):
+                out: list[tuple] = []
+                for j in range(a, min(a + BATCH, len(pairs))):
+                    topic, payload = pairs[j]
+                    _message_items(
+                        out, topic.decode("utf-8", errors="replace"), self.topics.get(topic),
+                        payload, now, j in again,
+                    )  # fmt: skip
+                self._put(("many", out))
+            if self.ack_later:
+                self._put(("ack", self.client.batch))
+            return
         topics = self.topics
         match = _USUAL.fullmatch
         top = now + MAX_FUTURE
@@ -498,7 +525,9 @@ class PahoMqttSource:
 
     def _on_message(self, client, userdata, msg) -> None:
         items: list[tuple] = []
-        _message_items(items, msg.topic, self.topics.get(msg.topic), msg.payload, time.time())
+        _message_items(
+            items, msg.topic, self.topics.get(msg.topic), msg.payload, time.time(), bool(msg.dup)
+        )
         if items:
             self._put(("many", items))
         if self.ack_later and msg.qos == 1:

@@ -1026,8 +1026,8 @@ class Store:
 
     def metrics(self) -> dict[str, Any]:
         """Counts: samples, events, alarms_by_state, bad_payloads, source_lag_s, gaps, late,
-        duplicates, out_of_order, missing, outbox_pending, outbox_delivered, last_sample_time
-        and every other counter the monitor keeps."""
+        redelivered, duplicates, out_of_order, missing, outbox_pending, outbox_delivered,
+        last_sample_time and every other counter the monitor keeps."""
         counters = dict(self._query("SELECT name, value FROM counters"))
         by_state = {s: 0 for s in isa.STATES}
         for state, n in self._query("SELECT state, COUNT(*) FROM alarms GROUP BY state"):
@@ -1052,7 +1052,7 @@ class Store:
         }
         for k, v in counters.items():
             out[k] = int(v) if float(v).is_integer() else v
-        for k in ("late", "duplicates", "out_of_order", "missing", "unknown_topics"):
+        for k in ("late", "redelivered", "duplicates", "out_of_order", "missing", "unknown_topics"):
             out.setdefault(k, 0)
         return out
 
