@@ -327,3 +327,20 @@ def test_a_shorter_signature_matrix_is_the_first_columns_of_a_longer_one(tmp_pat
             want = compute(int(length))
             assert got.shape == want.shape and got.tobytes() == want.tobytes(), (trial, length)
     assert n_cached > 50  # served from a longer matrix
+
+
+def test_a_list_of_floats_is_written_as_the_general_json_writes_it():
+    from arxfdi.live.store import _dumps, _dumps_floats
+
+    rng = np.random.default_rng(8)
+    cases = [[], [1.0], [-0.0, 0.0], [1e308, 1e308], [None, 1.0], [1, 2.0], [True, 0.5]]
+    cases += [[math.nan, 1.0], [math.inf], [-math.inf, 2.0], ["x"], (1.0, 2.0)]
+    for _ in range(2000):
+        n = int(rng.integers(1, 14))
+        v = (rng.normal(size=n) * 10.0 ** rng.integers(-300, 300, size=n)).tolist()
+        if rng.random() < 0.1:
+            v[int(rng.integers(n))] = [None, math.nan, math.inf, 5][int(rng.integers(4))]
+        cases.append(v)
+    for v in cases:
+        assert _dumps_floats(v) == _dumps(v), v
+    assert _dumps_floats([0.1, -2.5e-7]) == "[0.1,-2.5e-07]"

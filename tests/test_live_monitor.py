@@ -94,6 +94,7 @@ def test_aligner_counts_late_duplicate_out_of_order_and_closes_in_order():
         "duplicates": 1,
         "out_of_order": 1,
         "late": 1,
+        "redelivered": 0,
         "irregular": 0,
         "missing": 2,
     }

@@ -765,16 +765,25 @@ class DefaultEngine:
         robust = self.clip > 0.0
         chi_r = np.full((N, len(onsets)), -np.inf) if robust else None
         Zr = np.clip(Zc, -self.clip * np.sqrt(s2), self.clip * np.sqrt(s2)) if robust else None
+        missing = ~ok
+        any_missing = bool(missing.any())
         for k, d in enumerate(onsets):
             Hd = np.zeros((N, b - a + 1))
             Hd[:, d - a :] = H[:, : b - d + 1]
-            Hd[:, ~ok] = 0.0
+            if any_missing:
+                Hd[:, missing] = 0.0
             hh = np.einsum("ij,ij->i", Hd, Hd)
             hz = Hd @ Zc
             good = hh > 0
+            hhs[:, k] = hh
+            if good.all():  # the usual case: the same element-wise operations, no masks
+                om[:, k] = hz / hh
+                chi[:, k] = hz**2 / (s2 * hh)
+                if robust:
+                    chi_r[:, k] = (Hd @ Zr) ** 2 / (s2 * hh)
+                continue
             om[good, k] = hz[good] / hh[good]
             chi[good, k] = hz[good] ** 2 / (s2 * hh[good])
-            hhs[:, k] = hh
             if robust:
                 chi_r[good, k] = (Hd[good] @ Zr) ** 2 / (s2 * hh[good])
         best_k = np.argmax(chi, axis=1)

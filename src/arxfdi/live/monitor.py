@@ -69,6 +69,13 @@ PRUNE_INTERVAL = 60.0
 #: A burst of messages is over when the source has been quiet this long (seconds): only then
 #: does the monitor spend time on a regular commit or a checkpoint (an event commits at once).
 QUIET = 0.01
+#: Seconds of checkpointing one idle moment spends at most (at least one checkpoint): at a
+#: thousand units a whole interval's checkpoints fell due at once, and the commit after them
+#: carried hundreds of them (a transaction of megabytes that could still be running when the
+#: next burst came, the events' commits waiting behind it).  Spread out, each commit carries a
+#: few; the idle loop runs at least five times a second, so at 3 ms a checkpoint this keeps up
+#: with 30 checkpoints per second (1,000 units every 60 s need 17).
+CHECKPOINT_BUDGET = 0.02
 
 
 # ---------------------------------------------------------------------- checkpoints
@@ -127,6 +134,7 @@ class UnitRunner:
     def __init__(self, spec: UnitSpec, *, lateness: float | None, engine: str = "auto"):
         self.spec = spec
         self.name = spec.name
+        self.index = 0  # its place in the monitor's units (Monitor sets it)
         self.engine = engine
         self.diag = _new_diagnoser(spec, engine)
         lag = 1 if lateness is None else max(1, math.ceil(lateness / spec.period - 1e-9))
@@ -365,15 +373,9 @@ class UnitRunner:
                         d.detection_threshold,
                     )
                 )
-        if store:  # the values as received (repr of a float round-trips); not finite: null
-            # = json.dumps(..., separators=(",", ":")), which writes floats with repr; with
-            # every value finite (their sum is) the list's repr without its spaces
-            total = sum(vals)
-            if total - total == 0.0:
-                text = repr(vals).replace(" ", "")
-            else:
-                text = "[" + ",".join([repr(v) if v - v == 0.0 else "null" for v in vals]) + "]"
-            self.out.samples.append((self.name, k, t, segment, text))
+        if store:  # the values as received; written as text by the store (sample_text),
+            # in the writer thread: formatting floats is microseconds each, off this path
+            self.out.samples.append((self.name, k, t, segment, vals))
 
     # ------------------------------------------------------------------ restart
     def resume(self, store: Store, state: dict[str, Any] | None) -> int:
@@ -464,11 +466,13 @@ class Monitor:
         self._writer: StoreWriter | None = None
         self._taken: float | None = None  # when the current queue item was taken (timing)
         self._ck_scan_at = -math.inf  # take_checkpoints looks for due units from then on
+        self._ck_busy_scan_at = -math.inf  # ... and, while items wait, from then on
         self.units = [
             UnitRunner(u, lateness=self.live.lateness, engine=engine) for u in config.units
         ]
         self.route: dict[str, tuple[UnitRunner, int]] = {}
-        for r in self.units:
+        for j, r in enumerate(self.units):
+            r.index = j
             for i, key in enumerate(r.spec.keys):
                 self.route[key] = (r, i)
         self.counters: dict[str, float] = {}
@@ -480,6 +484,7 @@ class Monitor:
         self._counts_seen: dict[str, dict[str, int]] = {}
         self._pending_samples = 0
         self._new_events = 0
+        self._event_units: list[UnitRunner] = []  # units with events since the last commit
         self._rest: tuple | None = None  # a ("vals", ...) item's values after an event's
         self._in_loop = False  # Monitor._loop is running (an event ends an item early)
         self._dirty = False
@@ -556,6 +561,7 @@ class Monitor:
             n = r.process_ready()
             if n:
                 self._new_events += n
+                self._event_units.append(r)
                 if self.timing:
                     self._stamp(r.out.events[-n:], arrival)
             self._pending_samples += len(r.out.samples) - before
@@ -607,6 +613,7 @@ class Monitor:
                             j = e
                             if n_ev:
                                 self._new_events += n_ev
+                                self._event_units.append(r)
                                 if self.timing:
                                     self._stamp(r.out.events[-n_ev:], arrival)
                                 if stop_at_event:
@@ -653,8 +660,10 @@ class Monitor:
             if r.aligner.maybe_ready:  # (put_value closes slots as values come)
                 before = len(r.out.samples)
                 n = r.process_ready()
-                if n and self.timing:
-                    self._stamp(r.out.events[-n:], None)
+                if n:
+                    self._event_units.append(r)
+                    if self.timing:
+                        self._stamp(r.out.events[-n:], None)
                 n_events += n
                 self._pending_samples += len(r.out.samples) - before
                 r.touched = True
@@ -685,8 +694,11 @@ class Monitor:
         # event's commit carries only the units with events (the others follow in the next)
         if final:
             units = self.units
-        elif urgent:
-            units = [r for r in self.units if r.out.events]
+        elif urgent:  # (in the units' order, as a scan of them would give)
+            units = sorted(
+                {r.index: r for r in self._event_units if r.out.events}.values(),
+                key=lambda r: r.index,
+            ) or [r for r in self.units if r.out.events]
         else:
             units = [r for r in self.units if r.touched or r.ck is not None]
         for r in units:
@@ -734,6 +746,7 @@ class Monitor:
         if b.empty() and not b.meta and not b.gaps and not b.checkpoints:
             self._last_commit = now_m
             return
+        self._event_units = [r for r in self._event_units if r.out.events and r not in units]
         for r in units:  # what the store holds once this batch is written
             r.touched = False
             if f"t0:{r.name}" in b.meta:
@@ -795,13 +808,18 @@ class Monitor:
     def take_checkpoints(self, items: queue.Queue) -> int:
         """Checkpoint the units whose checkpoint is older than ``[live] checkpoint_interval``,
         oldest first, while no source item is waiting; with items waiting, only one that is
-        overdue by another interval.  A checkpoint costs milliseconds (3 ms for the annealing
-        subsystem): taken in the idle time between bursts, none delays a sample; the next
-        commit stores it (at its own sample, ``Batch.checkpoint_samples``).  Returns how many."""
+        overdue by another interval; at most :data:`CHECKPOINT_BUDGET` seconds of them in one
+        call.  A checkpoint costs milliseconds (3 ms for the annealing subsystem): taken in the
+        idle time between bursts, none delays a sample; the next commit stores it (at its own
+        sample, ``Batch.checkpoint_samples``).  Returns how many."""
         ivl = self.live.checkpoint_interval
         now_m = time.monotonic()
         if ivl <= 0 or now_m < self._ck_scan_at:
             return 0  # every commit has them / none was due a moment ago
+        if not items.empty():  # a burst: only one overdue twice, looked for now and then
+            if now_m < self._ck_busy_scan_at:
+                return 0
+            self._ck_busy_scan_at = now_m + min(ivl / 10, 1.0)
         due = [
             r
             for r in self.units
@@ -816,6 +834,8 @@ class Monitor:
         for r in due:
             if not items.empty() and (n or now_m - r.checkpointed_at < 2 * ivl):
                 break
+            if n and time.monotonic() - now_m >= CHECKPOINT_BUDGET:
+                break  # the rest in the next idle moments
             r.ck = (r.aligner.last_k, checkpoint_bytes(r.diag))
             r.checkpointed_at = now_m
             n += 1

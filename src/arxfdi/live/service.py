@@ -34,9 +34,12 @@ QUEUE_SIZE = 8192
 #: source, store-writer and webhook threads wait on I/O, and every SQLite statement or socket
 #: call gives the GIL up; taking it back from the busy processing thread waits a switch
 #: interval (CPython's convoy effect).  A transaction of the writer is about 25 statements,
-#: so at 5 ms it could take 125 ms while a burst is being processed; at 0.5 ms about 12 ms.
-#: Forced switches cost microseconds each, at most 2,000 a second.
-SWITCH_INTERVAL = 0.0005
+#: so at 5 ms it could take 125 ms while a burst is being processed, at 0.5 ms about 12 ms,
+#: at 0.2 ms about 5 ms (a 1,000-unit monitor's slowest events waited for the commits of the
+#: burst's earlier events, each taking about 12 ms of a busy processing thread's switches).
+#: Forced switches cost microseconds each, at most 5,000 a second, only while two threads
+#: want the GIL.
+SWITCH_INTERVAL = 0.0002
 
 
 def build_source(cfg: MonitorConfig, resume_after: float | None):

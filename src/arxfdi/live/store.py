@@ -119,6 +119,35 @@ def _dumps(value: Any) -> str:
     return json.dumps(json_safe(value), separators=(",", ":"), allow_nan=False)
 
 
+def _dumps_floats(values: Any) -> str:
+    """:func:`_dumps` of ``values``, read without :func:`json_safe` for a list of finite
+    floats (a subsystem's ``theta``, written for every unit by every commit): ``json.dumps``
+    writes a float with ``float.__repr__``, so the list's ``repr`` without its spaces is the
+    same text (``tests/test_live_fastpath.py``)."""
+    if type(values) is list and values:
+        try:
+            total = sum(values)
+        except TypeError:  # None or anything else: the general path
+            return _dumps(values)
+        if total - total == 0.0 and set(map(type, values)) == {float}:
+            return repr(values).replace(" ", "")
+    return _dumps(values)
+
+
+def sample_text(vals: Any) -> str:
+    """The ``vals`` column of a sample: its values as received, JSON, ``null`` where not
+    finite; a string is taken as that text already.  ``json.dumps(..., separators=(",", ":"))``
+    writes floats with ``repr`` (which round-trips), so with every value finite (their sum
+    is) it is the list's ``repr`` without its spaces."""
+    if type(vals) is str:
+        return vals
+    vals = list(vals)
+    total = sum(vals)
+    if total - total == 0.0:
+        return repr(vals).replace(" ", "")
+    return "[" + ",".join([repr(v) if v - v == 0.0 else "null" for v in vals]) + "]"
+
+
 def _num(x: Any) -> float | None:
     """A float for a column, ``None`` for NaN/None (SQL NULL)."""
     if x is None:
@@ -147,7 +176,8 @@ class Batch:
     ``units`` maps a unit name to ``(last_sample, last_sample_time)``; ``checkpoints`` maps a
     unit to its checkpoint bytes at that sample (at ``checkpoint_samples[unit]`` when given: a
     merged batch, :func:`merge_batches`).  ``samples`` rows are
-    ``(unit, sample, time, segment, values)``; ``trace`` rows are
+    ``(unit, sample, time, segment, values)`` (the values as a list, or their text already:
+    :func:`sample_text`); ``trace`` rows are
     ``(subsystem, sample, time, residual, sigma, statistic, threshold)``; ``subsystems`` maps a
     subsystem name to the fields of :meth:`Store.subsystems` that changed.
     """
@@ -461,7 +491,10 @@ class Store:
                 cur.executemany(
                     "INSERT INTO samples (unit, sample, time, segment, vals) "
                     "VALUES (?, ?, ?, ?, ?)",
-                    [(u, int(k), float(t), int(g), v) for u, k, t, g, v in batch.samples],
+                    [
+                        (u, int(k), float(t), int(g), sample_text(v))
+                        for u, k, t, g, v in batch.samples
+                    ],
                 )
             if batch.trace:
                 cur.executemany(
@@ -476,7 +509,7 @@ class Store:
             for name, fields in batch.subsystems.items():
                 cols = {k: v for k, v in fields.items() if k in _SUBSYSTEM_FIELDS}
                 if "theta" in cols:
-                    cols["theta"] = _dumps(cols["theta"])
+                    cols["theta"] = _dumps_floats(cols["theta"])
                 for k in ("noise_scale", "threshold", "last_sample_time"):
                     if k in cols:
                         cols[k] = _num(cols[k])
