@@ -22,7 +22,7 @@ from arxfdi.io.config import load_config
 from arxfdi.live.config import load_monitor_config
 from arxfdi.live.monitor import Monitor
 from arxfdi.live.mqtt import Packets, publish_packet
-from arxfdi.live.sources import MqttSource, _message_items, topic_map
+from arxfdi.live.sources import MqttSource, _message_items
 from arxfdi.live.store import Store
 from arxfdi.model.annealing import ANNEALING_STRUCTURE as S
 from arxfdi.model.annealing import annealing_config, simulate_annealing
@@ -225,13 +225,8 @@ def test_a_units_values_at_once_give_what_they_give_one_by_one(tmp_path, seed):
     rng = np.random.default_rng(seed + 50)
     results = {}
     sizes = rng.integers(1, 40, size=len(stream)).tolist()
-    n_rest = n_raw_rest = 0
-    ways = ("one by one", "at once", "at once, stopping at events", "raw, stopping at events")
-    src = MqttSource(
-        "mqtt://127.0.0.1:1", topic_map(cfg.live.topic, cfg.units), client_id="t", qos=1,
-        reconnect=1.0, template=cfg.live.topic,
-    )  # fmt: skip
-    for way in ways:
+    n_rest = 0
+    for way in ("one by one", "at once", "at once, stopping at events"):
         store = Store.open(str(tmp_path / f"{way}.db"))
         mon = Monitor(cfg, store, writer=False)
         mon.resume()
@@ -242,26 +237,7 @@ def test_a_units_values_at_once_give_what_they_give_one_by_one(tmp_path, seed):
             pos += len(chunk)
             if not chunk:
                 break
-            if way.startswith("raw"):  # as the lean MQTT source hands a read to the monitor
-                got: list[tuple] = []
-                src._put = got.append
-                pairs = [
-                    (
-                        f"b/{k}".encode(),
-                        json.dumps({"ts": t, "value": None if v != v else v}).encode(),
-                    )
-                    for k, t, v in chunk
-                ]
-                src._on_raw(pairs, T0 + 1000.0)
-                assert got[0][0] == "raw" and got[-1][0] == "ack"
-                for item in got:
-                    mon.handle(item)
-                    while mon._rest is not None:  # the event's commit first, then the rest
-                        n_raw_rest += 1
-                        mon.process()
-                        item, mon._rest = mon._rest, None
-                        mon.handle(item)
-            elif way.startswith("at once"):
+            if way.startswith("at once"):
                 keys, times, values = (list(c) for c in zip(*chunk, strict=True))
                 mon.handle(("vals", T0, keys, times, values))
                 while mon._rest is not None:  # the event's commit first, then the rest
@@ -281,8 +257,8 @@ def test_a_units_values_at_once_give_what_they_give_one_by_one(tmp_path, seed):
         store.close()
     a = results["one by one"]
     assert len(json.loads(a[0])) >= 6  # steps and outliers of three units
-    assert n_rest >= 3 and n_raw_rest >= 3  # items ended early at an event
-    for b in [results[w] for w in ways[1:]]:
+    assert n_rest >= 3  # items ended early at an event
+    for b in (results["at once"], results["at once, stopping at events"]):
         assert a[0] == b[0]
         for name in a[1]:
             assert a[1][name] == b[1][name], name

@@ -195,15 +195,9 @@ def test_the_broker_keeps_sending_while_acknowledgements_wait(tmp_path, mqtt_cli
             info.wait_for_publish(timeout=60)
 
         def values() -> int:
-            items: list[tuple] = []
-            for it in list(got):
-                if it[0] == "raw":  # the lean source's read, parsed by the monitor
-                    it[1](*it[2:], items.append)
-                else:
-                    items.append(it)
             return sum(
                 len(it[2]) if it[0] == "vals" else sum(x[0] == "v" for x in it[1])
-                for it in items
+                for it in list(got)
                 if it[0] in ("vals", "many")
             )
 

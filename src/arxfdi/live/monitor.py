@@ -892,10 +892,6 @@ class Monitor:
                 n += 1
                 if n >= 5000 or eof or self._new_events:  # an event: commit it at once
                     break
-                if n % 16 == 0 and time.monotonic() - self._last_commit >= (
-                    2 * self.live.commit_interval
-                ):
-                    break  # a backlog: its regular commit (and acknowledgements) on time
                 try:
                     item = items.get_nowait()
                 except queue.Empty:
@@ -932,30 +928,9 @@ class Monitor:
         except queue.Empty:
             return None
 
-    def _handle_items(self, items: list[tuple]) -> bool:
-        """:meth:`handle` each of ``items`` in turn; in :meth:`run`, stop right after the one
-        whose values produced an event (its commit first), the rest kept as ``_rest``."""
-        eof = False
-        for j, it in enumerate(items):
-            eof = self.handle(it) or eof
-            if self._in_loop and (self._rest is not None or self._new_events):
-                rest = items[j + 1 :]
-                if self._rest is not None:
-                    rest = [self._rest, *rest]
-                self._rest = ("items", rest) if rest else None
-                break
-        return eof
-
     def handle(self, item: tuple) -> bool:
         """Apply one source item; True for end of data."""
         kind = item[0]
-        if kind == "raw":  # a source's batch as read, parsed here (sources.MqttSource._on_raw)
-            _, parse, pairs, arrival, redelivered = item
-            items: list[tuple] = []
-            parse(pairs, arrival, redelivered, items.append)
-            return self._handle_items(items)
-        if kind == "items":
-            return self._handle_items(item[1])
         if kind == "vals":
             _, arrival, keys, times, values = item
             used = self.put_values(keys, times, values, arrival, stop_at_event=self._in_loop)

@@ -19,10 +19,7 @@ Every source runs in a thread of its own and puts items on the monitor's queue:
 * ``("many", items)``: several of the above at once, in order (one queue operation for a whole
   batch of messages or a replayed row);
 * ``("vals", arrival, keys, times, values)``: many ``"v"`` items of one arrival time as three
-  parallel lists (the lean MQTT source's batch of valid messages: no tuple per message);
-* ``("raw", parse, pairs, arrival, redelivered)``: the lean MQTT source's batch of messages as
-  read; ``parse(pairs, arrival, redelivered, emit)`` emits its items (the above), called by
-  the monitor's processing thread.
+  parallel lists (the lean MQTT source's batch of valid messages: no tuple per message).
 
 :class:`ReplaySource` plays a CSV/Parquet file; :class:`PahoMqttSource` (paho-mqtt 2.x, the
 default) and :class:`MqttSource` (arxfdi's lean MQTT 5 subscriber, :mod:`arxfdi.live.mqtt`,
@@ -324,12 +321,11 @@ class MqttSource:
     that never expires, so the broker keeps the subscription and queues QoS 1 messages while
     the monitor or the broker is away; the subscription is made again on every connection
     anyway, since a broker without persistence forgets sessions.  A lost connection is retried
-    after ``reconnect`` seconds, doubling up to 10 s.  Every batch of messages read at once
-    goes on the monitor's queue as it was read, one ``("raw", ...)`` item that the processing
-    thread parses (:meth:`_on_raw`, :meth:`_items`); the broker gets the batch's
-    acknowledgements after that, or, with ``ack = "commit"`` (``[live] ack``, the default), an
-    ``("ack", batch)`` item follows the batch's item and :meth:`release` sends them once the
-    commit holding them is durable.
+    after ``reconnect`` seconds, doubling up to 10 s.  Every batch of messages read at once is
+    parsed here and put on the monitor's queue as one ``("many", items)``, at most
+    :data:`BATCH` items each; the broker gets the batch's acknowledgements after that, or, with
+    ``ack = "commit"`` (``[live] ack``, the default), an ``("ack", batch)`` item follows the
+    batch's items and :meth:`release` sends them once the commit holding them is durable.
     """
 
     def __init__(
@@ -348,7 +344,7 @@ class MqttSource:
             client_id=client_id,
             topic_filter=self.filter,
             qos=qos,
-            on_messages=self._on_raw,
+            on_messages=self._on_messages,
             on_connect=self._on_connect,
             on_disconnect=self._on_disconnect,
             username=user,
@@ -377,40 +373,14 @@ class MqttSource:
             self._down_since = time.time()
         log.warning("mqtt: disconnected from %s:%s (%s)", self.host, self.port, why)
 
-    def _on_raw(
-        self, pairs: list[tuple[bytes, bytes]], now: float, redelivered: Sequence[int] = ()
-    ) -> None:
-        """The client's callback: the batch as read goes on the queue as one ``("raw", parse,
-        pairs, now, redelivered)`` item, parsed (:meth:`_items`) by the monitor's processing
-        thread when it takes it.  Parsed here, the rest of a burst competed for the GIL with
-        the processing of its first units and their events; parsed there, the work is done in
-        arrival order."""
-        self._put(("raw", self._items, pairs, now, list(redelivered)))
-        if self.ack_later:
-            self._put(("ack", self.client.batch))
-
     def _on_messages(
         self, pairs: list[tuple[bytes, bytes]], now: float, redelivered: Sequence[int] = ()
     ) -> None:
-        """A batch of messages parsed (:meth:`_items`) onto the queue, then its ``("ack",
-        batch)`` item."""
-        self._items(pairs, now, redelivered, self._put)
-        if self.ack_later:
-            self._put(("ack", self.client.batch))
-
-    def _items(
-        self,
-        pairs: list[tuple[bytes, bytes]],
-        now: float,
-        redelivered: Sequence[int],
-        emit: Put,
-    ) -> None:
-        """``emit`` the items of a batch of messages: the valid usual payloads
-        (:data:`_USUAL`) as ``("vals", ...)`` items of up to :data:`VALUES_BATCH` values,
-        everything else through :func:`parse_payload` (the full checks) in between, the order
-        kept.  ``redelivered``: the positions in ``pairs`` of messages with the DUP flag; a
-        batch with any (after a reconnection) goes message by message through the full
-        checks, those as ``"vr"``."""
+        """Put a batch of messages on the queue: the valid usual payloads (:data:`_USUAL`) as
+        ``("vals", ...)`` items of up to :data:`VALUES_BATCH` values, everything else through
+        :func:`parse_payload` (the full checks) in between, the order kept.  ``redelivered``:
+        the positions in ``pairs`` of messages with the DUP flag; a batch with any (after a
+        reconnection) goes message by message through the full checks, those as ``"vr"``."""
         if redelivered:
             again = set(redelivered)
             for a in range(0, len(pairs), BATCH):
@@ -421,7 +391,9 @@ class MqttSource:
                         out, topic.decode("utf-8", errors="replace"), self.topics.get(topic),
                         payload, now, j in again,
                     )  # fmt: skip
-                emit(("many", out))
+                self._put(("many", out))
+            if self.ack_later:
+                self._put(("ack", self.client.batch))
             return
         topics = self.topics
         match = _USUAL.fullmatch
@@ -440,17 +412,19 @@ class MqttSource:
                         times.append(ts)
                         values.append(value)
                         if len(keys) >= VALUES_BATCH:
-                            emit(("vals", now, keys, times, values))
+                            self._put(("vals", now, keys, times, values))
                             keys, times, values = [], [], []
                         continue
             items: list[tuple] = []  # the full parse: a value, a bad payload, or both
             _message_items(items, topic.decode("utf-8", errors="replace"), key, payload, now)
             if keys:
-                emit(("vals", now, keys, times, values))
+                self._put(("vals", now, keys, times, values))
                 keys, times, values = [], [], []
-            emit(("many", items))
+            self._put(("many", items))
         if keys:
-            emit(("vals", now, keys, times, values))
+            self._put(("vals", now, keys, times, values))
+        if self.ack_later:
+            self._put(("ack", self.client.batch))
 
     def release(self, batch: int) -> None:
         """The values of batches up to ``batch`` are stored: acknowledge them."""
