@@ -98,6 +98,11 @@ def test_every_export_form_gives_the_same_signals_and_times(tmp_path):
     msgs = read_table(tmp_path / "units.csv").attrs["messages"]
     assert "1 repeated header row(s) skipped (file line(s) 203)" in msgs[0]
     assert "file line 2 read as units" in msgs[1] and "T 2 [degC]" in msgs[1]
+    # a first data row whose values are all missing ("NaN", "null") is data, not units
+    (tmp_path / "nans.csv").write_text("time,y,u\n2026-12-17 08:00:00,NaN,null\n"
+                                       "2026-12-17 08:00:01,1.5,2.5\n")  # fmt: skip
+    nans = read_table(tmp_path / "nans.csv")
+    assert len(nans) == 2 and not nans.attrs.get("messages")
 
 
 def test_local_stamps_without_a_zone_name_the_row_where_time_repeats(tmp_path):

@@ -66,7 +66,8 @@ def _drop_non_data_rows(df: pd.DataFrame, source: str) -> pd.DataFrame:
                     f"{lines}{more})")  # fmt: skip
     first = cells.iloc[0]
     filled = first.notna() & (first != "")
-    textual = filled & pd.to_numeric(first, errors="coerce").isna()
+    # "NaN", "null", ... are missing values of a data row, not units
+    textual = filled & pd.to_numeric(first, errors="coerce").isna() & ~first.isin(_NA_TEXT)
     units_like = bool((textual == filled).all()) and 2 * int(filled.sum()) >= len(cols)
     if not drop[0] and len(df) > 1 and units_like:
         nxt = cells.iloc[1:].head(20)
