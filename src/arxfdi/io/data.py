@@ -55,22 +55,32 @@ def _drop_non_data_rows(df: pd.DataFrame, source: str) -> pd.DataFrame:
     if df.empty:
         return df
     cols = [str(c) for c in df.columns]
-    cells = df.astype("string").apply(lambda c: c.str.strip())
-    header = np.all(cells.to_numpy() == np.asarray(cols, dtype=object), axis=1)
-    drop = np.asarray(header, dtype=bool).copy()
+
+    def stripped(rows: pd.DataFrame) -> pd.DataFrame:
+        return rows.astype("string").apply(lambda c: c.str.strip())
+
+    # a repeated header: only rows whose first cell is the first name need the full check
+    # (stripping every cell of a large file cost half of reading it)
+    lead = df.iloc[:, 0].astype("string").str.strip() == cols[0]
+    cand = np.flatnonzero(lead.to_numpy(dtype=bool, na_value=False))
+    drop = np.zeros(len(df), dtype=bool)
+    if cand.size:
+        same = stripped(df.iloc[cand]).to_numpy() == np.asarray(cols, dtype=object)
+        drop[cand] = np.all(same, axis=1)
     msgs = []
     if drop.any():
         lines = ", ".join(str(int(i) + 2) for i in np.flatnonzero(drop)[:5])
         more = " ..." if drop.sum() > 5 else ""
         msgs.append(f"{source}: {int(drop.sum())} repeated header row(s) skipped (file line(s) "
                     f"{lines}{more})")  # fmt: skip
-    first = cells.iloc[0]
+    head = stripped(df.iloc[:21])
+    first = head.iloc[0]
     filled = first.notna() & (first != "")
     # "NaN", "null", ... are missing values of a data row, not units
     textual = filled & pd.to_numeric(first, errors="coerce").isna() & ~first.isin(_NA_TEXT)
     units_like = bool((textual == filled).all()) and 2 * int(filled.sum()) >= len(cols)
     if not drop[0] and len(df) > 1 and units_like:
-        nxt = cells.iloc[1:].head(20)
+        nxt = head.iloc[1:]
         numeric_below = [
             pd.to_numeric(nxt[c].replace("", np.nan).dropna(), errors="coerce").notna().all()
             for c in nxt.columns
