@@ -1052,7 +1052,15 @@ def _targets(daisy: list[dict], skab: dict | None) -> list[str]:
                 f"| SKAB as a plant of 7 subsystems: the same | {per_h:.1f} per hour, {k} of "
                 f"{len(files)} | {'yes' if per_h <= 1 and k >= 15 else 'no'} |"
             )
+        rows.append(SKAB_REFERENCE_ROW)
     return rows
+
+
+#: where the SKAB target stands for the field's standard monitor (its own study and page)
+SKAB_REFERENCE_ROW = (
+    "| SKAB, for reference: the field's PCA T2/Q monitor on the same files, scored the same "
+    "way | [skab-baseline.md](skab-baseline.md) (`arxfdi bench skab-baseline`) | - |"
+)
 
 
 def write_configs(rec: dict, folder: Path, name: str) -> None:
