@@ -5,14 +5,19 @@ from __future__ import annotations
 
 import os
 import signal
-import sqlite3
 import subprocess
 import sys
 import time
 
 import numpy as np
 import pytest
-from test_live_monitor import faulty_frame, offline_events, stored_events, write_case
+from test_live_monitor import (
+    assert_store_consistent,
+    faulty_frame,
+    offline_events,
+    stored_events,
+    write_case,
+)
 
 from arxfdi.live.store import Store
 
@@ -81,18 +86,7 @@ def test_kill_9_at_random_instants_leaves_exactly_the_offline_events(tmp_path):
     finally:
         log.close()
     assert stored_events(store) == offline_events(tmp_path)
-    con = sqlite3.connect(store)
-    try:
-        assert con.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
-        twice = con.execute(
-            "SELECT COUNT(*) FROM (SELECT subsystem, id, revision FROM events "
-            "GROUP BY subsystem, id, revision HAVING COUNT(*) > 1)"
-        ).fetchone()[0]
-        assert twice == 0
-        samples = con.execute("SELECT COUNT(*) FROM samples").fetchone()[0]
-        assert samples == len(frame)
-    finally:
-        con.close()
+    assert assert_store_consistent(store) == len(frame)
     with Store.open(store, readonly=True) as s:
         m = s.metrics()
     assert m["missing"] == 0 and m["gaps"] == 0 and m["samples"] == len(frame)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import queue
+import sqlite3
 
 import numpy as np
 import pandas as pd
@@ -68,6 +69,22 @@ def offline_events(tmp_path):
 def stored_events(store_path):
     with Store.open(store_path, readonly=True) as s:
         return [{k: v for k, v in e.items() if k not in STORE_KEYS} for e in s.events(limit=10**6)]
+
+
+def assert_store_consistent(store_path) -> int:
+    """What a crash must leave (the kill tests): SQLite's integrity check ok and no (subsystem,
+    id, revision) stored twice; returns the number of stored samples."""
+    con = sqlite3.connect(store_path)
+    try:
+        assert con.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+        twice = con.execute(
+            "SELECT COUNT(*) FROM (SELECT subsystem, id, revision FROM events "
+            "GROUP BY subsystem, id, revision HAVING COUNT(*) > 1)"
+        ).fetchone()[0]
+        assert twice == 0
+        return con.execute("SELECT COUNT(*) FROM samples").fetchone()[0]
+    finally:
+        con.close()
 
 
 def test_aligner_counts_late_duplicate_out_of_order_and_closes_in_order():

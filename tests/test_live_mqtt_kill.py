@@ -14,7 +14,12 @@ import time
 
 import numpy as np
 import pytest
-from test_live_monitor import faulty_frame, offline_events, stored_events
+from test_live_monitor import (
+    assert_store_consistent,
+    faulty_frame,
+    offline_events,
+    stored_events,
+)
 from test_live_mqtt import publish_rows, publisher, write_mqtt_case
 
 from arxfdi.live.broker import Mosquitto, mosquitto_binary
@@ -152,16 +157,7 @@ def test_kill_9_on_mqtt_loses_no_value(tmp_path, mqtt_client):
     assert m["samples"] == N and m["missing"] == 0 and m["gaps"] == 0
     # what the broker sent again after a kill (DUP) is counted apart: nothing came late
     assert m["late"] == 0 and m["duplicates"] == 0
-    con = sqlite3.connect(store)
-    try:
-        assert con.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
-        twice = con.execute(
-            "SELECT COUNT(*) FROM (SELECT subsystem, id, revision FROM events "
-            "GROUP BY subsystem, id, revision HAVING COUNT(*) > 1)"
-        ).fetchone()[0]
-        assert twice == 0
-    finally:
-        con.close()
+    assert_store_consistent(store)
 
 
 @pytest.mark.parametrize("mqtt_client", ["lean", "paho"])
