@@ -30,7 +30,7 @@ import pandas as pd
 
 from arxfdi.errors import DataError
 from arxfdi.fleet.configs import LoopConfig
-from arxfdi.io.timebase import _to_grid, build_timebase, coarse_clock, time_seconds
+from arxfdi.io.timebase import _to_grid, build_timebase, consecutive_reading, time_seconds
 
 __all__ = [
     "PERIOD_ROWS",
@@ -129,10 +129,7 @@ def rows_are_samples(head: np.ndarray, dc) -> bool:
     steps = np.diff(times)
     if steps.size == 0 or np.any(~(steps > 0)):
         return False  # build_timebase names the problem
-    q = float(np.median(steps))
-    if dc.period is not None and not q < dc.period < 2 * q:
-        return False
-    return coarse_clock(times, q) is not None
+    return consecutive_reading(times, float(np.median(steps)), dc.period, None)[0]
 
 
 def run_segment(

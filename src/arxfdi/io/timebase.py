@@ -169,6 +169,19 @@ def _time_seconds(
     return values / 1e9, kind, utc, step
 
 
+def consecutive_reading(
+    times: np.ndarray, q: float, period: float | None, consecutive: bool | None
+) -> tuple[bool, str | None]:
+    """Whether rows with increasing ``times`` (median step ``q``) are read as consecutive
+    samples, and the stamps' evidence when they decided it: ``[data] consecutive`` when set;
+    otherwise when the period is inferred (or configured between one and two clock steps, the
+    same question) and the stamps show a clock as coarse as the sampling (:func:`coarse_clock`).
+    """
+    maybe = period is None or q < period < 2 * q
+    evidence = coarse_clock(times, q) if consecutive is None and maybe else None
+    return bool(consecutive) or evidence is not None, evidence
+
+
 def build_timebase(
     times: np.ndarray | None,
     n_rows: int,
@@ -205,10 +218,7 @@ def build_timebase(
     if median_step is not None and steps.size:
         q = float(median_step)
     short = steps <= 2 * q * (1 + 1e-9)  # a coarse clock's steps: one period each
-    # a configured period between one and two clock steps is the same question
-    maybe = inferred or (period is not None and q < period < 2 * q)
-    evidence = coarse_clock(times, q) if consecutive is None and maybe else None
-    rows_are_samples = bool(consecutive) or evidence is not None
+    rows_are_samples, evidence = consecutive_reading(times, q, period, consecutive)
     if rows_are_samples:
         if period is None:
             period = float(steps[short].mean())
