@@ -771,12 +771,9 @@ def events(
 def _open_existing_store(where: str):
     """A monitor's store for the alarm commands: written to (acknowledgements), but never
     created: a mistyped path names itself instead of becoming an empty store."""
-    from arxfdi.errors import ConfigError
     from arxfdi.live.store import Store
 
-    if not where.startswith(("postgresql://", "postgres://")) and not Path(where).is_file():
-        raise ConfigError(f"{where}: store not found")
-    return Store.open(where)
+    return Store.open(where, create=False)
 
 
 def _alarm_store(ctx: typer.Context):

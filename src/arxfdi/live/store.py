@@ -278,9 +278,10 @@ class Store:
 
     # ------------------------------------------------------------------ opening
     @classmethod
-    def open(cls, url_or_path: str | Path, *, readonly: bool = False) -> Store:
-        """Open (and, unless ``readonly``, create) the store at a SQLite path or a
-        ``postgresql://`` URL."""
+    def open(cls, url_or_path: str | Path, *, readonly: bool = False, create: bool = True) -> Store:
+        """Open (and, unless ``readonly`` or ``create = False``, create) the store at a SQLite
+        path or a ``postgresql://`` URL; a SQLite store that must exist and does not is a
+        one-line error ("store not found")."""
         where = str(url_or_path)
         if where.startswith(("postgresql://", "postgres://")):
             try:
@@ -299,7 +300,7 @@ class Store:
             store = cls(conn, _Dialect("postgresql"), readonly=readonly, where=_redact(where))
         else:
             path = Path(where)
-            if readonly and not path.is_file():
+            if (readonly or not create) and not path.is_file():
                 raise ConfigError(f"{path}: store not found")
             if not readonly and path.parent and not path.parent.is_dir():
                 raise ConfigError(f"{path}: folder {path.parent} does not exist")
