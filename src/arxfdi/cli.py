@@ -573,6 +573,12 @@ def bench_skab_baseline(ctx: typer.Context) -> None:
     _study("skab_baseline", ctx)
 
 
+@bench_app.command("tep", context_settings=_PASSTHROUGH, add_help_option=False)
+def bench_tep(ctx: typer.Context) -> None:
+    """Regenerate docs/tep.md: the Tennessee Eastman process, newcomer path and PCA (--data DIR)."""
+    _study("tep", ctx)
+
+
 @bench_app.command("real-data", context_settings=_PASSTHROUGH, add_help_option=False)
 def bench_real_data(ctx: typer.Context) -> None:
     """Regenerate docs/real-data.md: DaISy and SKAB measurements (--help: options)."""
