@@ -528,3 +528,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{s['before']}")  # fmt: skip
     print(f"wrote {args.out}")
     return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -43,7 +43,43 @@ def _sniff_separator(path: Path, name: str) -> str:
             return sep
     counts = {sep: lines[0].count(sep) for sep in (",", ";", "\t")}
     best = max(counts, key=lambda k: (counts[k], k == ","))
-    return best if counts[best] > 0 else ","
+    if counts[best] > 0:
+        return best
+    # none of them: runs of blanks, as in the whitespace-aligned numbers of ``.dat`` files
+    # (the Braatz Tennessee Eastman sets, DaISy), when they split every line alike
+    fields = {len(line.split()) for line in lines}
+    if len(fields) == 1 and fields.pop() > 1:
+        return WHITESPACE
+    return ","
+
+
+#: The separator "runs of blanks" (:func:`_sniff_separator`).
+WHITESPACE = r"\s+"
+
+
+def _headerless(path: Path, name: str, sep: str) -> bool:
+    """True when the first non-blank line of a text table holds only numbers: a file of
+    numbers without a header row (its columns are then named by position)."""
+    import gzip
+
+    opener = gzip.open if name.endswith(".gz") else open
+    with opener(path, "rt", encoding="utf-8", errors="replace") as fh:
+        for line in fh:
+            if line.strip():
+                cells = line.split() if sep == WHITESPACE else line.rstrip("\r\n").split(sep)
+                cells = [c.strip() for c in cells]
+                if sep != ",":
+                    cells = [c.replace(",", ".") for c in cells]
+                return all(_is_number(c) for c in cells) and len(cells) > 0
+    return False
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return text.lower() not in {"nan", "inf", "+inf", "-inf", "infinity"}
 
 
 def _drop_non_data_rows(df: pd.DataFrame, source: str) -> pd.DataFrame:
@@ -101,34 +137,54 @@ def _drop_non_data_rows(df: pd.DataFrame, source: str) -> pd.DataFrame:
     return out
 
 
-def read_table(path: str | Path) -> pd.DataFrame:
-    """Read a CSV (``.csv``, ``.txt``, ``.tsv``, ``.csv.gz``) or Parquet (``.parquet``, ``.pq``)
-    table.
+#: File names read as delimited text.
+TEXT_SUFFIXES = (".csv", ".txt", ".csv.gz", ".tsv", ".dat", ".dat.gz", ".txt.gz")
 
-    CSV: the separator is sniffed from the first lines (``;``, tab or ``,``,
+
+def read_table(path: str | Path) -> pd.DataFrame:
+    """Read a CSV (``.csv``, ``.txt``, ``.tsv``, ``.dat``, also gzipped) or Parquet
+    (``.parquet``, ``.pq``) table.
+
+    Text: the separator is sniffed from the first lines (``;``, tab, ``,`` or runs of blanks,
     :func:`_sniff_separator`); with ``;`` or tab a decimal comma is read as a decimal point
     (:func:`_numeric_column`); repeated header rows and a units row below the header are
-    skipped and said (``attrs["messages"]``, which the commands print).
+    skipped and said (``attrs["messages"]``, which the commands print).  A file whose first
+    line holds only numbers has no header row: its columns are named by their 1-based
+    position (``"1"``, ``"2"``, ...), and that is said.
     """
     path = Path(path)
     if not path.is_file():
         raise DataError(f"{path}: data file not found")
     name = path.name.lower()
     sep = ","
+    headerless = False
     try:
         if name.endswith((".parquet", ".pq")):
             df = pd.read_parquet(path)
-        elif name.endswith((".csv", ".txt", ".csv.gz", ".tsv")):
+        elif name.endswith(TEXT_SUFFIXES):
             sep = _sniff_separator(path, name)
-            df = pd.read_csv(path, sep=sep, dtype=str, keep_default_na=False)
+            headerless = _headerless(path, name, sep)
+            df = pd.read_csv(path, sep=sep, dtype=str, keep_default_na=False,
+                             header=None if headerless else "infer")  # fmt: skip
         else:
-            raise DataError(f"{path}: unknown data format; use .csv, .tsv or .parquet")
+            raise DataError(f"{path}: unknown data format; use .csv, .tsv, .txt, .dat or .parquet")
     except DataError:
         raise
     except Exception as exc:  # pandas/pyarrow raise many types for unreadable files
         raise DataError(f"{path}: cannot read the table: {str(exc).splitlines()[0]}") from None
     csv = not name.endswith((".parquet", ".pq"))
-    if csv:
+    if csv and headerless:
+        df.columns = [str(j + 1) for j in range(df.shape[1])]
+        df.attrs["file_lines"] = np.arange(len(df)) + 1
+        df.attrs["headerless"] = True
+        msg = (f"{path}: no header row (line 1 holds numbers): its {df.shape[1]} columns are "
+               f"named by their position, \"1\" .. \"{df.shape[1]}\" (e.g. output = \"1\" in "
+               "the config), or give the file a header row naming them")  # fmt: skip
+        if df.shape[1] > len(df):
+            msg += (f"; it has more columns than rows ({df.shape[1]} x {len(df)}): if its "
+                    "samples are columns (as in the Braatz d00.dat), transpose it")  # fmt: skip
+        df.attrs["messages"] = [msg]
+    elif csv:
         df = _drop_non_data_rows(df, str(path))
     df.attrs["source"] = str(path)
     df.attrs["csv"] = csv
@@ -190,6 +246,13 @@ def signals_from_frame(
     source = source or df.attrs.get("source", "data")
     missing = [c for c in (output, *inputs) if c not in df.columns]
     if missing:
+        if df.attrs.get("headerless"):
+            raise DataError(
+                f"{source}: missing column(s) {missing}; the file has no header row (line 1 "
+                f"holds numbers): its {df.shape[1]} columns are named by their position, "
+                f'"1" .. "{df.shape[1]}"; name those in the config or give the file a '
+                "header row"
+            )
         raise DataError(
             f"{source}: missing column(s) {missing}; the table has {list(map(str, df.columns))}"
         )
