@@ -333,6 +333,7 @@ class Calibration:
     law_threshold: float = float("nan")
     law_interval: tuple[float, float] = (float("nan"), float("nan"))
     law_inflation: float = float("nan")
+    floor_shown_high: bool = False  # the data's tail shows the inflation floor too high
 
     @property
     def samples_needed(self) -> int:
@@ -361,6 +362,16 @@ class Calibration:
                 + "); never below the derived threshold without the data to show it"
             )
             if not np.isfinite(self.law_threshold)
+            else (
+                f"extrapolated against the fitted noise law: derived {self.derived:.3f} x tail "
+                f"fit {self.tail_threshold:.3f} / the law's own {self.law_threshold:.3f}; the "
+                f"floor {self.floor:.3f} of the inflation (sqrt(max(1, {self.inflation:.2f} / "
+                f"the law's {self.law_inflation:.2f}))) is not used: the tail fit of "
+                f"{self.n_blocks} block maxima expects fewer false alarms there than the "
+                "target, even at the top of its 90 % interval; never below the derived "
+                "threshold without the data to show it"
+            )
+            if self.floor_shown_high
             else (
                 f"extrapolated against the fitted noise law: derived {self.derived:.3f} x the "
                 f"larger of tail fit {self.tail_threshold:.3f} / the law's own "
@@ -818,10 +829,15 @@ def calibrate_default_run(
     law: dict = {}
     if method == "extrapolated":
         law = law_reference(quiet, n_mon, target_per_million, float(tail["confirmed"]))
+    floor_shown_high = False
     if law:
         # the data's excess over the law's own extrapolation, on the law's threshold
         floor = derived * float(np.sqrt(max(1.0, k_infl / law["law_inflation"])))
-        h = max(derived * float(tail["tail_threshold"]) / law["law_threshold"], floor)
+        by_tail = max(derived * float(tail["tail_threshold"]) / law["law_threshold"], derived)
+        h = max(by_tail, floor)
+        floor_shown_high = _floor_shown_high(tail, floor, by_tail, derived, law, target_per_million)
+        if floor_shown_high:
+            h = by_tail
     if method == "count":
         h = _bisect_count(
             alarms, target_per_million * n / 1e6, low, high,
@@ -844,8 +860,41 @@ def calibrate_default_run(
     )
     return _finish(
         base, tail, method=method, derived=float(derived), floor=float(floor),
-        inflation=float(k_infl), **law,
+        inflation=float(k_infl), floor_shown_high=floor_shown_high, **law,
     )  # fmt: skip
+
+
+#: Block maxima a tail fit needs before its interval may overrule the inflation floor
+#: (:func:`_floor_shown_high`).  A choice, not a derivation: a percentile bootstrap over a
+#: handful of blocks understates the fit's uncertainty; on the 476 training samples of
+#: docs/tep.md (7 blocks) it put the rate at the floor below 2e-9 per 1e6, where 20,000
+#: samples of the same process (322 blocks) put it near 0.05.
+MIN_BLOCKS_SHOWN = 30
+
+
+def _floor_shown_high(
+    tail: dict, floor: float, by_tail: float, derived: float, law: dict, target: float
+) -> bool:
+    """Whether the data show the inflation floor too high (module docstring, *Under the
+    fitted law*): it decides (``floor > by_tail``) and the tail fit's 90 % interval of the
+    rate at it lies wholly below the target.
+
+    The floor ``c sqrt(k / k_law)`` is a scale-type guard for tails the data cannot show: a
+    variance inflation ``k`` of the statistics raises their far tail as much only when it is a
+    scale (every statistic ``sqrt(k)`` times larger).  An inflation of the bulk by a bounded
+    slow component (a closed loop's slow oscillation left in the residual, the Tennessee
+    Eastman process of docs/tep.md) raises the maxima far less; a tail fit of enough block
+    maxima shows that, and the target the user asked for is then met at ``by_tail`` (the
+    data's own tail, read against the law), not at the floor.  It takes
+    :data:`MIN_BLOCKS_SHOWN` block maxima: with fewer, the bootstrap over blocks understates
+    the fit's uncertainty and the floor stays the guard.
+    """
+    fit = tail.get("_fit")
+    if fit is None or not floor > by_tail or fit.n_blocks < MIN_BLOCKS_SHOWN:
+        return False
+    bias = derived / law["law_threshold"]  # the data's fit is read at h / bias (_finish)
+    _, hi = _expected(fit, floor / bias, float(tail["confirmed"]))["expected_interval"]
+    return bool(hi < target)
 
 
 def assess_threshold(config, run, threshold: float | None = None) -> Calibration:
