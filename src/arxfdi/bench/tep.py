@@ -188,6 +188,7 @@ class Scored:
     free_samples: dict[str, int] = field(default_factory=dict)
     faults: dict[int, dict] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    warmup: int | None = None  # a plant's fusion warm-up
 
 
 def _alarms(events, monitor: str) -> list[Alarm]:
@@ -293,6 +294,7 @@ def run_arxfdi(records: dict[str, Path], configs: dict, onset: int) -> tuple[Sco
             singles.faults[k] = score_fault(s_alarms, onset)
             plant.faults[k] = score_fault(p_alarms, onset)
         plant.notes = [f"fusion warm-up {warm} noise-scale updates"]
+        plant.warmup = warm
     return singles, plant
 
 
@@ -373,6 +375,7 @@ def run_study(data: Path, onset: int = ONSET) -> dict:
         "records": {k: p.name for k, p in records.items()},
         "onset": onset,
         "commissioning": configs["lines"],
+        "fusion_warmup": plant.warmup,
         "monitors": [_as_dict(s) for s in (singles, plant, *pca)],
         "seconds": seconds,
     }
@@ -447,7 +450,7 @@ def write_page(rec: dict, out: Path, command: str) -> str:
         s = summary(mon)
         pf = s["per_file"]
         lines.append(
-            f"| {mon['name']} | {s['detected']} | {s['median_delay']:.0f} | "
+            f"| {mon['name']} | {s['detected']} | {s['median_delay']:.1f} | "
             f"{pf.get('test00', '-')} | {pf.get('long00', '-')} | "
             f"{s['free_per_million']:.3g} | {s['before']} |"
         )
@@ -468,13 +471,16 @@ def write_page(rec: dict, out: Path, command: str) -> str:
         lines.append(f"| {k} | " + " | ".join(cells) + " |")
     notes = [f"{m['name']}: {'; '.join(m['notes'])}" for m in rec["monitors"] if m["notes"]]
     lines += ["", *[f"- {n}" for n in notes]]
+    lines += ["", "## Reading", "", *reading(rec)]
     lines += [
         "",
         "## Data",
         "",
         "Records read: " + ", ".join(f"{k} = {v}" for k, v in rec["records"].items()) + ".",
         "",
-        DATA_TEXT,
+        BRAATZ_TEXT if any(v.endswith(".dat") for v in rec["records"].values()) else DATA_TEXT,
+        "",
+        CHANGED_TEXT,
         "",
         f"Run time of the study: {rec['seconds']:.0f} s.",
         "",
@@ -484,19 +490,88 @@ def write_page(rec: dict, out: Path, command: str) -> str:
     return text
 
 
+def reading(rec: dict) -> list[str]:
+    """The page's comparison with issue 15's measurements, from the numbers of ``rec``."""
+    mons = rec["monitors"]
+    single, plant = summary(mons[0]), summary(mons[1])
+    pca = [summary(m) for m in mons[2:]]
+    fair = pca[-1] if pca else None
+    hours = sum(mons[2]["free_samples"].values()) * PERIOD_S / 3600.0 if pca else 0.0
+    lines = [
+        "Issue 15 measured, on this process with eight hand-commissioned loops (best `p0`): "
+        "16 of 21 faults reported within 100 samples with 1 false alarm and a median delay of "
+        "31 samples (an event was emitted only after its isolation), a PCA Q monitor 16 of 21 "
+        "with a median delay of 6-9, and plant configurations at their defaults reporting "
+        "nothing before about sample 600 (`[fusion] warmup = 500`).",
+        "",
+        f"Here, commissioned by the newcomer path alone: the eight single loops report "
+        f"{single['detected']} of {single['n_faults']} within 100 samples, median delay "
+        f"{single['median_delay']:.1f}, with {single['free']} false alarm(s) on the fault-free "
+        f"records ({single['free_per_million']:.3g} per 10^6 loop samples); the plant "
+        f"{plant['detected']} of {plant['n_faults']}, median delay "
+        f"{plant['median_delay']:.1f}, {plant['free']} false alarm(s), its fusion warm-up "
+        f"{rec.get('fusion_warmup', '?')} noise-scale updates (a commissioned model "
+        "needs none). The first report is the alarm raised at the detection (revision 0, "
+        '`isolation = "pending"`); its isolation follows as revisions of the same id.',
+    ]
+    if fair is not None:
+        lines += [
+            "",
+            f"The PCA T2/Q monitor held to the same false-alarm count on the fault-free "
+            f"records detects {fair['detected']} within 100 samples, median delay "
+            f"{fair['median_delay']:.1f}; at the 99 % limits of the TEP literature it detects "
+            f"{pca[1]['detected']} (median delay {pca[1]['median_delay']:.1f}) but raises "
+            f"{pca[1]['free']} alarm events on the fault-free records and {pca[1]['before']} "
+            f"before the onsets: its median delay of a few samples is bought with a false "
+            f"alarm every {hours / max(pca[1]['free'], 1):.2g} h of normal operation "
+            f"({hours:.0f} h of fault-free records). IDV(3), (9) and (15) are undetectable by "
+            "any method in "
+            "the literature (Chiang, Russell and Braatz 2001); an alarm within 100 samples "
+            "of those onsets is a chance crossing.",
+        ]
+    return lines
+
+
 DATA_TEXT = """The data are not in the repository (`arxfdi bench tep` without `--data` says
-where to get them). The records of the run above were simulated for this page: the
-Downs-Vogel plant (Bathelt and Ricker's revised C model of it at its original settings, the
-`tep-studio` package's build of it) under the Russell-Chiang-Braatz closed-loop main program
+where to get
+them). The records of the run above were simulated for this page: the Downs-Vogel plant
+(Bathelt and Ricker's revised C model of it at its original settings, the `tep-studio`
+package's build of it) under the Russell-Chiang-Braatz closed-loop main program
 (temain_mod.f) ported line by line: Euler steps of 1 s, the same PI loops at their periods
 (3 s, 6 min, 15 min), a sample of the 41 measurements and 11 valves every 180 s, the fault
 switched on at 8 h (`IDV(k) = 1` from second 28,800: sample 161 of 960 is the first faulty
 one), a different random seed per record (training 11, fault-free test 12, long record 13,
-fault k: 100 + k). IDV(21), absent from the Downs-Vogel code, is the Braatz sets' stuck
-valve: XMV(4) held at its steady-state position 61.302 from the onset. Training: 500
-samples (25 h); fault-free test: 960; long fault-free record: 20,000 (1,000 h); faulted: 960
-each. Users of the published Braatz files put `d00.dat`, `d00_te.dat` and `dKK_te.dat` in
-one folder and pass it as `--data`."""
+fault k: 100 + k). As in the Downs-Vogel code the plant shuts down when a limit is passed
+(reactor pressure above 3,000 kPa): in these runs IDV(6) at sample 278, IDV(12) at 840 and
+IDV(18) at 594, all after the 100 samples scored; as in teprob.f (`ISD`) the state is frozen
+from then on and the controllers keep acting on the frozen measurements. IDV(21), absent
+from the Downs-Vogel code, is the Braatz sets' stuck valve: XMV(4) held at its steady-state
+position 61.302 from the onset. Training: 500 samples (25 h); fault-free test: 960; long
+fault-free record: 20,000 (1,000 h); faulted: 960 each. Users of the published Braatz files
+put `d00.dat`, `d00_te.dat` and `dKK_te.dat` in one folder and pass it as `--data`."""
+
+
+BRAATZ_TEXT = """The records are the Braatz data sets as published (not in the repository):
+`d00.dat` (training, 500 samples, stored transposed), `d00_te.dat` and `dKK_te.dat` (960
+samples each, the fault from sample 161)."""
+
+CHANGED_TEXT = """## What this study changed
+
+Found by running the newcomer path on these data, each fixed with a seeded test on simulated
+data (never on TEP data, which are not in the repository):
+
+- the Braatz files themselves could not be read: `.dat` was an unknown format, and as `.txt`
+  the whitespace-aligned numbers became one column named by the first data row. Whitespace-
+  separated files and files without a header row are read now, their columns named by position
+  (`"1"` .. `"52"`), which is said, with a hint when a file has more columns than rows (the
+  transposed `d00.dat`) (docs/data.md, `tests/test_headerless.py`);
+- `calibrate` on a long fault-free record (20,000 samples of the separator cooling loop) chose
+  8.01, where its own tail fit of 322 block maxima expected 0.05 false alarms per 10^6 (90 %
+  interval 0.019 .. 0.12) against the target of 1: the inflation floor `c sqrt(k / k_law)`
+  assumed the statistics' variance excess (a bounded slow oscillation of the closed loop) to be
+  a scale of their tail. It now gives way to a tail fit of at least 30 block maxima whose
+  interval puts the rate at the floor below the target (6.70 on that record; docs/commissioning.md,
+  `tests/test_calibrate_floor.py`). The 500 training samples (7 block maxima) keep the floor."""
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -519,7 +594,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.json is not None:
         args.json.write_text(json.dumps(rec, indent=1), encoding="utf-8")
-    cmd = f"arxfdi bench tep --data {args.data} --out {args.out}"
+    cmd = f"arxfdi bench tep --data DIR --out {args.out}"  # DIR: the folder of *Data*
     write_page(rec, args.out, cmd)
     for mon in rec["monitors"]:
         s = summary(mon)
