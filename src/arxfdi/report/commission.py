@@ -182,6 +182,21 @@ def _fit_parts(com, figures: tuple[str, str, str] = FIGURES, h: int = 2) -> list
                 ["tails ([noise] dof)", f"{tails} (likelihood ratio {nm.loglik_ratio:.1f})"],
                 ["colour ([noise] ar)", colour],
                 ["long-run variance / variance", f"{nm.long_run_ratio:.2f} (white: 1)"],
+                *(
+                    [
+                        [
+                            f"variance ratio of {nm.span} innovations (the longest window)",
+                            f"{nm.variance_ratio:.2f} (white: 1 +- {nm.variance_ratio_se:.2f})"
+                            + (
+                                ": colour at low frequencies the AR model misses"
+                                if nm.low_frequency_colour
+                                else ""
+                            ),
+                        ]
+                    ]
+                    if nm.span
+                    else []
+                ),
             ],
         )
     )

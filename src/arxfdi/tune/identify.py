@@ -388,6 +388,7 @@ def select_structure(
     holdout: float = 0.3,
     lags: int | None = None,
     centre: bool = False,
+    span: int = 31,
 ) -> SelectionResult:
     """Choose ``na, nb_j, nd_j`` by ``criterion`` over the bounded grid (see module docstring).
 
@@ -395,7 +396,9 @@ def select_structure(
     gaps on the pipeline's grid) remove every row whose largest-grid regressor uses them.
     With ``centre`` (what ``arxfdi identify`` does, :func:`identify_file`) every signal's mean
     is its operating point, subtracted before the fit and returned in ``offsets``; without it
-    the data must already be deviations (a mean that is not small is reported).
+    the data must already be deviations (a mean that is not small is reported).  ``span``:
+    the longest window of the detection (``3m + 1``), over which the noise model measures the
+    innovations' variance ratio (:func:`arxfdi.tune.noise.fit_noise_model`).
     """
     if criterion not in CRITERIA:
         raise ConfigError(f"criterion {criterion!r} is unknown; allowed: {list(CRITERIA)}")
@@ -570,7 +573,7 @@ def select_structure(
         except np.linalg.LinAlgError:
             covariance = None
             messages.append("the covariance of theta is not positive definite (p0 unchanged)")
-    noise = fit_noise_model(e)
+    noise = fit_noise_model(e, span=span)
     return SelectionResult(
         structure=structure,
         theta=theta,
@@ -653,6 +656,7 @@ def identify_file(
             start=start,
             full_grid_limit=full_grid_limit,
             centre=centre,
+            span=3 * int(base.detection.half_window) + 1,  # the longest window
         )
     except DataError as exc:  # name the file
         raise DataError(f"{data}: {exc}") from None

@@ -36,7 +36,15 @@ Colour
     (1 - sum c)^2`` is the long-run variance of ``e`` (its spectral density at frequency 0)
     over ``var(e)``: the variance a long sum of residuals -- the statistic of a step -- has
     relative to white noise of the same variance (1 when white).  Residuals on both sides of a
-    gap are joined, a small approximation.
+    gap are joined, a small approximation.  ``long_run_ratio`` is the AR model's own: 1 when
+    BIC keeps order 0, whatever the residual does at lower frequencies.  So the colour the AR
+    model misses is measured directly: ``variance_ratio`` is the variance ratio of Lo and
+    MacKinlay (1988) of the innovations ``w`` over ``span`` samples (the longest window of the
+    default mode, ``3m + 1``), ``VR = var(S_L) / (L var(w))`` with ``S_L`` the overlapping
+    sums of ``L`` consecutive ``w``, 1 for white innovations with standard error
+    ``sqrt(2 (2L - 1)(L - 1) / (3 L n))``; beyond 2.33 standard errors (1 %, one-sided) it is
+    said: the window statistics of that span are ``sqrt(VR)`` times wider than the noise model
+    says (``arxfdi calibrate`` measures the same as its variance inflation ``k``).
 
 Checks of new data against the commissioning (``arxfdi diagnose``)
     :func:`level_messages`: a signal whose median lies more than :data:`LEVEL_SDS` SDs
@@ -139,6 +147,14 @@ class NoiseModel:
     ar: tuple[float, ...]
     innovation_sd: float
     long_run_ratio: float  # long-run variance of e over var(e): (var(w)/var(e)) / (1 - sum c)^2
+    variance_ratio: float = 1.0  # Lo-MacKinlay VR of w over `span` samples (module docstring)
+    span: int = 0  # 0: not measured
+    variance_ratio_se: float = 0.0  # its standard error for white innovations
+
+    @property
+    def low_frequency_colour(self) -> bool:
+        """The innovations' variance ratio beyond 2.33 standard errors (module docstring)."""
+        return self.span > 0 and self.variance_ratio > 1.0 + 2.33 * self.variance_ratio_se
 
     @property
     def heavy_tailed(self) -> bool:
@@ -170,11 +186,50 @@ class NoiseModel:
             f"{self.q99:.2f} (Gaussian 2.58), 0.999 {self.q999:.2f} (3.29), max "
             f"{self.max_abs:.1f}; {tails}; colour {colour} (long-run variance x "
             f"{self.long_run_ratio:.2f})",
+            *self.variance_ratio_lines(),
         ]
 
+    def variance_ratio_lines(self) -> list[str]:
+        if not self.span:
+            return []
+        line = (
+            f"noise: sums of {self.span} innovations (the longest window): variance ratio "
+            f"{self.variance_ratio:.2f} (white: 1 +- {self.variance_ratio_se:.2f})"
+        )
+        if self.low_frequency_colour:
+            line += (
+                f"; colour at low frequencies the AR model misses: the {self.span}-sample "
+                f"window statistics are about {math.sqrt(self.variance_ratio):.2f} times wider "
+                "than the noise model says (arxfdi calibrate measures it as the variance "
+                "inflation k and raises the threshold by it where the data cannot show the "
+                "tail)"
+            )
+        return [line]
 
-def fit_noise_model(e: np.ndarray, *, max_ar: int = 5, level: float = 0.01) -> NoiseModel:
-    """Scale, tails and colour of the residuals ``e`` (module docstring)."""
+
+def variance_ratio(w: np.ndarray, span: int) -> tuple[float, float]:
+    """``(VR, se)``: the Lo-MacKinlay variance ratio of ``w`` over ``span`` samples and its
+    standard error for white ``w`` (module docstring; overlapping sums, homoskedastic)."""
+    w = np.asarray(w, dtype=float)
+    n, L = int(w.size), int(span)
+    if L < 2 or n < 2 * L:
+        return 1.0, math.inf
+    x = w - w.mean()
+    var = float(np.mean(x**2))
+    if var == 0.0:
+        return 1.0, math.inf
+    c = np.concatenate([[0.0], np.cumsum(x)])
+    sums = c[L:] - c[:-L]
+    vr = float(np.mean(sums**2)) / (L * var)
+    se = math.sqrt(2.0 * (2 * L - 1) * (L - 1) / (3.0 * L * n))
+    return vr, se
+
+
+def fit_noise_model(
+    e: np.ndarray, *, max_ar: int = 5, level: float = 0.01, span: int = 0
+) -> NoiseModel:
+    """Scale, tails and colour of the residuals ``e`` (module docstring); with ``span`` the
+    variance ratio of the innovations over that many samples too."""
     e = np.asarray(e, dtype=float)
     e = e[np.isfinite(e)]
     n = int(e.size)
@@ -217,7 +272,17 @@ def fit_noise_model(e: np.ndarray, *, max_ar: int = 5, level: float = 0.01) -> N
         ar=tuple(ar),
         innovation_sd=math.sqrt(var_w),
         long_run_ratio=float(long_run),
+        **_vr_fields(w, span),
     )
+
+
+def _vr_fields(w: np.ndarray, span: int) -> dict:
+    if span <= 0:
+        return {}
+    vr, se = variance_ratio(w, span)
+    if not math.isfinite(se):
+        return {}
+    return {"variance_ratio": vr, "span": int(span), "variance_ratio_se": se}
 
 
 #: the data's median may lie this many SDs of the signal from the configured operating
