@@ -42,10 +42,10 @@ The study (issue 15: the new user's path on a process we have not tuned to):
 6. The field's monitor on the same files: PCA T2/Q (:mod:`arxfdi.bench.skab_baseline`:
    correlation PCA at 85 % of the training variance, F limit for T2, Jackson-Mudholkar for Q,
    an alarm event = the first sample of a run above a limit), trained on the training record
-   (all 52 signals), (a) at the limits for 1 per 10^6 samples, (b) at the 99 % limits the TEP
-   literature uses, (c) with both limits scaled by the smallest factor that leaves it no more
-   alarm events on the fault-free records than arxfdi's single loops raised (the same
-   false-alarm count, chosen on fault-free data only).
+   (all 52 signals), (a) at the limits for 1 per 10^6 samples, (b) at the limits for 1 % of
+   samples, as the TEP literature uses, (c) with both limits scaled by the smallest factor
+   that leaves it no more alarm events on the fault-free records than arxfdi's single loops
+   raised (the same false-alarm count, chosen on fault-free data only).
 """
 
 from __future__ import annotations
@@ -309,7 +309,11 @@ def run_pca(records: dict[str, Path], onset: int, free_budget: int) -> list[Scor
     """PCA T2/Q (module docstring, item 6) at three thresholds."""
     from arxfdi.bench.skab_baseline import fit_pca
 
-    model = fit_pca(read_record(records["train"])[list(NAMES)].to_numpy(float))
+    train = read_record(records["train"])[list(NAMES)].to_numpy(float)
+    constant = [NAMES[j] for j in np.flatnonzero(train.std(axis=0) == 0.0)]
+    if constant:
+        raise ValueError(f"{records['train']}: constant signal(s) {', '.join(constant)}")
+    model = fit_pca(train)
     stat: dict[str, np.ndarray] = {}
     for key, path in records.items():
         if key == "train":
@@ -334,7 +338,7 @@ def run_pca(records: dict[str, Path], onset: int, free_budget: int) -> list[Scor
     out = []
     for name, r, sc in (
         ("PCA T2/Q, limits for 1 per 1e6", base, 1.0),
-        ("PCA T2/Q, 99 % limits", normalised(0.01), 1.0),
+        ("PCA T2/Q, limits for 1 % of samples", normalised(0.01), 1.0),
         (f"PCA T2/Q, limits x {scale:.3g} (arxfdi's false-alarm count)", base, scale),
     ):
         sc_rec = Scored(name)
@@ -349,6 +353,27 @@ def run_pca(records: dict[str, Path], onset: int, free_budget: int) -> list[Scor
                 sc_rec.faults[int(key[4:])] = score_fault(alarms, onset)
         out.append(sc_rec)
     return out
+
+
+def pca_rates(records: dict[str, Path], onset: int, alpha: float = 0.01) -> dict[str, list]:
+    """The simulator's sanity check against the literature: the fraction of samples above
+    the ``1 - alpha`` limits of T2 and of Q (each at ``alpha``, as the TEP literature reports
+    them), before and after the onset, per record."""
+    from arxfdi.bench.skab_baseline import fit_pca
+
+    model = fit_pca(read_record(records["train"])[list(NAMES)].to_numpy(float))
+    lt, lq = model.limits(2.0 * alpha)  # limits() splits alpha between the two tests
+    rates = {}
+    for key, path in records.items():
+        if key in ("train", "long00"):
+            continue
+        t2, q = model.statistics(read_record(path)[list(NAMES)].to_numpy(float))
+        a, b = (
+            (slice(None), slice(None)) if key == "test00" else (slice(0, onset), slice(onset, None))
+        )
+        rates[key] = [float((t2[b] > lt).mean()), float((q[b] > lq).mean()),
+                      float((t2[a] > lt).mean()), float((q[a] > lq).mean())]  # fmt: skip
+    return rates
 
 
 # ------------------------------------------------------------------ study and page
@@ -370,12 +395,14 @@ def run_study(data: Path, onset: int = ONSET) -> dict:
         singles, plant = run_arxfdi(readable, configs, onset)
         budget = sum(singles.free_alarms.values())
         pca = run_pca(readable, onset, budget)
+        rates = pca_rates(readable, onset)
         seconds = _time.perf_counter() - t0
     return {
         "records": {k: p.name for k, p in records.items()},
         "onset": onset,
         "commissioning": configs["lines"],
         "fusion_warmup": plant.warmup,
+        "pca_rates": rates,
         "monitors": [_as_dict(s) for s in (singles, plant, *pca)],
         "seconds": seconds,
     }
@@ -472,6 +499,8 @@ def write_page(rec: dict, out: Path, command: str) -> str:
     notes = [f"{m['name']}: {'; '.join(m['notes'])}" for m in rec["monitors"] if m["notes"]]
     lines += ["", *[f"- {n}" for n in notes]]
     lines += ["", "## Reading", "", *reading(rec)]
+    if rec.get("pca_rates"):
+        lines += ["", *sanity(rec)]
     lines += [
         "",
         "## Data",
@@ -488,6 +517,26 @@ def write_page(rec: dict, out: Path, command: str) -> str:
     text = "\n".join(lines)
     out.write_text(text, encoding="utf-8")
     return text
+
+
+def sanity(rec: dict) -> list[str]:
+    """The simulator against the literature: PCA detection rates at the 99 % limits."""
+    out = [
+        "## The data against the literature",
+        "",
+        "PCA trained on the training record, limits at 99 % for T2 and for Q each (as the TEP "
+        "literature reports them): the fraction of samples above them after the onset (the "
+        "fault-free test record: all its samples) and before it. As on the Braatz sets "
+        "(Chiang, Russell and Braatz 2001, their tables of detection rates), IDV(1), (2), (6) "
+        "and (7) are near 1 in both, IDV(4) in Q only, and IDV(3), (9) and (15) stay at the "
+        "false-alarm level.",
+        "",
+        "| record | T2 after | Q after | T2 before | Q before |",
+        "|---|---|---|---|---|",
+    ]
+    for key, (t2a, qa, t2b, qb) in sorted(rec["pca_rates"].items()):
+        out.append(f"| {key} | {t2a:.2f} | {qa:.2f} | {t2b:.2f} | {qb:.2f} |")
+    return out
 
 
 def reading(rec: dict) -> list[str]:
@@ -519,7 +568,8 @@ def reading(rec: dict) -> list[str]:
             "",
             f"The PCA T2/Q monitor held to the same false-alarm count on the fault-free "
             f"records detects {fair['detected']} within 100 samples, median delay "
-            f"{fair['median_delay']:.1f}; at the 99 % limits of the TEP literature it detects "
+            f"{fair['median_delay']:.1f}; at limits for 1 % of samples (as the TEP literature "
+            f"sets them) it detects "
             f"{pca[1]['detected']} (median delay {pca[1]['median_delay']:.1f}) but raises "
             f"{pca[1]['free']} alarm events on the fault-free records and {pca[1]['before']} "
             f"before the onsets: its median delay of a few samples is bought with a false "
