@@ -536,6 +536,13 @@ def sanity(rec: dict) -> list[str]:
     ]
     for key, (t2a, qa, t2b, qb) in sorted(rec["pca_rates"].items()):
         out.append(f"| {key} | {t2a:.2f} | {qa:.2f} | {t2b:.2f} | {qb:.2f} |")
+    qb = [r[3] for r in rec["pca_rates"].values()]
+    out += [
+        "",
+        f"Q's rate on fault-free samples is {min(qb):.2f} .. {max(qb):.2f}, not 0.01: its limit "
+        "assumes independent samples of a stationary law, and 500 autocorrelated training "
+        "samples of 52 signals do not give one; T2's stays near 0.",
+    ]
     return out
 
 
