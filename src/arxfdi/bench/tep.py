@@ -256,7 +256,17 @@ def commission(train: Path, tmp: Path, target: float = 1.0) -> dict:
         model.write_text(result.to_toml(base, source=train.name), encoding="utf-8")
         cal, path = calibrate_config(train, model, target, out=tmp / f"{name}.toml")
         out["singles"].append(path)
-        out["lines"].append(f"{name}: {result.describe()}; threshold {cal.threshold:.3f}")
+        nm = result.noise
+        vr = (
+            f"; innovations' variance ratio over {nm.span}: {nm.variance_ratio:.2f} "
+            f"(white: 1 +- {nm.variance_ratio_se:.2f})"
+            if nm is not None and nm.span
+            else ""
+        )
+        out["lines"].append(
+            f"{name}: {result.describe()}; threshold {cal.threshold:.3f} (derived "
+            f"{cal.derived:.3f}, variance inflation k = {cal.inflation:.2f}){vr}"
+        )
     pstart = tmp / "plant-start.toml"
     import tomli_w
 
