@@ -480,7 +480,7 @@ def write_page(rec: dict, out: Path, command: str) -> str:
         "the eight loops' samples added) and alarms before the onset of the faulted records.",
         "",
         "| monitor | within 100 (of 21) | median delay | false, fault-free test | false, long "
-        "record | per 1e6 loop samples | before onset (21 records) |",
+        "record | per 1e6 samples (of one loop, for arxfdi) | before onset (21 records) |",
         "|---|---|---|---|---|---|---|",
     ]
     for mon in rec["monitors"]:
