@@ -103,6 +103,11 @@ def test_every_export_form_gives_the_same_signals_and_times(tmp_path):
                                        "2026-12-17 08:00:01,1.5,2.5\n")  # fmt: skip
     nans = read_table(tmp_path / "nans.csv")
     assert len(nans) == 2 and not nans.attrs.get("messages")
+    # a units row above decimal-comma numbers of a ';' export is units too ("2,5" is a number)
+    (tmp_path / "units_comma.csv").write_text("y;u\ndegC;l/min\n2,5;-1,25\n3,5;1,0\n")
+    uc = read_table(tmp_path / "units_comma.csv")
+    assert "file line 2 read as units" in uc.attrs["messages"][0]
+    np.testing.assert_allclose(signals_from_frame(uc, "y", ("u",))[0], [2.5, 3.5])
 
 
 def test_local_stamps_without_a_zone_name_the_row_where_time_repeats(tmp_path):

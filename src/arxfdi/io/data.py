@@ -82,12 +82,18 @@ def _is_number(text: str) -> bool:
     return text.lower() not in {"nan", "inf", "+inf", "-inf", "infinity"}
 
 
-def _drop_non_data_rows(df: pd.DataFrame, source: str) -> pd.DataFrame:
+def _drop_non_data_rows(df: pd.DataFrame, source: str, decimal_comma: bool = False) -> pd.DataFrame:
     """Rows of a CSV that are not data, dropped and said: a repeated header (every cell its
     column's name: exports appended to each other) and a units row right below the header
     (every filled cell text that is not a number, at least half of them filled, the next
-    rows numbers).  The file line of each
-    remaining row is kept for messages (``attrs["file_lines"]``)."""
+    rows numbers; with ``decimal_comma``, as in ``;``/tab files, "12,5" is a number).  The
+    file line of each remaining row is kept for messages (``attrs["file_lines"]``)."""
+
+    def numbers(cells: pd.Series) -> pd.Series:
+        if decimal_comma:
+            cells = cells.str.replace(",", ".", regex=False)
+        return pd.to_numeric(cells, errors="coerce")
+
     if df.empty:
         return df
     cols = [str(c) for c in df.columns]
@@ -113,13 +119,12 @@ def _drop_non_data_rows(df: pd.DataFrame, source: str) -> pd.DataFrame:
     first = head.iloc[0]
     filled = first.notna() & (first != "")
     # "NaN", "null", ... are missing values of a data row, not units
-    textual = filled & pd.to_numeric(first, errors="coerce").isna() & ~first.isin(_NA_TEXT)
+    textual = filled & numbers(first).isna() & ~first.isin(_NA_TEXT)
     units_like = bool((textual == filled).all()) and 2 * int(filled.sum()) >= len(cols)
     if not drop[0] and len(df) > 1 and units_like:
         nxt = head.iloc[1:]
         numeric_below = [
-            pd.to_numeric(nxt[c].replace("", np.nan).dropna(), errors="coerce").notna().all()
-            for c in nxt.columns
+            numbers(nxt[c].replace("", np.nan).dropna()).notna().all() for c in nxt.columns
         ]
         if sum(numeric_below) >= max(1, len(cols) - 1):  # a time column may be text
             drop[0] = True
@@ -185,7 +190,7 @@ def read_table(path: str | Path) -> pd.DataFrame:
                     "samples are columns (as in the Braatz d00.dat), transpose it")  # fmt: skip
         df.attrs["messages"] = [msg]
     elif csv:
-        df = _drop_non_data_rows(df, str(path))
+        df = _drop_non_data_rows(df, str(path), decimal_comma=sep != ",")
     df.attrs["source"] = str(path)
     df.attrs["csv"] = csv
     df.attrs["decimal_comma"] = csv and sep != ","
