@@ -659,6 +659,28 @@ def fleet_diagnose_cmd(
     raise typer.Exit(guarded(_fleet_diagnose, *args) or 0)
 
 
+def _fleet_convert(src: Path, dest: Path) -> None:
+    from arxfdi.fleet.convert import _summary, tables_to_dataset
+
+    result = tables_to_dataset(src, dest)
+    for line in result.messages:
+        err_console.print(escape(line), highlight=False)
+    err_console.print(escape(_summary(result)), highlight=False, soft_wrap=True)
+
+
+@fleet_app.command("convert")
+def fleet_convert_cmd(
+    src: Path = typer.Argument(..., help="Folder of tables (CSV, TSV, TXT, DAT), one per loop."),
+    dest: Path = typer.Argument(..., help="New folder: the Parquet dataset, loop=NAME/ per file."),
+) -> None:
+    """Write a folder of tables, one per loop, as a fleet dataset (docs/fleet.md).
+
+    Each file is read as arxfdi diagnose reads it (docs/data.md) and written to
+    DEST/loop=NAME/part-0.parquet, NAME its file name without the suffix.
+    """
+    raise typer.Exit(guarded(_fleet_convert, src, dest) or 0)
+
+
 # ------------------------------------------------------------------ live monitoring
 alarms_app = typer.Typer(
     no_args_is_help=False,

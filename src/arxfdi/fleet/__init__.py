@@ -11,7 +11,8 @@ Modules: :mod:`~arxfdi.fleet.dataset` (where a loop's rows are), :mod:`~arxfdi.f
 (each loop's configuration), :mod:`~arxfdi.fleet.segment` (the numerical core: one segment on
 a diagnoser, no files, no Dask), :mod:`~arxfdi.fleet.store` (the output folder),
 :mod:`~arxfdi.fleet.worker` (what a task does), :mod:`~arxfdi.fleet.plan` (work units),
-:mod:`~arxfdi.fleet.run` (the driver).
+:mod:`~arxfdi.fleet.run` (the driver), :mod:`~arxfdi.fleet.convert` (a folder of
+tables as a dataset).
 
 May import: numpy, pandas, pyarrow, dask/distributed, and arxfdi's io, engine, diagnoser and
 plant wings (never bench, demo or cli).

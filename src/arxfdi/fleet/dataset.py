@@ -131,7 +131,16 @@ def open_dataset(path: str | Path) -> FleetDataset:
     files = [root] if root.is_file() else _parquet_files(root)
     base = root.parent if root.is_file() else root
     if not files:
-        raise DataError(f"{root}: no Parquet files (*.parquet) in the dataset")
+        from arxfdi.fleet.convert import table_files
+
+        tables = table_files(root) if root.is_dir() else []
+        hint = (
+            f"; it holds {len(tables)} table(s) such as {tables[0].name}: `arxfdi fleet "
+            f"convert {root} NEW_FOLDER` writes them as a dataset, one loop per file"
+            if tables
+            else ""
+        )
+        raise DataError(f"{root}: no Parquet files (*.parquet) in the dataset{hint}")
     parts = {f: _loop_partition(f.relative_to(base)) for f in files}
     with_part = [f for f, p in parts.items() if p is not None]
     if with_part and len(with_part) != len(files):
