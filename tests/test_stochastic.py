@@ -364,6 +364,39 @@ def test_an_additive_events_exclusions_follow_its_revisions():
     assert not any(side._excluded(k) or side._flagged(k) for k in range(d - m, d + m + 1))
 
 
+def test_an_isolated_step_leaves_out_only_the_samples_its_onsets_cannot_tell():
+    """A confirmed lasting fault leaves out of the lagged tests only the samples its correction
+    may get wrong: its candidates' onset ranges and the signature's transient (``max_lag``);
+    the rest of ``d +- m`` is tested on the corrected residual.  A pending alarm, or an event
+    without candidates (paper mode), still leaves out ``d +- m``."""
+    from dataclasses import replace
+
+    from arxfdi.diagnoser import FaultEvent
+
+    diag = Diagnoser.from_config(_cfg(("outlier", "step", "drift", "variance")))
+    y, u = _plant(400, 3)
+    diag.process(y, u, trace=False)
+    side = diag._side
+    m, L = diag.config.detection.half_window, side.L
+    d = side.t - 20
+    cand = {"location": "y", "shape": "step", "occurred_at": d, "onset_range": [d - 2, d],
+            "magnitude": 2.0, "statistic": 9.0, "delta_chi2": 0.0}  # fmt: skip
+    ev = FaultEvent(id=3, output="y", detected_at=d, occurred_at=d, location="y", shape="step",
+                    magnitude=2.0, t_statistic=9.0, reported_at=d + 10, candidates=(cand,),
+                    isolation="pending")  # fmt: skip
+    side.note_additive(ev)
+    assert all(side._excluded(k) for k in range(d - m, d + m + 1))
+    side.note_additive(replace(ev, revision=1, isolation="final"))
+    left_out = [k for k in range(d - m - 1, d + m + 2) if side._excluded(k)]
+    assert left_out == list(range(d - 2, d + L + 1))
+    other = {**cand, "location": "u", "occurred_at": d + 4, "onset_range": [d + 3, d + 30]}
+    side.note_additive(replace(ev, revision=2, isolation="final", candidates=(cand, other)))
+    left_out = [k for k in range(d - m - 1, d + m + 2) if side._excluded(k)]
+    assert left_out == list(range(d - 2, d + m + 1))  # never more than d +- m
+    side.note_additive(replace(ev, revision=3, isolation="final", candidates=()))
+    assert all(side._excluded(k) for k in range(d - m, d + m + 1))
+
+
 def test_a_drift_is_frozen_at_the_value_it_reached():
     """After a drift event the new reference is the drift's value at the end of the
     re-commissioning, with no slope (a continued slope extrapolates its estimation error), and

@@ -11,8 +11,11 @@ subtracted from its signal from its onset on, or from the regressand for the equ
 revisions replace the correction; a step's or drift's magnitude keeps being re-estimated by
 recursive least squares on ``eps``, as the default engine does), and ``theta_0`` the commissioned
 reference (below).  Samples where a correction may be wrong are left out of every statistic:
-within ``m`` of the onset of a lasting fault (step, drift: the onset may be off by a sample or
-two), and the neighbours an outlier touches (``d - 1`` and ``d + 1 .. d + max_lag + 1``: its
+near the onset of a lasting fault (step, drift: the onset may be off by a sample or two; within
+``m`` of it while the fault is a pending alarm, and once isolated only the onsets its candidate
+set cannot tell apart and the signature's transient, :meth:`StochasticMonitor._uncertain_span`:
+elsewhere the residual corrected by the fitted fault is the residual under that hypothesis),
+and the neighbours an outlier touches (``d - 1`` and ``d + 1 .. d + max_lag + 1``: its
 location or onset may be wrong).  The outlier's own sample is left out of the parameter test
 and counts in the variance test as a sample at the clip, but it takes no CUSUM more than 40 %
 of the way to its threshold (increment ``min(a c^2 - b, 0.4 h)``): its size is explained, not
@@ -463,7 +466,7 @@ class StochasticMonitor:
         trial in four had such an alarm before the variance test's detection, and the 21
         samples a pending step or drift left out delayed it by 17 samples there).
         """
-        spec, s = self.spec, self.spec.structure
+        s = self.spec.structure
         self._unmark(int(event.id))
         if getattr(event, "isolation", "final") == "withdrawn":
             old = self.additive.pop(int(event.id), None)
@@ -478,7 +481,7 @@ class StochasticMonitor:
             self.excluded.append((d - 1, d - 1, key))  # ... the samples it touches if misplaced
             self.excluded.append((d + 1, d + self.L + 1, key))
         elif d >= 0:
-            self.excluded.append((d - spec.m, d + spec.m, int(event.id)))
+            self.excluded.append((*self._uncertain_span(event, d), int(event.id)))
         old = self.additive.pop(int(event.id), None)
         if old is not None:
             self._apply(old, -1.0, old.onset)
@@ -495,6 +498,42 @@ class StochasticMonitor:
         f = _Additive(event.location, event.shape, d, float(event.magnitude), float(p))
         self._apply(f, 1.0, d)
         self.additive[int(event.id)] = f
+
+    def _uncertain_span(self, event, d: int) -> tuple[int, int]:
+        """The samples a lasting additive fault's correction may get wrong, left out of the
+        lagged tests (module docstring, *Reference residual*).
+
+        A pending alarm, or an event without candidate sets (paper mode): ``d - m .. d + m``,
+        the onset may be off by a sample or two.  An isolated event (``isolation = "final"``
+        with candidates) says which onsets it cannot tell apart: every candidate's
+        ``onset_range``.  If the fault began at ``d'`` in those ranges instead of ``d``, the
+        correction is wrong from ``min(d, d')`` until the signatures of the two onsets agree,
+        ``max(d, d') + max_lag`` (a step's or drift's residual signature ``P_L(q) xi^d`` has its
+        transient in the first ``max_lag + 1`` samples; after it the two onsets' corrections
+        differ by the fitted magnitude's own error, O(1 / sqrt(N))).  So the span is
+        ``lo .. hi + max_lag`` over the candidates' ranges, within the old ``d +- m``; on the
+        samples of ``d +- m`` outside it the tests read the residual *corrected* by the fitted
+        fault, the residual under that hypothesis.  For a true fault at that onset it is
+        white with the old variance, less the degrees of freedom of the fit: the magnitude
+        (p = 1) fitted on the engine's common span of N samples removes p / N of each sample's
+        expected square there (``E[e_c^2] = sigma^2 (1 - h_t)``, leverages ``h_t`` summing to p;
+        the choice of the onset among the candidates removes at most one sample's chi-square
+        more), which only lowers the variance CUSUMs of the increase designs (k > 1) and raises
+        a decrease design's by less than one sample's increment.  Excluding those samples
+        instead threw away the evidence of a raised noise the engine had read as a step (P1,
+        k = 4: 21 samples per such step, docs/stochastic.md).
+        """
+        m = self.spec.m
+        cands = getattr(event, "candidates", ()) or ()
+        if getattr(event, "isolation", "final") != "final" or not cands:
+            return d - m, d + m
+        try:
+            lo = min(min(int(c["onset_range"][0]), int(c["occurred_at"])) for c in cands)
+            hi = max(max(int(c["onset_range"][1]), int(c["occurred_at"])) for c in cands)
+        except (KeyError, TypeError, IndexError, ValueError):
+            return d - m, d + m
+        lo, hi = min(lo, d), max(hi, d)
+        return max(lo, d - m), min(hi + self.L, d + m)
 
     def _taps(self, location: str, sample: int) -> tuple[np.ndarray, float, float]:
         """``P_L`` of ``location`` from ``theta_0`` (cached while the reference is unchanged;
