@@ -397,6 +397,26 @@ def test_an_isolated_step_leaves_out_only_the_samples_its_onsets_cannot_tell():
     assert all(side._excluded(k) for k in range(d - m, d + m + 1))
 
 
+def test_a_parameter_change_taken_for_a_step_is_re_tested_against_the_parameters():
+    """With a fixed theta an a1 change leaves ``0.1 y(t-1)`` in the residual, which the additive
+    engine may read as a step or drift; corrected for it, the parameter test loses that
+    evidence.  The parameter CUSUMs also run on the residual not corrected for lasting additive
+    faults, and when they cross, the faults refitted on the samples since their onset are
+    compared with the best parameter change there: here the change fits better by the
+    candidate margin, so the fault's samples go to the parameter test (seed chosen among 40 as
+    one where the engine reported an additive fault first: 2265 without the re-test)."""
+    n = 3500
+    y, u = _plant(n, 116, a=np.where(np.arange(n) >= 2000, 0.9, 0.8))
+    diag = Diagnoser.from_config(_cfg(("outlier", "step", "drift", "parameter")))
+    events = diag.process(y, u, trace=False).events
+    firsts = [e for e in _side(events) if e.revision == 0]
+    assert firsts[0].location == "a1" and 2000 <= firsts[0].detected_at < 2200
+    released = diag._side.released
+    assert released and all(
+        any(e.id == k and e.shape in ("step", "drift") for e in events) for k in released
+    )
+
+
 def test_a_drift_is_frozen_at_the_value_it_reached():
     """After a drift event the new reference is the drift's value at the end of the
     re-commissioning, with no slope (a continued slope extrapolates its estimation error), and

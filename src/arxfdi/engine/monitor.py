@@ -25,6 +25,29 @@ CUSUM needs the other 60 % of its threshold from the noise (with the default ban
 1 per 10^6 an alarm follows within 300 samples in 0.3 % of the cases, by simulation; the clip
 alone would leave 2 %).
 
+**Re-test** (:meth:`StochasticMonitor._retest`).  With a fixed or commissioned ``theta_0`` a
+parameter change leaves ``Delta' phi_t`` in the residual (P1, a1 +0.1: ``0.1 y(t-1)``, coloured
+like ``y``), which the additive engine may read as a step or a drift before the parameter test
+decides; corrected for that fault, the parameter test loses the evidence the fault was fitted
+to (P1, a1 +0.1, fixed theta: 277.7 samples of mean delay against 249.8 with no correction at
+all, docs/stochastic.md).  So while a lasting additive fault is corrected, the parameter CUSUMs
+also run on the residual corrected for outliers only (``eps_U``, ``phi_U``: the same designs and
+thresholds; without a lasting fault the two streams are one and the second bank is a copy).
+When one of them crosses its threshold, two explanations of ``eps_U`` on the samples since the
+faults' first onset are compared as likelihood ratios with known variance: the additive faults
+refitted there by least squares on their residual signatures ``g_f(t) = P_L(q) r(t - d_f)``
+(``chi2_add = e' G (G'G)^-1 G' e / sigma_0^2``), and the best parameter step or drift of any
+direction and onset (:func:`~arxfdi.engine.parameter.fit_directions`, ``chi2_par``).  If
+``chi2_par - chi2_add`` exceeds the candidate margin ``chi2_1^-1(1 - candidate_level)`` (the
+test that separates two candidates, as for additive faults) the parameter change is the better
+explanation: the faults' corrections are removed (their later revisions ignored), the history
+becomes ``eps_U`` and the parameter alarm is isolated as usual.  Otherwise the faults stay
+corrected (a bias stays a bias: a constant offset is fitted exactly by its step, a parameter
+change fits it only in part) and the next comparison waits until the span has doubled, so a
+lasting fault is compared O(log n) times.  A false alarm needs the second bank to cross, which
+its thresholds make as rare as the first's, and the comparison to favour the change; it can
+only happen while a lasting additive fault is corrected.
+
 **Lag.**  The variance and parameter tests consume sample ``t - D`` at real time ``t``, with
 ``D = 5m + 1``: by then the additive engine has reported (and the monitor corrected) every
 additive fault whose onset is at or before that sample (its report comes at most ``5m`` samples
@@ -342,6 +365,7 @@ class StochasticMonitor:
         self.ulag = np.array([k for sp in s.inputs for k in sp.powers], dtype=np.int64)
         self.ucol = np.array([j for j, sp in enumerate(s.inputs) for _ in sp.powers], np.int64)
         self._phi = np.zeros(s.n_params)
+        self._phiU = np.zeros(s.n_params)
         self.span = np.arange(self.L + 1, dtype=np.int64)
         self.in_idx = {name: j for j, name in enumerate(s.input_names)}
         self.reset()
@@ -354,12 +378,18 @@ class StochasticMonitor:
         self.raw_y = np.full(self.W, np.nan)
         self.raw_u = np.full((self.W, s.p), np.nan)
         self.raw_e = np.zeros(self.W)  # regressand corrections (equation-noise faults)
+        # the same, corrected for outliers only (not for lasting faults): the re-test's stream
+        self.raw_yU = np.full(self.W, np.nan)
+        self.raw_uU = np.full((self.W, s.p), np.nan)
+        self.raw_eU = np.zeros(self.W)
         self.seg = np.full(self.W, -1, dtype=np.int64)
         self.segment = 0
         self.additive: dict[int, _Additive] = {}
         # (first, last, event id): samples left out because of that additive event
         self.excluded: list[tuple[int, int, int]] = []
         self.flagged: list[tuple[int, int]] = []  # (sample, event id) reported as outliers
+        self.released: set[int] = set()  # lasting additive events given to a parameter change
+        self.retest_at = -1  # no re-test before this sample (module docstring, *Re-test*)
         # commissioning
         self.phase = "commission"
         self.cn = 0
@@ -381,11 +411,14 @@ class StochasticMonitor:
         self.pbank: par.ParameterBank | None = None
         self.vS = np.zeros(0)
         self.pS = np.zeros(0)
+        self.pSU = np.zeros(0)  # the parameter CUSUMs on the re-test's stream
         # history since the reference was frozen (isolation)
         M = self.M
         self.h_s = np.zeros(M, dtype=np.int64)
         self.h_e = np.zeros(M)
         self.h_phi = np.zeros((M, n))
+        self.h_eU = np.zeros(M)  # the re-test's stream (equal to h_e without lasting faults)
+        self.h_phiU = np.zeros((M, n))
         self.h_n = 0  # samples stored since the reference was frozen (ring of ``memory``)
         self.active: _Active | None = None
         self.next_key = 0
@@ -423,17 +456,25 @@ class StochasticMonitor:
         return f.omega * _response(self.shape_by_name[f.shape], sample - f.onset)
 
     def _apply(self, f: _Additive, sign: float, first: int) -> None:
-        """Add ``sign`` times ``f``'s correction to the held samples from ``first`` on."""
+        """Add ``sign`` times ``f``'s correction to the held samples from ``first`` on (an
+        outlier's also to the re-test's stream, which is not corrected for lasting faults)."""
         s = self.spec.structure
+        both = not _lasts(self.shape_by_name[f.shape])
         for sample in range(max(first, f.onset, self.t - self.W), self.t):
             k = self._ring(sample)
             c = sign * self._correction_at(f, sample)
             if f.location == s.output:
                 self.raw_y[k] -= c
+                if both:
+                    self.raw_yU[k] -= c
             elif f.location == NOISE:
                 self.raw_e[k] += c
+                if both:
+                    self.raw_eU[k] += c
             else:
                 self.raw_u[k, s.input_index(f.location)] -= c
+                if both:
+                    self.raw_uU[k, s.input_index(f.location)] -= c
 
     def _scale_now(self) -> float:
         """The noise scale: frozen, or the least-squares one of the commissioning so far."""
@@ -467,6 +508,8 @@ class StochasticMonitor:
         samples a pending step or drift left out delayed it by 17 samples there).
         """
         s = self.spec.structure
+        if int(event.id) in self.released:  # its samples were given to a parameter change
+            return
         self._unmark(int(event.id))
         if getattr(event, "isolation", "final") == "withdrawn":
             old = self.additive.pop(int(event.id), None)
@@ -550,21 +593,25 @@ class StochasticMonitor:
             self._tap_cache[key] = hit
         return hit
 
+    def _signature(self, f: _Additive, sample: int) -> float:
+        """``g(t)``: the residual of a unit fault ``f`` at ``sample``, ``P_L(q) r(t - onset)``."""
+        sh = self.shape_by_name[f.shape]
+        p_l, s0, s1 = self._taps(f.location, sample)
+        age = sample - f.onset
+        kind = (tuple(sh.num), tuple(sh.den))
+        if age >= p_l.size - 1 and kind == ((1.0,), (1.0, -1.0)):
+            return s0  # a step's signature past the transient of P_L
+        if age >= p_l.size - 1 and kind == ((1.0,), (1.0, -2.0, 1.0)):
+            return (age + 1) * s0 - s1  # a drift's
+        return float(sum(p_l[j] * _response(sh, age - j) for j in range(p_l.size)))
+
     def _track(self, sample: int, eps: float) -> None:
         """Recursive least squares on the magnitude of each lasting additive fault."""
         for f in self.additive.values():
             sh = self.shape_by_name[f.shape]
             if not _lasts(sh) or not np.isfinite(f.p_omega) or sample < f.onset:
                 continue
-            p_l, s0, s1 = self._taps(f.location, sample)
-            age = sample - f.onset
-            kind = (tuple(sh.num), tuple(sh.den))
-            if age >= p_l.size - 1 and kind == ((1.0,), (1.0, -1.0)):
-                g = s0  # a step's signature past the transient of P_L
-            elif age >= p_l.size - 1 and kind == ((1.0,), (1.0, -2.0, 1.0)):
-                g = (age + 1) * s0 - s1  # a drift's
-            else:
-                g = sum(p_l[j] * _response(sh, age - j) for j in range(p_l.size))
+            g = self._signature(f, sample)
             if g == 0.0:
                 continue
             k = f.p_omega * g / (1.0 + g * g * f.p_omega)
@@ -600,20 +647,28 @@ class StochasticMonitor:
         t = self.t
         s = self.spec.structure
         self.t = t + 1
-        # push the sample, corrected for the additive faults known now
+        # push the sample, corrected for the additive faults known now (the re-test's stream:
+        # for outliers only)
         yc, uc, ec = y, (u.copy() if self.additive else u), 0.0
+        yU, uU, eU = y, (u.copy() if self.additive else u), 0.0
         for f in self.additive.values():
             c = self._correction_at(f, t)
             if c == 0.0:
                 continue
+            both = not _lasts(self.shape_by_name[f.shape])
             if f.location == s.output:
                 yc -= c
+                yU -= c if both else 0.0
             elif f.location == NOISE:
                 ec += c
+                eU += c if both else 0.0
             else:
                 uc[self.in_idx[f.location]] -= c
+                if both:
+                    uU[self.in_idx[f.location]] -= c
         k = t % self.W
         self.raw_y[k], self.raw_u[k], self.raw_e[k] = yc, uc, ec
+        self.raw_yU[k], self.raw_uU[k], self.raw_eU[k] = yU, uU, eU
         self.seg[k] = self.segment
         out: list[SideEvent] = []
         if self.has_stuck:
@@ -701,10 +756,67 @@ class StochasticMonitor:
         if self.phase == "commission":
             self._commission(phi, yr, eps)
             return []
-        self._remember(sample, phi, eps)
+        phiU, epsU = phi, eps
+        lasting = self.has_par and self.phase == "test" and self._lasting(sample)
+        if lasting:
+            okU, _, e = _lagged(sample, self.t, self.W, self.L, self.raw_yU, self.raw_uU,
+                                self.raw_eU, self.seg, self.ylag, self.ulag, self.ucol,
+                                self.base, self.slope, self.origin, self._phiU)  # fmt: skip
+            if okU:
+                phiU, epsU = self._phiU, e
+        self._remember(sample, phi, eps, phiU, epsU)
         if self.phase == "recommission":
             return self._recommission(sample, phi, eps)
-        return self._test(sample, phi, eps)
+        out = self._test(sample, phi, eps)
+        if out or not self.has_par or self.phase != "test":
+            return out
+        if not lasting:
+            self.pSU[:] = self.pS  # the same stream
+            return []
+        if _cusums(phiU, epsU, self.sigma2, _E, _E, _E, _E, 0.0, self.pSU, *self._pk) and (
+            sample >= self.retest_at
+        ):
+            return self._retest(sample)
+        return []
+
+    def _lasting(self, sample: int) -> bool:
+        """True if a lasting additive fault is being corrected at ``sample``."""
+        return any(
+            f.onset <= sample and _lasts(self.shape_by_name[f.shape])
+            for f in self.additive.values()
+        )
+
+    def _retest(self, sample: int) -> list[SideEvent]:
+        """The parameter CUSUMs of the stream not corrected for lasting additive faults
+        crossed a threshold: is a parameter change a better explanation than those faults?
+        (module docstring, *Re-test*)."""
+        spec = self.spec
+        faults = [(k, f) for k, f in self.additive.items()
+                  if _lasts(self.shape_by_name[f.shape]) and f.onset <= sample]  # fmt: skip
+        samples, _, _ = self._history()
+        epsU, PhiU = self._historyU()
+        first = min(f.onset for _, f in faults)
+        keep = samples >= first
+        if np.count_nonzero(keep) < 2 * spec.structure.n_params + 2:
+            return []
+        sm, e, P = samples[keep], epsU[keep], PhiU[keep]
+        G = np.array([[self._signature(f, int(t)) for _, f in faults] for t in sm], float)
+        coef = np.linalg.lstsq(G, e, rcond=None)[0]
+        chi2_add = float(e @ (G @ coef)) / self.sigma2  # the faults refitted on the span
+        fits = par.fit_directions(self.pbank, sm, P, e, self.sigma2, self.par_shapes,
+                                  spec.margin)  # fmt: skip
+        chi2_par = max((f.chi2 for f in fits), default=0.0)
+        if chi2_par - chi2_add <= spec.margin:
+            self.retest_at = first + 2 * (sample - first + 1)  # the span doubles first
+            return []
+        for key, f in faults:  # the parameter change explains their samples
+            self._apply(f, -1.0, f.onset)
+            del self.additive[key]
+            self._unmark(key)
+            self.released.add(key)
+        self.h_e[:], self.h_phi[:] = self.h_eU, self.h_phiU
+        self.pS[:] = self.pSU
+        return self._isolate(sample)
 
     def _commission(self, phi: np.ndarray, yr: float, eps: float) -> None:
         self.cn += 1
@@ -749,15 +861,24 @@ class StochasticMonitor:
                 rate=spec.rate, n_ref=self.n_ref, n_scale=self.n_scale,
             )  # fmt: skip
             self.pS = np.zeros(self.pbank.size)
+            self.pSU = np.zeros(self.pbank.size)
         vb, pb = self.vbank, self.pbank
         self._vk = (vb.a, vb.b, vb.h, vb.clip**2) if vb else (_E, _E, _E, 0.0)
         self._pk = (pb.delta, pb.h) if pb else (np.zeros((0, self.base.size)), _E)
         self.h_n = 0
 
-    def _remember(self, sample: int, phi: np.ndarray, eps: float) -> None:
+    def _remember(self, sample: int, phi: np.ndarray, eps: float, phiU=None, epsU=None) -> None:
         k = self.h_n % self.M
         self.h_s[k], self.h_e[k], self.h_phi[k] = sample, eps, phi
+        self.h_eU[k] = eps if epsU is None else epsU
+        self.h_phiU[k] = phi if phiU is None else phiU
         self.h_n += 1
+
+    def _historyU(self) -> tuple[np.ndarray, np.ndarray]:
+        """``eps`` and ``phi`` of :meth:`_history` on the re-test's stream."""
+        n = min(self.h_n, self.M)
+        idx = (np.arange(self.h_n - n, self.h_n)) % self.M
+        return self.h_eU[idx], self.h_phiU[idx]
 
     def _history(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         M = self.M
@@ -882,6 +1003,7 @@ class StochasticMonitor:
         self.phase = "recommission"
         self.vS[:] = 0.0
         self.pS[:] = 0.0
+        self.pSU[:] = 0.0
         return [ev]
 
     # ------------------------------------------------------------- re-commissioning
@@ -973,6 +1095,8 @@ class StochasticMonitor:
                          for k, f in self.additive.items()},
             "excluded": self.excluded,
             "flagged": self.flagged,
+            "released": sorted(self.released),
+            "retest_at": self.retest_at,
             "active": active,
             "st_values": self.st_values,
             "st_count": self.st_count,
@@ -990,6 +1114,12 @@ class StochasticMonitor:
             "raw_y": self.raw_y.copy(),
             "raw_u": self.raw_u.copy(),
             "raw_e": self.raw_e.copy(),
+            "raw_yU": self.raw_yU.copy(),
+            "raw_uU": self.raw_uU.copy(),
+            "raw_eU": self.raw_eU.copy(),
+            "pSU": self.pSU.copy(),
+            "h_eU": self.h_eU.copy(),
+            "h_phiU": self.h_phiU.copy(),
             "seg": self.seg.copy(),
             "c_pp": self.c_pp.copy(),
             "c_py": self.c_py.copy(),
@@ -1016,7 +1146,13 @@ class StochasticMonitor:
             setattr(self, name, np.array(st[name], float))
         for name in ("seg", "h_s"):
             setattr(self, name, np.array(st[name], dtype=np.int64))
+        # checkpoints written before the re-test's stream: it starts as the corrected one
+        for name, like in (("raw_yU", "raw_y"), ("raw_uU", "raw_u"), ("raw_eU", "raw_e"),
+                           ("pSU", "pS"), ("h_eU", "h_e"), ("h_phiU", "h_phi")):  # fmt: skip
+            setattr(self, name, np.array(st[name] if name in st else st[like], float))
         meta = json.loads(str(st["meta"]))
+        self.released = {int(k) for k in meta.get("released", [])}
+        self.retest_at = int(meta.get("retest_at", -1))
         self.phase = meta["phase"]
         self.additive = {int(k): _Additive(v[0], v[1], int(v[2]), float(v[3]), float(v[4]))
                          for k, v in meta["additive"].items()}  # fmt: skip
@@ -1038,7 +1174,7 @@ class StochasticMonitor:
         self.st_state = [stk.StuckState(float(v[0]), int(v[1]), int(v[2]), int(v[3]))
                          for v in meta["st_state"]]  # fmt: skip
         self.st_open = [(int(o[0]), int(o[1]), float(o[2]), int(o[3])) for o in meta["st_open"]]
-        vS, pS, h_n = self.vS, self.pS, self.h_n
+        vS, pS, pSU, h_n = self.vS, self.pS, self.pSU, self.h_n
         if self.phase != "commission":
             self._build_banks()  # deterministic from the reference: not stored
-        self.vS, self.pS, self.h_n = vS, pS, h_n
+        self.vS, self.pS, self.pSU, self.h_n = vS, pS, pSU, h_n
