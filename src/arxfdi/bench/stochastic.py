@@ -376,6 +376,84 @@ def variance_study(s: Settings, log) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def variance_parts_study(s: Settings, log) -> dict:
+    """k = 4, the variance study's trials (same seeds) grouped by what the additive engine
+    reported on the samples the variance test read before its detection (onsets from
+    ``onset - m`` to the detection): nothing; a step or drift its isolation confirmed; only
+    outliers or alarms it withdrew."""
+    cfg = p1_config(("variance",))
+    bases = _bases(cfg, s)
+    k = 4.0
+    post = int(min(3000, 8 * variance_bounds(k)["optimum"] + 200))
+    groups: dict[str, list[float]] = {"none": [], "confirmed": [], "other": []}
+    for i in range(s.trials):
+        events, onset = _trial(bases[i % 4], 1000 * int(10 * k) + i, post, k=k)
+        ev, _, _ = _first(events, onset, ("variance",))
+        if ev is None:
+            continue
+        near = [e for e in events if e.shape in ADDITIVE
+                and onset - M <= e.occurred_at <= ev.detected_at]  # fmt: skip
+        if any(e.shape in ("step", "drift") and e.isolation == "final" for e in near):
+            key = "confirmed"
+        else:
+            key = "other" if near else "none"
+        groups[key].append(float(ev.detected_at - onset))
+    log("variance parts k=4: " + ", ".join(f"{g} {len(x)}" for g, x in groups.items()))
+    return {"k": k, "groups": groups}
+
+
+def _estimated_reference_delay(deltas, h, delta, n_ref: int, chains: int, seed: int) -> tuple:
+    """Mean delay (and SE) from rest of CUSUMs with designs ``deltas`` and thresholds ``h`` on P1
+    when the reference is least squares on ``n_ref`` fault-free samples: each chain's reference
+    is the true theta plus a draw of that estimate's error, ``N(0, Sigma^-1 / n_ref)`` (unit
+    noise), then ``theta`` changes by ``delta`` at sample 0."""
+    rng = np.random.default_rng([37, seed])
+    Sigma = np.diag([2.0 / (1 - 0.64), 1.0])
+    th = np.array([0.8, 1.0])
+    ref = th + rng.standard_normal((chains, 2)) @ np.linalg.cholesky(
+        np.linalg.inv(Sigma) / n_ref).T  # fmt: skip
+    y, u = rng.standard_normal(chains) * np.sqrt(Sigma[0, 0]), rng.standard_normal(chains)
+    S = np.zeros((chains, deltas.shape[0]))
+    stop = np.full(chains, -1)
+    new = th + delta
+    t = 0
+    while np.any(stop < 0) and t < 20000:
+        t += 1
+        e = rng.standard_normal(chains)
+        yn = new[0] * y + new[1] * u + e
+        eps = yn - ref[:, 0] * y - ref[:, 1] * u
+        v = np.outer(y, deltas[:, 0]) + np.outer(u, deltas[:, 1])
+        S = np.maximum(0.0, S + v * eps[:, None] - 0.5 * v * v)
+        stop[np.any(S >= h, axis=1) & (stop < 0)] = t
+        y, u = yn, rng.standard_normal(chains)
+    d = stop[stop > 0].astype(float)
+    return float(d.mean()), float(d.std(ddof=1) / np.sqrt(d.size))
+
+
+def robust_reference_study(s: Settings, log) -> dict:
+    """What a reference estimated from the commissioning samples costs any CUSUM: the optimum
+    (the CUSUM knowing the change) and the monitor's default bank, both with the thresholds
+    of a reference and scale from ``commission`` samples (the rate averaged over their error,
+    :mod:`arxfdi.engine.parameter`) and each chain's reference off by a draw of that error."""
+    cfg = p1_config(("parameter", "parameter_drift"), method="fixed")
+    structure = Diagnoser.from_config(cfg).structure
+    Sigma = np.diag([2.0 / (1 - 0.64), 1.0])
+    N = s.commission
+    bank = par.designs(structure, np.array([0.8, 1.0]), ["a1", "b_u_1"], Sigma, 1.0,
+                       rate=1.0 / ARL0, n_ref=float(N), n_scale=float(N))  # fmt: skip
+    out = []
+    for i, (name, delta) in enumerate((("a1 +0.1", (0.1, 0.0)), ("b -0.2", (0.0, -0.2)))):
+        d = np.array(delta)
+        info = float(d @ Sigma @ d) / 2.0
+        h = par._threshold(round(info, 12), ARL0, float(N), float(N))
+        opt = _estimated_reference_delay(d[None, :], np.array([h]), d, N, s.optimum_chains, i)
+        bk = _estimated_reference_delay(bank.delta, bank.h, d, N, s.optimum_chains, 10 + i)
+        out.append({"change": name, "h_optimum": h, "optimum": opt, "bank": bk,
+                    "cusums": bank.size})  # fmt: skip
+        log(f"estimated reference, {name}: optimum {opt[0]:.1f}, bank {bk[0]:.1f}")
+    return {"commission": N, "rows": out}
+
+
 def _isolations(events, onset: int) -> list:
     """The first isolated report of every fault reported at or after ``onset``: in the default
     mode an additive fault's first report is its alarm (``isolation = "pending"``, the
@@ -1142,6 +1220,60 @@ def _table(header, rows) -> list[str]:
     return out
 
 
+def _reachable_parameter_text(res: dict, s: Settings) -> list[str]:
+    """Beside each unmet step bound: a limit of any test, or ours (study ``robust_reference``,
+    the bank alone of ``parameter_parts``)."""
+    rr = {r["change"]: r for r in res["robust_reference"]["rows"]}
+    steps = {(r["reference"], r["change"]): r for r in res["parameter"]["steps"]}
+    bank = {(r["designs"], r["change"]): r for r in res.get("parameter_parts", {}).get("bank", [])}
+    N = res["robust_reference"]["commission"]
+    out = []
+    for (ref, change), r in steps.items():
+        bound = 240 if change == "a1 +0.1" else 535
+        if r["delay"] <= bound:
+            continue
+        if ref == "robust":
+            e = rr[change]
+            out.append(
+                f"*{ref}, {change}* ({r['delay']:.1f} against {bound}): reachable, ours. The "
+                f"CUSUM knowing the change with a reference from {N} samples (its error drawn "
+                "per chain, the threshold of the rate averaged over it, study "
+                f"`robust_reference`) makes {e['optimum'][0]:.1f} +- {e['optimum'][1]:.1f} "
+                "from rest, within the bound; the default bank with such a reference "
+                f"{e['bank'][0]:.1f} +- {e['bank'][1]:.1f}: the union of {e['cusums']} "
+                "CUSUMs and its grid of designs cost more over an uncertain reference "
+                "(their thresholds grow with c = h sqrt(2 / (N I)), most for the small "
+                "design), and a chi-square or GLR over the parameter vector would be the "
+                "test to try (not built)."
+            )
+        else:
+            designs = "designs = the changes" if "designs" in ref else "default designs"
+            b = bank.get((designs, change))
+            alone = f"{b['head'][0]:.1f}" if b else "see below"
+            out.append(
+                f"*{ref}, {change}* ({r['delay']:.1f} against {bound}): reachable, ours: the "
+                f"bank alone with the true theta makes {alone} (study `parameter_parts`); the "
+                "rest is the additive engine's share of the residual (below)."
+            )
+    if not out:
+        return []
+    return ["*Which misses are limits.* " + " ".join(out), ""]
+
+
+def _variance_parts_text(vp: dict | None) -> str:
+    """Study ``variance_parts``: the k = 4 trials by what the additive engine reported."""
+    if not vp:
+        return ""
+    g = vp["groups"]
+    name = {"none": "no additive report on the samples read before the detection",
+            "confirmed": "a step or drift confirmed by the isolation",
+            "other": "only outliers or withdrawn alarms"}  # fmt: skip
+    parts = [f"{len(g[k])} with {name[k]}, mean delay {np.mean(g[k]):.1f}"
+             for k in ("none", "confirmed", "other") if g[k]]  # fmt: skip
+    return (f"This run's {sum(len(x) for x in g.values())} trials (study `variance_parts`, "
+            "the same trials as the table): " + "; ".join(parts) + ".")  # fmt: skip
+
+
 def _parameter_parts_text(pp: dict, prm: dict, s: Settings) -> list[str]:
     """The paragraph of study ``parameter_parts``: where the fixed-reference step delays go."""
     bank = {(r["designs"], r["change"]): r for r in pp["bank"]}
@@ -1277,22 +1409,26 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         "touches). *median error of k*: of the first report's magnitude, estimated at the "
         "report from the samples since the onset.",
         "",
-        "k = 4 in the previous run: 22.3 +- 1.0 against the bank's own 18.4 (the same "
+        "k = 4 two runs ago: 22.3 +- 1.0 against the bank's own 18.4 (the same "
         "thresholds on N(0, 4) samples from rest, 2000 runs; the design 3.982 is in the "
         "bank, and its Bonferroni share of 4 costs log 4 / KL(4) = 1.7 samples over the "
-        "optimum). The rest was the additive engine's *pending* alarms: the raised noise "
-        "makes it raise alarms (a step or drift so far) that its isolation then calls an "
-        "outlier or withdraws, and the 2m + 1 = 21 samples a pending step or drift left "
-        "out of the variance test stayed out after that (60 trials: 15 had such an alarm "
-        "before the detection, delay 34.7 there against 17.6 in the others). Now an "
-        "additive event's exclusions belong to it: its isolation replaces them and a "
-        "withdrawal gives back the samples the lagged tests have not read yet (module "
-        "`arxfdi.engine.monitor`, `note_additive`); on the same 60 trials 21.9 -> 18.0. "
-        "What is left, on this run's 200 trials: 138 without an additive alarm before the "
-        "detection, mean delay 17.8; 11 in which the isolation confirmed a step (the raised "
-        "noise read as a bias: its 21 samples stay out, as a bias must be corrected), "
-        "mean delay 47 to 54; 35 with an outlier, 18.2. The k = 4 row misses its bound by "
-        "less than one standard error.",
+        "optimum): so the bound is reachable, by this bank too. The rest was the additive "
+        "engine's: the raised noise makes it raise alarms, and the samples they left out of "
+        "the variance test carried the evidence. First the *pending* alarms that its "
+        "isolation then calls an outlier or withdraws: an additive event's exclusions now "
+        "belong to it (module `arxfdi.engine.monitor`, `note_additive`; 22.3 -> 19.4 in the "
+        "last run). Then the steps its isolation confirms (the raised noise read as a bias): "
+        "their 2m + 1 = 21 samples around the onset stayed out (the last run: 11 of 200 "
+        "trials, mean delay 47 to 54 there, against 17.8 without an additive alarm). Now an "
+        "isolated step or drift leaves out only the onsets its candidate set cannot tell "
+        "apart and the signature's transient, and the variance test reads the rest of the "
+        "window on the residual *corrected by the fitted fault*, the residual under that "
+        "hypothesis (`StochasticMonitor._uncertain_span`): for a true bias it is white with "
+        "the old variance less the fit's degrees of freedom (p = 1 magnitude fitted on the "
+        "engine's common span of N samples: E[e_c^2] = sigma^2 (1 - h_t), leverages summing "
+        "to p, so p / N per sample), which only lowers the CUSUMs of the increase designs "
+        "(section *All shapes together*: a bias stays a bias as before). "
+        + _variance_parts_text(res.get("variance_parts")),
         "",
     ]
     o = res["outliers"]
@@ -1365,7 +1501,12 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         "`exp(a c^2 - b - h)` (Ville's inequality for the likelihood-ratio martingale), "
         f"{100 * ville:.1f} % summed over the bank for a sample at the clip (5 sigma), which is "
         "what the 5-sigma rows lose (the 10- and 20-sigma outliers are reported, and a "
-        "reported outlier takes a CUSUM at most 40 % of its threshold).",
+        "reported outlier takes a CUSUM at most 40 % of its threshold). *Reachable?* The "
+        "diagnosis columns at 5 sigma: no, a limit of any test at this rate (the bound "
+        "column). The *no variance alarm* column at 5 sigma: ours, not a limit; the clip at "
+        "5 sigma lets one unreported outlier take the bank over its threshold with the "
+        "Ville probability above, and a lower clip would cost the variance delays "
+        "(a k = 4 sample exceeds 4 sigma in 4.6 % of the cases).",
     ]
     p = res["parameter"]
     L += ["", "## Parameter changes on P1", ""]
@@ -1491,7 +1632,9 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         f"{np.log(9 / 8) / 0.02:.1f} at b -0.2) for no gain here. The target of 95 % is at "
         "the edge of what a sequential test at 1 per 10^6 achieves even when it knows the "
         "change, and beyond one that must estimate the slope: **not met**, and not within "
-        "reach of the bank's statistics.",
+        "reach of the bank's statistics. *Reachable?* Only by a test that knows the "
+        "direction, sign and slope (95.5 % above): for a drift of unknown slope this bound "
+        "is a limit of the sequential tests measured here, not a defect of ours.",
         "",
         "A slow drift is first reported as a step in most trials (at the first report a step "
         "fitted from a late onset explains nearly 90 % of a ramp's evidence, so the two are "
@@ -1517,10 +1660,19 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         f"{opt_a1 + np.log(8) / i_a1:.0f} (8), to first order (the bank alone is measured "
         "below: less). With the additive shapes configured (as here), the additive "
         "engine sometimes explains part of the changed residual as an additive fault first; "
-        "the monitor then corrects that and the parameter test loses those samples' evidence "
-        "(a bias stays a bias, at this price).",
+        "corrected for it, the parameter test loses those samples' evidence. So while a "
+        "lasting additive fault is corrected, the parameter CUSUMs also run on the residual "
+        "not corrected for it, and when they cross, the fault refitted on the samples since "
+        "its onset is compared with the best parameter change there (both as likelihood "
+        "ratios, the candidate margin between them): the change takes the fault's samples "
+        "only if it fits better by that margin, so a bias, which its step fits exactly and a "
+        "parameter change only in part, stays a bias (module `arxfdi.engine.monitor`, "
+        "*Re-test*; on the fixed a1 +0.1 trials 277.7 -> 260.2 before the page's run, "
+        "the same trials with no correction at all 249.8).",
         "",
     ]
+    if "robust_reference" in res:
+        L += _reachable_parameter_text(res, s)
     if "parameter_parts" in res:
         L += _parameter_parts_text(res["parameter_parts"], res["parameter"], s)
     st = res["stuck"]
@@ -1948,7 +2100,15 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
             "(section above). At least as fast as RLS at equal steady-state error needs "
             "eta = 1, which no bounded-influence weight has; a larger dof comes closer "
             f"({effs}) and protects less (a 10-sigma error keeps the weight (dof + 1) / "
-            "(dof + 100 / R) at R of a unit variance).",
+            "(dof + 100 / R) at R of a unit variance). *Reachable?* Not by a fixed robust "
+            "weight in an exponential memory (the 1 / eta above), and not by a change-"
+            "adaptive covariance here either: inflating P when a test sees the step helps "
+            "only if the test fires before the 50 % time, and a test of a b step of -0.2 "
+            "(information Delta' Sigma Delta / 2 = 0.02 per sample in the score; the "
+            "innovation's variance moves by 4 %, KL about 4e-4) needs log(ARL0) / 0.02 "
+            "samples (Lorden), 345 even at one false trigger per 1000 samples, against RLS's "
+            f"{k['b -0.2 rls t50']:.0f}. A weight whose dof is learnt from the data "
+            "(eta near 1 on clean data) would be the candidate (not built).",
         ]
     c = res["cost"]
     L += [
@@ -2020,7 +2180,7 @@ def cost_study(s: Settings, log) -> dict:
 #: The studies of the page, in the order they run (``--only`` names them).
 STUDIES = ("cost", "variance", "outliers", "parameter", "stuck", "together", "false_alarms",
            "false_alarms_100", "daisy", "kalman", "kalman_tracking", "drift_reference",
-           "parameter_parts")  # fmt: skip
+           "parameter_parts", "variance_parts", "robust_reference")  # fmt: skip
 
 
 def _study(name: str, s: Settings, root: Path, log):
@@ -2039,6 +2199,8 @@ def _study(name: str, s: Settings, root: Path, log):
         "kalman_tracking": kalman_tracking_study,
         "drift_reference": drift_sequential_reference,
         "parameter_parts": parameter_parts_study,
+        "variance_parts": variance_parts_study,
+        "robust_reference": robust_reference_study,
     }[name]
     return fn(s, log)
 

@@ -43,10 +43,14 @@ test that separates two candidates, as for additive faults) the parameter change
 explanation: the faults' corrections are removed (their later revisions ignored), the history
 becomes ``eps_U`` and the parameter alarm is isolated as usual.  Otherwise the faults stay
 corrected (a bias stays a bias: a constant offset is fitted exactly by its step, a parameter
-change fits it only in part) and the next comparison waits until the span has doubled, so a
-lasting fault is compared O(log n) times.  A false alarm needs the second bank to cross, which
-its thresholds make as rare as the first's, and the comparison to favour the change; it can
-only happen while a lasting additive fault is corrected.
+change fits it only in part) and the next comparison waits until the span has doubled (or a
+new lasting fault is reported), so a lasting fault is compared O(log n) times.  The parameter
+change is compared with all the lasting faults at once: while a true bias is corrected, a later
+parameter change taken for another step is not released (the change alone cannot explain the
+bias) and the parameter test reads the corrected residual, as without the re-test.  A false
+alarm needs the second bank to cross, which its thresholds make as rare as the first's, and the
+comparison to favour the change; it can only happen while a lasting additive fault is
+corrected.
 
 **Lag.**  The variance and parameter tests consume sample ``t - D`` at real time ``t``, with
 ``D = 5m + 1``: by then the additive engine has reported (and the monitor corrected) every
@@ -540,6 +544,8 @@ class StochasticMonitor:
         p = (event.magnitude / t_stat / self._scale_now()) ** 2 if t_stat != 0.0 else np.inf
         f = _Additive(event.location, event.shape, d, float(event.magnitude), float(p))
         self._apply(f, 1.0, d)
+        if old is None and _lasts(self.shape_by_name[f.shape]):
+            self.retest_at = -1  # a new lasting fault: the re-test's next span starts now
         self.additive[int(event.id)] = f
 
     def _uncertain_span(self, event, d: int) -> tuple[int, int]:
