@@ -1253,7 +1253,8 @@ def _reachable_parameter_text(res: dict, s: Settings) -> list[str]:
             out.append(
                 f"*{ref}, {change}* ({r['delay']:.1f} against {bound}): reachable, ours: the "
                 f"bank alone with the true theta makes {alone} (study `parameter_parts`); the "
-                "rest is the additive engine's share of the residual (below)."
+                "rest is the diagnoser's (below: the additive engine's share of the residual, "
+                "and the noise scale the four commissioned diagnosers share)."
             )
     if not out:
         return []
@@ -1416,10 +1417,11 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         "engine's: the raised noise makes it raise alarms, and the samples they left out of "
         "the variance test carried the evidence. First the *pending* alarms that its "
         "isolation then calls an outlier or withdraws: an additive event's exclusions now "
-        "belong to it (module `arxfdi.engine.monitor`, `note_additive`; 22.3 -> 19.4 in the "
-        "last run). Then the steps its isolation confirms (the raised noise read as a bias): "
-        "their 2m + 1 = 21 samples around the onset stayed out (the last run: 11 of 200 "
-        "trials, mean delay 47 to 54 there, against 17.8 without an additive alarm). Now an "
+        "belong to it (module `arxfdi.engine.monitor`, `note_additive`; 22.3 -> 19.4 on the "
+        "page at commit 301b472). Then the steps its isolation confirms (the raised noise "
+        "read as a bias): their 2m + 1 = 21 samples around the onset stayed out (that page: "
+        "11 of 200 trials, mean delay 47 to 54 there, against 17.8 without an additive "
+        "alarm). Now an "
         "isolated step or drift leaves out only the onsets its candidate set cannot tell "
         "apart and the signature's transient, and the variance test reads the rest of the "
         "window on the residual *corrected by the fitted fault*, the residual under that "
@@ -1667,8 +1669,8 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         "ratios, the candidate margin between them): the change takes the fault's samples "
         "only if it fits better by that margin, so a bias, which its step fits exactly and a "
         "parameter change only in part, stays a bias (module `arxfdi.engine.monitor`, "
-        "*Re-test*; on the fixed a1 +0.1 trials 277.7 -> 260.2 before the page's run, "
-        "the same trials with no correction at all 249.8).",
+        "*Re-test*; the fixed a1 +0.1 row was 277.7 +- 10.8 on the same trials before it, "
+        "at commit 19ca47b).",
         "",
     ]
     if "robust_reference" in res:
@@ -2151,7 +2153,13 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         "samples (a drift's value: as uncertain as a step fitted on a third of them).",
         "* **Additive faults first**: the variance and parameter tests run "
         f"{LAG} samples behind on measurements corrected for every additive fault the "
-        "engine reported; so a bias stays a bias.",
+        "engine reported; so a bias stays a bias. An isolated step or drift leaves out of "
+        "them only the onsets its candidate set cannot tell apart; the rest of its window is "
+        "read corrected by the fitted fault.",
+        "* **Re-test**: while a lasting additive fault is corrected, the parameter CUSUMs also "
+        "run on the residual not corrected for it; when they cross, the fault refitted since "
+        "its onset is compared with the best parameter change, which takes the fault's "
+        "samples only if it fits better by the candidate margin.",
         "",
     ]
     out.parent.mkdir(parents=True, exist_ok=True)
