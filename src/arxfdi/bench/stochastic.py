@@ -828,6 +828,8 @@ def together_study(s: Settings, log) -> pd.DataFrame:
     cases = [
         ("bias y, SNR 10", {"inject": bias("y", 7.07)}, ("y", "step")),
         ("bias u, SNR 10", {"inject": bias("u", 3.16)}, ("u", "step")),
+        ("bias y, SNR 3", {"inject": bias("y", 2.12)}, ("y", "step")),
+        ("bias u, SNR 3", {"inject": bias("u", 0.95)}, ("u", "step")),
         ("step noise, SNR 10", {"inject": bias("noise", 3.0)}, ("noise", "step")),
         ("drift y, SNR 10", {"inject": drift(1.44)}, ("y", "drift")),
         ("outlier y, 20 sigma", {"inject": outlier(20.0)}, ("y", "outlier")),
