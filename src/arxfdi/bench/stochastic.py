@@ -828,14 +828,15 @@ def together_study(s: Settings, log) -> pd.DataFrame:
     cases = [
         ("bias y, SNR 10", {"inject": bias("y", 7.07)}, ("y", "step")),
         ("bias u, SNR 10", {"inject": bias("u", 3.16)}, ("u", "step")),
-        ("bias y, SNR 3", {"inject": bias("y", 2.12)}, ("y", "step")),
-        ("bias u, SNR 3", {"inject": bias("u", 0.95)}, ("u", "step")),
         ("step noise, SNR 10", {"inject": bias("noise", 3.0)}, ("noise", "step")),
         ("drift y, SNR 10", {"inject": drift(1.44)}, ("y", "drift")),
         ("outlier y, 20 sigma", {"inject": outlier(20.0)}, ("y", "outlier")),
         ("variance k = 2", {"k": 2.0}, ("noise", "variance")),
         ("a1 +0.1", {"a": 0.9}, ("a1", "parameter")),
         ("b -0.2", {"b": 0.8}, ("b_u_1", "parameter")),
+        # last, so that the rows above keep their trials' seeds
+        ("bias y, SNR 3", {"inject": bias("y", 2.12)}, ("y", "step")),
+        ("bias u, SNR 3", {"inject": bias("u", 0.95)}, ("u", "step")),
     ]
     rows = []
     for name, kw, (loc, shape) in cases:
@@ -1746,7 +1747,16 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         "after the onset): the monitor's correction of a long ramp, with a magnitude "
         "re-estimated sample by sample, leaves a residual the parameter test reads as a "
         "change of the dynamics (the monitor does not re-apply an improved magnitude to the "
-        "samples already in its buffer).",
+        "samples already in its buffer). At SNR 3 (rows *bias y, SNR 3*, *bias u, SNR 3*) "
+        "the additive engine's window test (2m + 1 = 21 samples at 1 per 10^6) misses most "
+        "biases, and the parameter test, which accumulates over hundreds of samples, reads "
+        "the residual no additive report has claimed: to the fixed reference a bias b on `y` "
+        "shifts the regressor y(t-1) by b and the residual by A(1) b = 0.2 b, and a change "
+        "of a1 explains the share b^2 / (sigma_y^2 + b^2) of that offset (62 % at b = 2.1, "
+        "sigma_y^2 = 2.78), so it is reported as an `a1` change. **Not met** there: the "
+        "monitor's isolation fits variance and parameter explanations only; an additive step "
+        "fitted on its history beside them (a bias fits its offset exactly) would keep a "
+        "missed bias from being called a parameter change (not built).",
         "",
         "Not configured, the new shapes change nothing: `tests/test_additive_unchanged.py` runs "
         "72 seeded fault scenarios (three plants, two faults, both detection modes, the three "
