@@ -30,3 +30,24 @@ def test_the_shiryaev_roberts_threshold_keeps_its_false_alarm_rate(known):
     y, u = st.p1(3000, rng)
     assert 0 < st._sr_drift_run(y, u, np.array([0.8, 1.0]), D, s2, wts, known,
                                 np.log(a_thr / 20.0), g, 3000, 1) < mean  # fmt: skip
+
+
+def test_the_estimated_reference_delay_agrees_with_the_bank_alone_and_costs_with_error():
+    """``robust_reference``'s simulator (a reference off by a draw of its estimation error)
+    with a reference from ~infinitely many samples equals ``parameter_parts``' bank alone on the
+    true theta (two independent simulators of one quantity), and a reference from 100 samples
+    with the same thresholds detects an a1 +0.1 change later on average (the error in the
+    wrong direction costs more than the right one gains)."""
+    from arxfdi import Diagnoser
+
+    cfg = st.p1_config(("parameter",), method="fixed")
+    structure = Diagnoser.from_config(cfg).structure
+    Sigma = np.diag([2.0 / (1 - 0.64), 1.0])
+    bank = st.par.designs(structure, np.array([0.8, 1.0]), ["a1", "b_u_1"], Sigma, 1.0,
+                          rate=1e-4, n_ref=np.inf, n_scale=np.inf)  # fmt: skip
+    delta = np.array([0.1, 0.0])
+    a, sa = st._estimated_reference_delay(bank.delta, bank.h, delta, 10**12, 1500, 1)
+    b, sb = st._bank_delay(bank, delta, 1500, 2, 0)
+    assert abs(a - b) < 4.0 * np.hypot(sa, sb)
+    c, sc = st._estimated_reference_delay(bank.delta, bank.h, delta, 100, 1500, 3)
+    assert c - a > 4.0 * np.hypot(sa, sc)
