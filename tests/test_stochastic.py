@@ -191,6 +191,23 @@ def test_checkpoint_continues_exactly(split, tmp_path):
     assert [e.to_dict() for e in part + rest] == [e.to_dict() for e in whole]
 
 
+def test_a_checkpoint_written_before_the_re_test_stream_still_loads(tmp_path):
+    """Checkpoints written before the re-test's stream (no ``side_raw_yU`` .. ``side_pSU``)
+    load, the stream starting as the corrected one; with no lasting additive fault open at the
+    split (split 2000 of the scenario: before its bias) the events are those of one pass."""
+    y, u = _scenario()
+    whole = Diagnoser.from_config(_cfg()).process(y, u, trace=False).events
+    first = Diagnoser.from_config(_cfg())
+    part = first.process(y[:2000], u[:2000], trace=False).events
+    first.save(tmp_path / "ck.npz")
+    with np.load(tmp_path / "ck.npz", allow_pickle=False) as z:
+        old = {k: z[k] for k in z.files if not k.endswith("U")}
+    assert len(old) < len(np.load(tmp_path / "ck.npz").files)  # the new keys were there
+    np.savez(tmp_path / "old.npz", **old)
+    rest = Diagnoser.load(tmp_path / "old.npz").process(y[2000:], u[2000:], trace=False).events
+    assert [e.to_dict() for e in part + rest] == [e.to_dict() for e in whole]
+
+
 def test_gaps_restart_the_regressors_only():
     y, u = _scenario()
     diag = Diagnoser.from_config(_cfg())
