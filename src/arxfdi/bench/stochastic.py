@@ -1673,7 +1673,7 @@ def write_page(res: dict, s: Settings, cost: dict, out: Path) -> Path:
         "only if it fits better by that margin, so a bias, which its step fits exactly and a "
         "parameter change only in part, stays a bias (module `arxfdi.engine.monitor`, "
         "*Re-test*; the fixed a1 +0.1 row was 277.7 +- 10.8 on the same trials before it, "
-        "at commit 19ca47b).",
+        "at commit 749d7d0, rebased from 19ca47b).",
         "",
     ]
     if "robust_reference" in res:
