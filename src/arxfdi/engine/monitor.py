@@ -29,8 +29,9 @@ alone would leave 2 %).
 parameter change leaves ``Delta' phi_t`` in the residual (P1, a1 +0.1: ``0.1 y(t-1)``, coloured
 like ``y``), which the additive engine may read as a step or a drift before the parameter test
 decides; corrected for that fault, the parameter test loses the evidence the fault was fitted
-to (P1, a1 +0.1, fixed theta: 277.7 samples of mean delay against 249.8 with no correction at
-all, docs/stochastic.md).  So while a lasting additive fault is corrected, the parameter CUSUMs
+to (P1, a1 +0.1, fixed theta: 277.7 samples of mean delay before the re-test, 260.2 with it,
+247.0 with the additive engine reduced to equation-noise outliers; docs/stochastic.md, study
+``parameter_parts``).  So while a lasting additive fault is corrected, the parameter CUSUMs
 also run on the residual corrected for outliers only (``eps_U``, ``phi_U``: the same designs and
 thresholds; without a lasting fault the two streams are one and the second bank is a copy).
 When one of them crosses its threshold, two explanations of ``eps_U`` on the samples since the
