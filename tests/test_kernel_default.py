@@ -373,3 +373,90 @@ def test_huge_values_refused_updates_as_the_reference(stream, monkeypatch):
         (d.occurred_at, d.index, t) for d, t in orr.detections
     ]
     _close(ok.z, orr.z, _scale(orr.z), RTOL, "z")
+
+
+# ------------------------------------------------------------------- isolation, compiled
+def _fits_case(rng, N=12, n=40, robust=False, n_missing=0):
+    """Signatures (one without energy, one an outlier's), residuals (some missing, zeroed as
+    ``_span_fits`` does) and onset offsets of one seeded isolation."""
+    H = rng.normal(size=(N, n)) * rng.uniform(0.1, 3.0, size=(N, 1))
+    H[0] = 0.0  # no energy at any onset
+    H[1, 1:] = 0.0  # an outlier's signature: no energy at an onset whose sample is missing
+    Z = rng.normal(size=n) * 2.0
+    Z[rng.choice(n, n_missing, replace=False)] = np.nan
+    missing = ~np.isfinite(Z)
+    Zc = np.where(missing, 0.0, Z)
+    Zr = np.clip(Zc, -1.5, 1.5) if robust else None
+    offsets = np.sort(rng.choice(n, int(rng.integers(1, n)), replace=False)).astype(np.int64)
+    return H, Zc, Zr, missing, offsets, float(rng.uniform(0.1, 4.0))
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_compiled_onset_fits_equal_the_readable_loop(seed):
+    """The isolation's per-onset loop (``DefaultEngine._span_fits``) compiled: the same chi,
+    omega, H'H and winsorised chi to 1e-9, the same signatures without energy (-inf, 0)."""
+    from arxfdi.engine import default, default_kernel
+
+    rng = np.random.default_rng(seed)
+    case = _fits_case(rng, robust=seed % 2 == 1, n_missing=[0, 1, 7][seed % 3])
+    H, Zc, _, missing, offsets, s2 = case
+    want = default.onset_fits(*case)
+    got = default_kernel.onset_fits(*case)
+    chi = np.full((H.shape[0], offsets.size), -np.inf)
+    loop = [chi, np.zeros_like(chi), np.zeros_like(chi), chi.copy() if seed % 2 else chi[:0]]
+    default_kernel._onset_loop(H, Zc, case[2] if seed % 2 else Zc, missing, offsets, s2,
+                               seed % 2 == 1, *loop)  # fmt: skip
+    assert not default_kernel._rounding_decides(loop[0], float(Zc @ Zc) / s2)  # no tie here
+    for w, g, what in zip(want, got, ("chi", "om", "hhs", "chi_r"), strict=True):
+        if w is None:
+            assert g is None
+            continue
+        assert np.array_equal(np.isneginf(w), np.isneginf(g)), what
+        _close(g[np.isfinite(w)], w[np.isfinite(w)], _scale(w), RTOL, what)
+    assert np.all(np.isneginf(want[0][0])) and np.all(want[1][0] == 0.0)
+    assert np.array_equal(np.isneginf(got[0][1]), missing[offsets])
+
+
+def test_compiled_onset_fits_leave_ties_to_the_readable_loop():
+    """Two signatures equal up to a gain and a shift tie in exact arithmetic; rounding orders
+    them, so the compiled path hands the case to the readable loop: the same numbers bit for
+    bit, hence the reference's candidate order."""
+    from arxfdi.engine import default, default_kernel
+
+    rng = np.random.default_rng(5)
+    H, Zc, Zr, missing, offsets, s2 = _fits_case(rng, n_missing=3)
+    H[3] = -2.5 * H[2]  # the same fit: chi ties, omega differs by the gain
+    want = default.onset_fits(H, Zc, Zr, missing, offsets, s2)
+    got = default_kernel.onset_fits(H, Zc, Zr, missing, offsets, s2)
+    for w, g in zip(want[:3], got[:3], strict=True):
+        assert np.array_equal(w, g)
+    assert default_kernel._rounding_decides(want[0], float(Zc @ Zc) / s2)
+
+
+def test_quiet_checkpoints_skip_the_reference_with_the_same_results(stream, monkeypatch):
+    """Step 6 at the checkpoints of outliers and single-candidate faults (nothing revised):
+    done on the kernel's arrays, the same events, trace and state as through the reference
+    engine's ``_revisions`` (bit for bit)."""
+    y, u = _faulty(stream, [("T1", "outlier", 600, 3.0), ("T2", "outlier", 1300, -3.0),
+                            ("T2", "step", 1800, 2.0)])  # fmt: skip
+    cfg = _cfg()
+    quiet = {"yes": 0, "no": 0}
+    orig = DefaultKernelEngine._quiet_checkpoints
+
+    def counted(self, t):
+        done = orig(self, t)
+        quiet["yes" if done else "no"] += 1
+        return done
+
+    monkeypatch.setattr(DefaultKernelEngine, "_quiet_checkpoints", counted)
+    fast = Diagnoser.from_config(cfg, engine="kernel")
+    res_fast = fast.process(y, u)
+    monkeypatch.setattr(DefaultKernelEngine, "_quiet_checkpoints", lambda self, t: False)
+    slow = Diagnoser.from_config(cfg, engine="kernel")
+    res_slow = slow.process(y, u)
+    assert quiet["yes"] >= 2 and quiet["no"] >= 1  # both paths ran
+    assert [e.to_dict() for e in res_fast.events] == [e.to_dict() for e in res_slow.events]
+    pd.testing.assert_frame_equal(res_fast.trace, res_slow.trace)
+    sf, ss = fast._engine.state_dict(), slow._engine.state_dict()
+    for key in ss:
+        assert np.array_equal(sf[key], ss[key]), key

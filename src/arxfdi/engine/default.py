@@ -316,14 +316,25 @@ class _ShapeClock:
         self.age = -1
 
     def advance_to(self, age: int) -> None:
+        """``r(k) = (num[k] - sum_{j >= 1} den[j] r(k - j)) / den[0]`` for the ages up to
+        ``age`` (the recursion of ``P_D``'s impulse response; ``num[k] = 0`` past its end),
+        on a list of the latest values (the same float operations in the same order as on
+        the array, without a new array per step)."""
+        if self.age >= age:
+            return
+        num, den, window = self.num.tolist(), self.den.tolist(), self.window
+        values = self.values.tolist()  # r(self.age - window + 1 .. self.age), newest last
         while self.age < age:
             k = self.age + 1
-            acc = self.num[k] if k < self.num.size else 0.0
-            for j in range(1, self.den.size):
-                if k - j >= 0 and j <= self.window:
-                    acc -= self.den[j] * self.values[-j]
-            self.values = np.append(self.values[1:], acc / self.den[0])
+            acc = num[k] if k < len(num) else 0.0
+            for j in range(1, len(den)):
+                if k - j >= 0 and j <= window:
+                    acc -= den[j] * values[-j]
+            values.append(acc / den[0])
+            if len(values) > 2 * window:
+                del values[:-window]
             self.age = k
+        self.values = np.array(values[-window:], dtype=float)
 
     def at(self, lag: int) -> float:
         if lag < 0 or lag > self.age or lag <= self.age - self.window:
@@ -387,6 +398,52 @@ class _ActiveFault:
     origin: int = 0
     track_from: int = 0
     moments: np.ndarray = field(default_factory=lambda: np.zeros(5))
+
+
+def onset_fits(
+    H: np.ndarray,
+    Zc: np.ndarray,
+    Zr: np.ndarray | None,
+    missing: np.ndarray,
+    offsets: np.ndarray,
+    s2: float,
+) -> tuple:
+    """The per-onset loop of :meth:`DefaultEngine._span_fits`: every signature at every onset.
+
+    ``Zc`` holds the span's residuals (zero where ``missing``), ``H`` the signatures over the
+    span, ``offsets`` the onsets relative to the span's first sample.  Signature ``i`` with
+    onset offset ``o`` is ``H_d = [0 .. 0, h_i(0 .. n - 1 - o)]`` with its missing samples set
+    to zero; returns ``(chi, om, hhs, chi_r)`` with ``hhs = H_d'H_d``, ``om = H_d'Z / H_d'H_d``,
+    ``chi = (H_d'Z)^2 / (s2 H_d'H_d)`` and ``chi_r`` the same of the winsorised residual ``Zr``
+    (``None`` without one); ``chi = chi_r = -inf`` and ``om = 0`` for a signature without
+    energy (``H_d'H_d = 0``).  ``arxfdi.engine.default_kernel`` has the compiled twin.
+    """
+    N, n = H.shape[0], Zc.shape[0]
+    chi = np.full((N, offsets.size), -np.inf)
+    om = np.zeros((N, offsets.size))
+    hhs = np.zeros((N, offsets.size))
+    chi_r = None if Zr is None else np.full((N, offsets.size), -np.inf)
+    any_missing = bool(missing.any())
+    for k, o in enumerate(offsets):
+        Hd = np.zeros((N, n))
+        Hd[:, o:] = H[:, : n - o]
+        if any_missing:
+            Hd[:, missing] = 0.0
+        hh = np.einsum("ij,ij->i", Hd, Hd)
+        hz = Hd @ Zc
+        good = hh > 0
+        hhs[:, k] = hh
+        if good.all():  # the usual case: the same element-wise operations, no masks
+            om[:, k] = hz / hh
+            chi[:, k] = hz**2 / (s2 * hh)
+            if Zr is not None:
+                chi_r[:, k] = (Hd @ Zr) ** 2 / (s2 * hh)
+            continue
+        om[good, k] = hz[good] / hh[good]
+        chi[good, k] = hz[good] ** 2 / (s2 * hh[good])
+        if Zr is not None:
+            chi_r[good, k] = (Hd[good] @ Zr) ** 2 / (s2 * hh[good])
+    return chi, om, hhs, chi_r
 
 
 class DefaultEngine:
@@ -732,6 +789,8 @@ class DefaultEngine:
             self.scale2 += (min(e * e, c2) / KAPPA - self.scale2) * gain
 
     # --------------------------------------------------------------- isolation
+    _onset_fits = staticmethod(onset_fits)  # the compiled engine's view has its own
+
     def _span_fits(self, t: int, b: int, last_onset: int | None = None) -> tuple:
         """Fits of every ``(signature, onset)`` pair of the open detection on ``[d* - m, b]``.
 
@@ -758,34 +817,11 @@ class DefaultEngine:
         onsets = [d for d in range(d0 - m, last + 1) if a <= d <= b and d >= self.resume_at]
         if not onsets:
             onsets = [d0]
-        chi = np.full((N, len(onsets)), -np.inf)
-        om = np.zeros((N, len(onsets)))
-        hhs = np.zeros((N, len(onsets)))
         s2 = self.scale2
         robust = self.clip > 0.0
-        chi_r = np.full((N, len(onsets)), -np.inf) if robust else None
         Zr = np.clip(Zc, -self.clip * np.sqrt(s2), self.clip * np.sqrt(s2)) if robust else None
-        missing = ~ok
-        any_missing = bool(missing.any())
-        for k, d in enumerate(onsets):
-            Hd = np.zeros((N, b - a + 1))
-            Hd[:, d - a :] = H[:, : b - d + 1]
-            if any_missing:
-                Hd[:, missing] = 0.0
-            hh = np.einsum("ij,ij->i", Hd, Hd)
-            hz = Hd @ Zc
-            good = hh > 0
-            hhs[:, k] = hh
-            if good.all():  # the usual case: the same element-wise operations, no masks
-                om[:, k] = hz / hh
-                chi[:, k] = hz**2 / (s2 * hh)
-                if robust:
-                    chi_r[:, k] = (Hd @ Zr) ** 2 / (s2 * hh)
-                continue
-            om[good, k] = hz[good] / hh[good]
-            chi[good, k] = hz[good] ** 2 / (s2 * hh[good])
-            if robust:
-                chi_r[good, k] = (Hd[good] @ Zr) ** 2 / (s2 * hh[good])
+        offsets = np.array(onsets, dtype=np.int64) - a
+        chi, om, hhs, chi_r = self._onset_fits(H, Zc, Zr, ~ok, offsets, s2)
         best_k = np.argmax(chi, axis=1)
         chi_i = chi[np.arange(N), best_k]
         order = np.argsort(-chi_i, kind="stable")

@@ -83,6 +83,7 @@ from arxfdi.engine.default import (
     scale_dof,
     threshold_table,
 )
+from arxfdi.engine.default import onset_fits as default_onset_fits
 from arxfdi.engine.noise import NoiseLaw
 from arxfdi.engine.paper import EngineSpec, RunOutput
 from arxfdi.model.faults import NOISE, _shape_response
@@ -1011,6 +1012,102 @@ def _run(S, K, X, y, u, k0, n, record, rz, rth, rt):
 
 
 # ============================================================================== Python side
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _onset_loop(H, Zc, Zr, missing, offsets, s2, robust, chi, om, hhs, chi_r):
+    """The loop of :func:`arxfdi.engine.default.onset_fits` over every onset and signature,
+    into ``chi, om, hhs, chi_r`` (filled by the caller with ``-inf, 0, 0, -inf``).
+
+    The same sums term by term: ``H_d'H_d = sum_j h_i(j - o)^2`` and ``H_d'Z = sum_j
+    h_i(j - o) Z_j`` over the span's samples ``j >= o`` that are not missing (the reference
+    multiplies the zeros of ``H_d`` instead of skipping them), added in sample order rather
+    than by BLAS: the same numbers to rounding.  No fast-math, so a row's result depends only
+    on its own numbers (two equal signatures tie exactly, as in the reference).
+    """
+    N = H.shape[0]
+    n = Zc.shape[0]
+    for k in range(offsets.shape[0]):
+        o = offsets[k]
+        for i in range(N):
+            hh = 0.0
+            hz = 0.0
+            hr = 0.0
+            for j in range(o, n):
+                if missing[j]:
+                    continue
+                h = H[i, j - o]
+                hh += h * h
+                hz += h * Zc[j]
+                if robust:
+                    hr += h * Zr[j]
+            hhs[i, k] = hh
+            if hh > 0.0:
+                om[i, k] = hz / hh
+                chi[i, k] = hz * hz / (s2 * hh)
+                if robust:
+                    chi_r[i, k] = hr * hr / (s2 * hh)
+
+
+#: Ties up to rounding: signature fits within this fraction of the span's largest possible
+#: ``chi`` (``Z'Z / s^2``, Cauchy-Schwarz) of each other (:func:`onset_fits`).
+TIE_TOLERANCE = 1e-9
+
+_ONSET_ENTRY: list = []  # the compiled entry point of _onset_loop (its types never change)
+
+
+def onset_fits(H: np.ndarray, Zc: np.ndarray, Zr: np.ndarray | None, missing: np.ndarray,
+               offsets: np.ndarray, s2: float) -> tuple:  # fmt: skip
+    """:func:`arxfdi.engine.default.onset_fits` (same arguments and results, to rounding)
+    with its loop compiled (:func:`_onset_loop`); the view of :meth:`DefaultKernelEngine._view`
+    runs it in the reference's ``_span_fits``.
+
+    *Ties.*  Signatures equal up to a gain and a time shift (two locations whose ``P_L`` is
+    one tap) fit equally well in exact arithmetic, and rounding orders them: the reference's
+    BLAS sums and this loop's may order them differently.  So when the compiled fits leave
+    such a choice -- two signatures' best ``chi`` within ``TIE_TOLERANCE Z'Z / s^2`` of each
+    other, or a signature's two best onsets -- the readable function computes the fits, and
+    the candidates come in the reference's order (``tests/test_additive_unchanged.py`` has such
+    a case).  The rounding error of a ``chi`` is about ``2 n eps Z'Z / s^2`` (``n`` samples),
+    far below that tolerance, so every other choice is the one the reference makes.  Offsets
+    outside the span also go to the readable function (which then fails as the reference
+    does; the isolation never asks for them).
+    """
+    N, n, K = H.shape[0], Zc.shape[0], offsets.shape[0]
+    if K == 0 or offsets.min() < 0 or offsets.max() >= n or H.shape[1] < n:
+        return default_onset_fits(H, Zc, Zr, missing, offsets, s2)
+    chi = np.full((N, K), -np.inf)
+    om = np.zeros((N, K))
+    hhs = np.zeros((N, K))
+    robust = Zr is not None
+    chi_r = np.full((N, K), -np.inf) if robust else chi[:0]
+    args = (np.ascontiguousarray(H, dtype=np.float64), np.ascontiguousarray(Zc, dtype=np.float64),
+            np.ascontiguousarray(Zr, dtype=np.float64) if robust else Zc,
+            np.ascontiguousarray(missing, dtype=np.bool_),
+            np.ascontiguousarray(offsets, dtype=np.int64), float(s2), robust, chi, om, hhs,
+            chi_r)  # fmt: skip
+    if _ONSET_ENTRY:
+        _ONSET_ENTRY[0](*args)
+    else:
+        _onset_loop(*args)  # compiles or loads, then resolves the entry point once
+        _ONSET_ENTRY.append(_entry_point(_onset_loop, args))
+    if _rounding_decides(chi, float(args[1] @ args[1]) / s2):
+        return default_onset_fits(H, Zc, Zr, missing, offsets, s2)
+    return chi, om, hhs, chi_r if robust else None
+
+
+def _rounding_decides(chi: np.ndarray, scale: float) -> bool:
+    """True when two signatures' best fits, or a signature's two best onsets, are within
+    ``TIE_TOLERANCE max(scale, 1)`` of each other (:func:`onset_fits`)."""
+    tol = TIE_TOLERANCE * max(scale, 1.0) if np.isfinite(scale) else np.inf
+    ranked = np.sort(chi, axis=1)
+    best = ranked[:, -1]
+    if ranked.shape[1] > 1:
+        with np.errstate(invalid="ignore"):  # -inf - -inf: a signature without energy
+            if np.any(best - ranked[:, -2] <= tol):
+                return True
+    best = np.sort(best[np.isfinite(best)])
+    return bool(np.any(np.diff(best) <= tol))
+
+
 def _pmax(P: np.ndarray) -> float:
     """``max |P_ij|`` (``inf`` if any entry is not finite: the careful path is then taken)."""
     return float(np.max(np.abs(P))) if np.all(np.isfinite(P)) else np.inf
@@ -1401,6 +1498,7 @@ class DefaultKernelEngine:
         for name in ("_signatures", "_span_fits", "_candidate_set", "_fit_detection", "_taps"):
             setattr(view, name, partial(getattr(DefaultEngine, name), view))
         view._signatures = _PrefixSignatures(view._signatures, self.spec.structure.max_lag + 2)
+        view._onset_fits = onset_fits  # the per-onset loop compiled
         view.threshold = self.threshold
         return view, zpos
 
@@ -1465,6 +1563,8 @@ class DefaultKernelEngine:
         engine's state (rare: checkpoints double in age, switches are few), then copied back."""
         if nrev == 0:
             return []
+        if self._quiet_checkpoints(t):
+            return []
         if self._ref is None:
             self._ref = DefaultEngine(
                 self.spec, rate_per_million=self.rate, candidate_level=self.level,
@@ -1478,6 +1578,44 @@ class DefaultKernelEngine:
             ref._prune(t)
         self.load_state_dict(ref.state_dict())
         return out
+
+    def _quiet_checkpoints(self, t: int) -> bool:
+        """Step 6 without the reference engine when its only work is checkpoints that revise
+        nothing: True after doing it here, False (nothing changed) when the reference must run.
+
+        ``DefaultEngine._revisions`` at a fault's checkpoint doubles ``checkpoint`` until it
+        exceeds the age and emits a revision when the candidate set changes (only with more
+        than one candidate pair, ``alts``) or when ``|omega - reported| > 3 se``, ``se =
+        sqrt(p_omega s^2)``.  So when every fault at its checkpoint has at most one pair and
+        a magnitude within ``3 se``, and no fault with several pairs is re-isolating
+        (``track_from <= t < track_from + SETTLE_SPANS span``: those go to the reference, as
+        before), the reference would only double the checkpoints and prune; done here on
+        the kernel's arrays (the same integers, the same float test), then :func:`_finish`
+        prunes, as ``DefaultEngine._prune`` does.  This skips the two state copies of
+        :meth:`_step6` (about 0.7 ms) at the checkpoints of outliers and single-candidate
+        faults, whose ages double until they are pruned.
+        """
+        fi, ff = self._fi, self._ff
+        s2 = float(self._fv[W_SCALE2])
+        settle = SETTLE_SPANS * self.span
+        due = []
+        for f in range(int(self._iv[V_NF])):
+            several = fi[f, FI_NALT] > 1
+            if several and fi[f, FI_TRACK] <= t < fi[f, FI_TRACK] + settle:
+                return False
+            age = t - int(fi[f, FI_ONSET]) + 1
+            if age >= fi[f, FI_CHECK]:
+                se = np.sqrt(float(ff[f, FF_P]) * s2)
+                if several or abs(float(ff[f, FF_OMEGA]) - float(ff[f, FF_REP])) > 3.0 * se:
+                    return False
+                due.append((f, age))
+        for f, age in due:
+            check = int(fi[f, FI_CHECK])
+            while check <= age:
+                check *= 2
+            fi[f, FI_CHECK] = check
+        _finish(self._S, self._K, self._X)  # the pruning (nothing else is due now)
+        return True
 
     # --------------------------------------------------------------- segments
     def new_segment(self) -> list[tuple[Detection, int]]:

@@ -106,16 +106,39 @@ def resolve_shapes(
 
 def location_polynomial(structure: ARXStructure, theta: np.ndarray, location: str) -> np.ndarray:
     """``P_L(q)`` of eq. 8b for ``location`` (output name, input name or ``"noise"``)."""
-    if location == structure.output:
-        return structure.a_poly(theta)
-    if location == NOISE:
+    rule = _location_rules(structure).get(location)
+    if rule is None:
+        raise ConfigError(
+            f"unknown fault location {location!r}; allowed: "
+            f"{[structure.output, *structure.input_names, NOISE]}"
+        )
+    if rule[0] == NOISE:
         return np.ones(1)
-    if location in structure.input_names:
-        return -structure.b_poly(theta, location)
-    raise ConfigError(
-        f"unknown fault location {location!r}; allowed: "
-        f"{[structure.output, *structure.input_names, NOISE]}"
-    )
+    return _polynomial(rule, structure.check_theta(theta))
+
+
+@lru_cache(maxsize=256)
+def _location_rules(structure: ARXStructure) -> dict[str, tuple]:
+    """Where each location's ``P_L`` comes from, looked up once per structure (the structure
+    is immutable): ``("y", na)`` for ``A(q)``, ``("u", start, stop, delay)`` for ``-B_k(q)
+    q^-nd_k`` from ``theta[start:stop]``, ``("noise",)`` for 1; the output first, then the
+    equation noise, then the inputs (the order :func:`location_polynomial` tests them in)."""
+    rules: dict[str, tuple] = {structure.output: ("y", structure.na)}
+    rules.setdefault(NOISE, (NOISE,))
+    for j, spec in enumerate(structure.inputs):
+        sl = structure.input_slice(j)
+        rules.setdefault(spec.name, ("u", sl.start, sl.stop, spec.delay))
+    return rules
+
+
+def _polynomial(rule: tuple, theta: np.ndarray) -> np.ndarray:
+    """``P_L`` of one rule of :func:`_location_rules` from a checked ``theta``: the same
+    operations as ``ARXStructure.a_poly`` and ``-ARXStructure.b_poly``."""
+    if rule[0] == "y":
+        return np.concatenate(([1.0], -theta[: rule[1]]))
+    if rule[0] == "u":
+        return -np.concatenate((np.zeros(rule[3]), theta[rule[1] : rule[2]]))
+    return np.ones(1)
 
 
 def signature(
@@ -175,14 +198,18 @@ class SignatureBank:
         """Signatures as rows: shape ``(N, length)``, ``h_i(0..length-1)``.
 
         Row ``i`` is :func:`signature` of pair ``i``, computed as ``P_L * r_D`` (the convolution
-        of the location polynomial with the shape's impulse response, cached per length).
+        of the location polynomial with the shape's impulse response, cached per length; where
+        each ``P_L`` comes from in ``theta`` is looked up once per structure).
         """
         theta = structure.check_theta(theta)
         n_d = len(self.shapes)
         out = np.empty((self.size, length))
         responses = [_shape_response(sh.num, sh.den, length) for sh in self.shapes]
+        rules = _location_rules(structure)
         for l_idx, loc in enumerate(self.locations):
-            p_l = location_polynomial(structure, theta, loc)
+            rule = rules.get(loc)
+            # theta checked once (location_polynomial would check it per location)
+            p_l = _polynomial(rule, theta) if rule else location_polynomial(structure, theta, loc)
             for s_idx, r in enumerate(responses):
                 out[l_idx * n_d + s_idx] = np.convolve(p_l, r)[:length]
         return out
