@@ -296,3 +296,35 @@ def test_date_time_strings_and_a_coarse_clock_replay_as_offline(tmp_path, settin
     with Store.open(tmp_path / "s.db", readonly=True) as s:
         first = s.events(limit=1)[0]
         assert first["sample_time"] == pytest.approx(T0 + 1.06 * first["sample"], abs=1e-6)
+
+
+def test_source_lag_of_a_replay_is_on_the_replays_own_clock(tmp_path):
+    """``source_lag_s`` (``/api/health``) of a replay: the file's sample times are not the wall
+    clock (this file is of 2023: wall clock minus them is years), so the lag is taken on the
+    replay's clock; a replay as fast as possible has none (null)."""
+    from arxfdi.live.sources import ReplaySource
+
+    frame = faulty_frame(n=120)
+    frame.to_csv(tmp_path / "lag.csv", index=False)
+    src = ReplaySource(tmp_path / "lag.csv", list(frame.columns[1:]), time_column="time",
+                       period=1.0, speed=10.0)  # fmt: skip
+    assert src.lag(5.0, 1.0) is None  # nothing played yet
+    src._clock = (1000.0, T0)  # (wall time, sample time) of the first row played
+    assert src.lag(1002.0, T0 + 15.0) == pytest.approx(5.0)  # 20 s of the file played, at 15
+    src.speed = 0.0
+    assert src.lag(1002.0, T0 + 15.0) is None
+    lags = {}
+    for speed in (0.0, 400.0):
+        cfg = write_case(_folder(tmp_path, speed), frame, live={"speed": speed})
+        out = run_monitor(cfg, str(cfg.parent / "s.db"), print_event=None, install_signals=False)
+        assert out["metrics"]["samples"] == 120
+        with Store.open(cfg.parent / "s.db", readonly=True) as s:
+            lags[speed] = s.metrics()["source_lag_s"]
+    assert lags[0.0] is None
+    assert -1.0 < lags[400.0] < 1e5  # file seconds behind; wall clock minus 2023 is ~1e8
+
+
+def _folder(tmp_path, speed: float):
+    folder = tmp_path / f"speed{speed:g}"
+    folder.mkdir()
+    return folder

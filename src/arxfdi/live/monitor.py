@@ -488,7 +488,7 @@ class Monitor:
         self._rest: tuple | None = None  # a ("vals", ...) item's values after an event's
         self._in_loop = False  # Monitor._loop is running (an event ends an item early)
         self._dirty = False
-        self.lag = None
+        self._newest: tuple[float, float] | None = None  # (arrival, ts) of the newest value
         self.total_events = 0
         self.ended = False  # the source said end of data
         self.source: Any = None  # set by the service that runs it
@@ -566,7 +566,7 @@ class Monitor:
                     self._stamp(r.out.events[-n:], arrival)
             self._pending_samples += len(r.out.samples) - before
         if arrival is not None:
-            self.lag = arrival - ts
+            self._newest = (arrival, ts)
 
     def put_values(
         self,
@@ -625,8 +625,19 @@ class Monitor:
             if stop_at_event and self._new_events > events_before:
                 break
         if j:
-            self.lag = arrival - times[j - 1]
+            self._newest = (arrival, times[j - 1])
         return j
+
+    def source_lag(self) -> float | None:
+        """Seconds from the newest value's sample time to its arrival (``source_lag_s``): on
+        the wall clock, or on the source's own clock when it has one (a replay plays old
+        sample times: :meth:`arxfdi.live.sources.ReplaySource.lag`); None before the first
+        value or when the source has no clock (a replay as fast as possible)."""
+        if self._newest is None:
+            return None
+        clock = getattr(self.source, "lag", None)
+        arrival, ts = self._newest
+        return arrival - ts if clock is None else clock(arrival, ts)
 
     def _stamp(self, records: list[EventRecord], arrival: float | None) -> None:
         now = time.time()
@@ -739,8 +750,9 @@ class Monitor:
             b.counters["samples"] = b.counters.get("samples", 0) + n_samples
         for k, v in self.counters.items():
             b.counters[k] = b.counters.get(k, 0) + v
-        if self.lag is not None:
-            b.gauges["source_lag_s"] = self.lag
+        lag = self.source_lag()
+        if lag is not None:
+            b.gauges["source_lag_s"] = lag
         b.gaps += self.gaps
         b.bad_inputs = self.bad
         if b.empty() and not b.meta and not b.gaps and not b.checkpoints:

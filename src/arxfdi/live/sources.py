@@ -205,10 +205,24 @@ class ReplaySource:
         self.resume_after = resume_after
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._clock: tuple[float, float] | None = None  # (wall time, sample time) of the start
 
     def start(self, put: Put) -> None:
         self._thread = threading.Thread(target=self._run, args=(put,), daemon=True)
         self._thread.start()
+
+    def lag(self, arrival: float, ts: float) -> float | None:
+        """The lag of a value of sample time ``ts`` read at wall time ``arrival`` on the
+        replay's own clock: the sample time being played at ``arrival``, ``first + (arrival -
+        start) * speed`` (``first`` the first row played, at wall time ``start``), minus
+        ``ts``: the seconds of the file's time the replay is behind (about 0 when the monitor
+        keeps up).  The file's sample times are not the wall clock (a recording of last year
+        would show a lag of a year).  None at ``speed = 0``: the file is played as fast as
+        possible, so it has no clock."""
+        if self.speed <= 0 or self._clock is None:
+            return None
+        wall0, first = self._clock
+        return first + (arrival - wall0) * self.speed - ts
 
     def _run(self, put: Put) -> None:
         start_wall = time.monotonic()
@@ -221,6 +235,7 @@ class ReplaySource:
                 continue
             if first is None:
                 first = ts
+                self._clock = (time.time() - (time.monotonic() - start_wall), first)
             if self.speed > 0:
                 due = start_wall + (ts - first) / self.speed
                 while not self._stop.is_set():
