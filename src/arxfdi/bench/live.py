@@ -460,12 +460,19 @@ def bench_live(
         progress(f"burst cost ({label}): {burst_units} units, {burst_n} bursts")
         bursts.append((label, _burst_cost(burst_units, burst_n, src)))
         progress(f"  {bursts[-1][1]}")
+    event_units = 40 if quick else 200
+    costs = []  # (label, result) of live_burst.event_cost: the baseline's first
+    for label, src in ([("before", baseline)] if baseline is not None else []) + [("after", None)]:
+        progress(f"event cost ({label}): {event_units} streams")
+        costs.append((label, _burst_cost(event_units, 0, src, events=True)))
+        progress(f"  {costs[-1][1]}")
     load_after = _uptime()
     out = Path("out/live-quick") if out is None else Path(out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "live.md"
     section = _section(results, load_before, load_after, time.monotonic() - t0, quick)
     section += "\n" + _burst_section(bursts, baseline)
+    section += "\n" + _event_section(costs, baseline)
     if base_results:
         section += "\n" + _baseline_section(base_results, results, baseline)
     text = path.read_text(encoding="utf-8") if path.is_file() else "# Live monitoring\n\n"
@@ -478,15 +485,16 @@ def bench_live(
     return path
 
 
-def _burst_cost(units: int, bursts: int, src: Path | None) -> dict[str, float]:
-    """:func:`arxfdi.bench.live_burst.burst_cost` in a process of its own, with the arxfdi of
-    ``src`` (``PYTHONPATH``) or this one."""
+def _burst_cost(units: int, bursts: int, src: Path | None, *, events: bool = False) -> dict:
+    """:func:`arxfdi.bench.live_burst.burst_cost` (``events``: ``event_cost(units)``) in a
+    process of its own, with the arxfdi of ``src`` (``PYTHONPATH``) or this one."""
     env = dict(os.environ)
     if src is not None:
         env["PYTHONPATH"] = str(Path(src).resolve())
     script = Path(__file__).with_name("live_burst.py")
+    args = ["events", str(units)] if events else [str(units), str(bursts)]
     out = subprocess.run(
-        [sys.executable, str(script), str(units), str(bursts)],
+        [sys.executable, str(script), *args],
         capture_output=True, text=True, env=env, check=False, timeout=1800,
     )  # fmt: skip
     if out.returncode != 0:
@@ -524,6 +532,46 @@ def _burst_section(bursts: list[tuple[str, dict[str, float]]], src: Path | None)
             "| monitor | units | bursts | events | read + parse | processing "
             "| total p50 / p90 | commit | load average |",
             "|---|---:|---:|---:|---:|---:|---|---:|---:|",
+            *rows,
+            ratio,
+        ]
+    )
+
+
+def _event_section(costs: list[tuple[str, dict]], src: Path | None) -> str:
+    """The table of :func:`arxfdi.bench.live_burst.event_cost` (this version, the baseline's)."""
+    rows = []
+    for label, c in costs:
+        who = f"before (`{src}`)" if label == "before" else "this version"
+        rows.append(
+            f"| {who} | {c['streams']} | {c['events']} | {c['update_event_us']:.0f} | "
+            f"{c['pending_us']:.0f} ({c['pending_n']}) | {c['decide_us']:.0f} "
+            f"({c['decide_n']}) | {c['step6_us']:.0f} ({c['step6_n']}) | {c['update_us']:.1f} | "
+            f"{c['load']:.1f} |"
+        )
+    ratio = ""
+    if len(costs) == 2:
+        a, b = costs[0][1], costs[1][1]
+
+        def x(key: str) -> float:
+            return a[key] / b[key]
+
+        ratio = (
+            f"\nBefore / after: an update with an event {x('update_event_us'):.1f} x less CPU "
+            f"(alarm {x('pending_us'):.1f} x, isolation {x('decide_us'):.1f} x, step 6 "
+            f"{x('step6_us'):.0f} x).\n"
+        )
+    return "\n".join(
+        [
+            "CPU of the events themselves (`arxfdi.bench.live_burst.event_cost`: the benchmark's "
+            "unit diagnosed sample by sample in process, an outlier in each stream; "
+            "`time.thread_time_ns`, median us; *alarm*, *isolation*, *step 6*: the compiled "
+            "engine's steps that return to Python, `DefaultKernelEngine._pending`, `_decide` and "
+            "`_step6` with work, with their counts):",
+            "",
+            "| monitor | streams | updates with events | update with an event | alarm | isolation "
+            "| step 6 at a checkpoint | update without | load average |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
             *rows,
             ratio,
         ]

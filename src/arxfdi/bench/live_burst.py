@@ -14,8 +14,13 @@ commit after each burst (its building here; its transaction runs in the writer) 
 same annealing subsystems, warm-up burst and outliers (one in each of the first 100 units) as
 the live scenarios.
 
+:func:`event_cost` is the CPU of the events themselves: the same unit diagnosed sample by
+sample, each ``Diagnoser.update`` timed, and the compiled engine's steps that return to Python
+(the alarm of a detection, the isolation, step 6 at a checkpoint) timed from outside.
+
 Run as a script, so that ``--baseline`` can measure another source tree's monitor with the same
-code (``PYTHONPATH``): ``python live_burst.py UNITS BURSTS`` prints one JSON line.
+code (``PYTHONPATH``): ``python live_burst.py UNITS BURSTS`` prints one JSON line, ``python
+live_burst.py events UNITS`` that of :func:`event_cost`.
 """
 
 from __future__ import annotations
@@ -141,5 +146,73 @@ def burst_cost(units: int, bursts: int, seed: int = 1) -> dict[str, float]:
     }
 
 
+def event_cost(units: int, seed: int = 0) -> dict[str, float]:
+    """Median CPU (``time.thread_time_ns``, us) per event of the benchmark's unit.
+
+    ``units`` streams of the annealing T2 subsystem of the live scenarios (its configuration,
+    a warm-up of :data:`~arxfdi.bench.live.BURST` samples, an outlier of +4 on T1 at a random
+    sample of the next 36), each diagnosed by a fresh ``Diagnoser`` (``engine = "kernel"``,
+    the monitor's) for 160 samples; the first 10 streams warm the caches up and are not
+    counted.  Per sample after the warm-up: ``update_event_us`` (an update that returned
+    events) and ``update_us`` (one that did not); per call of the compiled engine's Python
+    steps (``DefaultKernelEngine._pending``, ``_decide``, ``_step6`` with work): their
+    medians and counts.
+    """
+    from arxfdi import Diagnoser
+    from arxfdi.bench.live import BURST, _config
+    from arxfdi.engine import default_kernel
+    from arxfdi.live.config import load_monitor_config
+    from arxfdi.model.annealing import simulate_annealing
+
+    cls = default_kernel.DefaultKernelEngine
+    spent: dict[str, list[int]] = {"_pending": [], "_decide": [], "_step6": []}
+    saved = {name: getattr(cls, name) for name in spent}
+
+    def timed(name, method):
+        def call(self, *args):
+            t0 = time.thread_time_ns()
+            out = method(self, *args)
+            if name != "_step6" or args[0] != 0:  # step 6 with work only
+                spent[name].append(time.thread_time_ns() - t0)
+            return out
+
+        return call
+
+    with_event, without = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = load_monitor_config(_config(Path(tmp), 1, 1.0, 1883, None)).units[0].config
+    try:
+        for name, method in saved.items():
+            setattr(cls, name, timed(name, method))
+        for unit in range(10 + units):
+            y, u = simulate_annealing(BURST + 70, sigma_e=0.2, rng=seed + unit)
+            u = np.array(u, float)
+            u[np.random.default_rng(seed + unit).integers(BURST + 2, BURST + 38), 0] += 4.0
+            if unit == 10:
+                for v in spent.values():
+                    v.clear()
+            diag = Diagnoser(cfg, engine="kernel")
+            for k in range(len(y)):
+                t0 = time.thread_time_ns()
+                events = diag.update(y[k], u[k])
+                dt = time.thread_time_ns() - t0
+                if unit >= 10 and k >= BURST:
+                    (with_event if events else without).append(dt)
+    finally:
+        for name, method in saved.items():
+            setattr(cls, name, method)
+    out: dict[str, float] = {"streams": units, "events": len(with_event)}
+    out["update_event_us"] = float(np.median(with_event)) / 1e3 if with_event else np.nan
+    out["update_us"] = float(np.median(without)) / 1e3
+    for name, v in spent.items():
+        out[f"{name[1:]}_us"] = float(np.median(v)) / 1e3 if v else np.nan
+        out[f"{name[1:]}_n"] = len(v)
+    out["load"] = os.getloadavg()[0]
+    return out
+
+
 if __name__ == "__main__":
-    print(json.dumps(burst_cost(int(sys.argv[1]), int(sys.argv[2]))))
+    if sys.argv[1] == "events":
+        print(json.dumps(event_cost(int(sys.argv[2]))))
+    else:
+        print(json.dumps(burst_cost(int(sys.argv[1]), int(sys.argv[2]))))

@@ -20,10 +20,14 @@ at the end of a common span (every ``(signature, onset)`` pair, candidate sets b
 ``delta chi2``, confirmation, accommodation of the new fault) happens a few times per million
 samples: the compiled loop stops there and returns to Python, which runs the reference's own
 ``DefaultEngine._decide`` on a view of the kernel's state and copies its changes back
-(:meth:`DefaultKernelEngine._decide`), then resumes the loop.  Step 6 when it has work (a
-revision checkpoint, whose ages double, or a re-isolation switch) also returns to Python,
-which runs ``DefaultEngine._revisions`` and ``_prune`` on a reference engine loaded with this
-engine's state and loads the result back (:meth:`DefaultKernelEngine._step6`).  A detection
+(:meth:`DefaultKernelEngine._decide`), then resumes the loop; in that view the per-onset loop
+of ``_span_fits`` (every signature at every onset) is compiled (:func:`onset_fits`, the twin
+of :func:`arxfdi.engine.default.onset_fits`; ties up to rounding go to the readable loop).
+Step 6 when it has work (a revision checkpoint, whose ages double, or a re-isolation switch)
+also returns to Python: checkpoints that revise nothing (outliers, single-candidate faults)
+are done on the kernel's arrays (:meth:`DefaultKernelEngine._quiet_checkpoints`); otherwise
+``DefaultEngine._revisions`` and ``_prune`` run on a reference engine loaded with this
+engine's state and the result is loaded back (:meth:`DefaultKernelEngine._step6`).  A detection
 that opens stops the loop too: its alarm (revision 0, ``isolation = "pending"``) is
 ``DefaultEngine._pending`` on a view of the state (:meth:`DefaultKernelEngine._pending`), as
 are the bursts of outlier-like diagnoses (kept on the Python side).  So the events, candidate
