@@ -1100,16 +1100,37 @@ def onset_fits(H: np.ndarray, Zc: np.ndarray, Zr: np.ndarray | None, missing: np
 
 def _rounding_decides(chi: np.ndarray, scale: float) -> bool:
     """True when two signatures' best fits, or a signature's two best onsets, are within
-    ``TIE_TOLERANCE max(scale, 1)`` of each other (:func:`onset_fits`)."""
+    ``TIE_TOLERANCE max(scale, 1)`` of each other (:func:`onset_fits`; ``-inf``: no energy)."""
     tol = TIE_TOLERANCE * max(scale, 1.0) if np.isfinite(scale) else np.inf
-    ranked = np.sort(chi, axis=1)
-    best = ranked[:, -1]
-    if ranked.shape[1] > 1:
-        with np.errstate(invalid="ignore"):  # -inf - -inf: a signature without energy
-            if np.any(best - ranked[:, -2] <= tol):
+    chi = np.ascontiguousarray(chi, dtype=np.float64)
+    return bool(_near_tie(chi, tol, np.empty(chi.shape[0])))
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _near_tie(chi, tol, best):
+    """:func:`_rounding_decides` on ``chi`` (signatures x onsets): each row's best and second
+    best finite values, then every pair of the rows' finite bests (``best``: scratch)."""
+    N, K = chi.shape
+    for i in range(N):
+        b1 = -np.inf
+        b2 = -np.inf
+        for k in range(K):
+            v = chi[i, k]
+            if v > b1:
+                b2 = b1
+                b1 = v
+            elif v > b2:
+                b2 = v
+        if np.isfinite(b1) and np.isfinite(b2) and b1 - b2 <= tol:
+            return True
+        best[i] = b1
+    for i in range(N):
+        if not np.isfinite(best[i]):
+            continue
+        for j in range(i + 1, N):
+            if np.isfinite(best[j]) and abs(best[i] - best[j]) <= tol:
                 return True
-    best = np.sort(best[np.isfinite(best)])
-    return bool(np.any(np.diff(best) <= tol))
+    return False
 
 
 def _pmax(P: np.ndarray) -> float:
