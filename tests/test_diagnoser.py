@@ -2,6 +2,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+import arxfdi
 from arxfdi import ConfigError, Diagnoser, ShapeError
 from arxfdi.engine.decision import scan
 from arxfdi.model.annealing import ANNEALING_STRUCTURE as S
@@ -210,3 +211,27 @@ def test_update_checks_input_length_and_engine_name():
         diag.update(1.0, [1.0, 2.0, 3.0])
     with pytest.raises(ConfigError, match="engine 'gpu'"):
         Diagnoser.from_config(annealing_config(), engine="gpu")
+
+
+def test_a_mapping_or_a_path_builds_a_diagnoser_as_from_config_does(tmp_path):
+    """`Diagnoser(dict)` / `Diagnoser(path)` (and the plant's) are `from_config`'s diagnoser,
+    not an AttributeError deep inside the constructor."""
+    import tomli_w
+
+    from arxfdi.bench.scenarios import fault_scenario, random_plant
+    from arxfdi.model.line import line_config
+
+    plant = random_plant(3)
+    cfg = plant.config("robust")
+    sc = fault_scenario(plant, plant.locations[0], "step", 10.0, 3)
+    path = tmp_path / "c.toml"
+    path.write_text(tomli_w.dumps(cfg), encoding="utf-8")
+    want = [e.to_dict() for e in arxfdi.Diagnoser.from_config(cfg).process(sc.y, sc.u).events]
+    assert want
+    for source in (cfg, path, str(path)):
+        got = [e.to_dict() for e in arxfdi.Diagnoser(source).process(sc.y, sc.u).events]
+        assert got == want
+    with pytest.raises(arxfdi.ConfigError, match="unknown key 'modl'"):
+        arxfdi.Diagnoser({"modl": {}})
+    pc = line_config(2)
+    assert arxfdi.PlantDiagnoser(pc).config == arxfdi.PlantDiagnoser.from_config(pc).config

@@ -208,7 +208,11 @@ class Diagnoser:
     configuration).  All give the same events and trace.
     """
 
-    def __init__(self, config: Config, *, engine: str = "auto") -> None:
+    def __init__(
+        self, config: Config | dict[str, Any] | str | Path, *, engine: str = "auto"
+    ) -> None:
+        if not isinstance(config, Config):  # a mapping or a TOML path, as from_config takes
+            config = load_config(config)
         self.config = config
         mc = config.model
         self.structure = ARXStructure(mc.output, mc.na, [i.model_dump() for i in mc.inputs])

@@ -226,7 +226,11 @@ class PlantDiagnoser:
     the signal columns (or an array ``(n, n_signals)``) and equals a loop of ``update``.
     """
 
-    def __init__(self, config: PlantConfig, *, engine: str = "auto") -> None:
+    def __init__(
+        self, config: PlantConfig | Mapping[str, Any] | str | Path, *, engine: str = "auto"
+    ) -> None:
+        if not isinstance(config, PlantConfig):  # a mapping or a TOML path, as from_config
+            config = load_plant_config(config)
         self.config = config
         self.engine = engine
         self.signals: tuple[str, ...] = tuple(config.signal_order)
