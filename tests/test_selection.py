@@ -259,6 +259,13 @@ def test_identify_plant_start_config_without_orders(tmp_path):
     sub = plant.subsystems[0]
     assert sub.na == s.na and results[0].structure.na == s.na
     assert [(i.nb, i.delay) for i in sub.inputs] == [(i.nb, i.delay) for i in s.inputs]
+    # the noise model's variance ratio is over the subsystem's longest window, 3m + 1
+    assert results[0].noise.span == 31  # m = 10 by default
+    for det, m in (({"detection": {"half_window": 5}}, 5),
+                   ({"subsystems": [{**raw["subsystems"][0], "detection": {"half_window": 7}}]},
+                    7)):  # fmt: skip
+        _, res, _ = identify_plant_file(data, {**raw, **det})
+        assert res[0].noise.span == 3 * m + 1
 
 
 def test_identify_takes_short_training_data_the_diagnoser_could_not_warm_up_on(tmp_path):

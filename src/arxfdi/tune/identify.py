@@ -663,6 +663,15 @@ def identify_file(
     return result, base, [*run.messages, *result.messages]
 
 
+def _half_window(plant, sub) -> int:
+    """The detection window ``m`` of subsystem ``sub``: its own ``[subsystems.detection]
+    half_window`` when set, else the plant's (the merge of ``PlantConfig``)."""
+    own = sub.detection
+    if own is not None and "half_window" in own.model_fields_set:
+        return int(own.half_window)
+    return int(plant.detection.half_window)
+
+
 def identify_plant_file(
     data: str | Path,
     config: str | Path | dict,
@@ -712,6 +721,7 @@ def identify_plant_file(
                 start=start,
                 full_grid_limit=full_grid_limit,
                 centre=True,
+                span=3 * _half_window(plant, sub) + 1,  # the longest window
             )
         except DataError as exc:  # name the file and the subsystem
             raise DataError(f"{data}: subsystem {sub.label!r}: {exc}") from None
