@@ -119,32 +119,39 @@ def _dumps(value: Any) -> str:
     return json.dumps(json_safe(value), separators=(",", ":"), allow_nan=False)
 
 
+def _finite_floats_text(values: list) -> str | None:
+    """``json.dumps(values, separators=(",", ":"))`` for a list of finite Python floats, else
+    None: ``json.dumps`` writes a float with ``float.__repr__`` (which round-trips), so the
+    list's ``repr`` without its spaces is the same text (``tests/test_live_fastpath.py``);
+    every value is finite when their sum is."""
+    try:
+        total = sum(values)
+    except TypeError:  # None or anything else
+        return None
+    if total - total == 0.0 and all(type(v) is float for v in values):
+        return repr(values).replace(" ", "")
+    return None
+
+
 def _dumps_floats(values: Any) -> str:
-    """:func:`_dumps` of ``values``, read without :func:`json_safe` for a list of finite
-    floats (a subsystem's ``theta``, written for every unit by every commit): ``json.dumps``
-    writes a float with ``float.__repr__``, so the list's ``repr`` without its spaces is the
-    same text (``tests/test_live_fastpath.py``)."""
+    """:func:`_dumps` of ``values``, without :func:`json_safe` for a list of finite floats (a
+    subsystem's ``theta``, written for every unit by every commit)."""
     if type(values) is list and values:
-        try:
-            total = sum(values)
-        except TypeError:  # None or anything else: the general path
-            return _dumps(values)
-        if total - total == 0.0 and set(map(type, values)) == {float}:
-            return repr(values).replace(" ", "")
+        text = _finite_floats_text(values)
+        if text is not None:
+            return text
     return _dumps(values)
 
 
 def sample_text(vals: Any) -> str:
     """The ``vals`` column of a sample: its values as received, JSON, ``null`` where not
-    finite; a string is taken as that text already.  ``json.dumps(..., separators=(",", ":"))``
-    writes floats with ``repr`` (which round-trips), so with every value finite (their sum
-    is) it is the list's ``repr`` without its spaces."""
+    finite; a string is taken as that text already."""
     if type(vals) is str:
         return vals
     vals = list(vals)
-    total = sum(vals)
-    if total - total == 0.0:
-        return repr(vals).replace(" ", "")
+    text = _finite_floats_text(vals)
+    if text is not None:
+        return text
     return "[" + ",".join([repr(v) if v - v == 0.0 else "null" for v in vals]) + "]"
 
 
