@@ -706,10 +706,7 @@ class Monitor:
         if final:
             units = self.units
         elif urgent:  # (in the units' order, as a scan of them would give)
-            units = sorted(
-                {r.index: r for r in self._event_units if r.out.events}.values(),
-                key=lambda r: r.index,
-            ) or [r for r in self.units if r.out.events]
+            units = sorted({r for r in self._event_units if r.out.events}, key=lambda r: r.index)
         else:
             units = [r for r in self.units if r.touched or r.ck is not None]
         for r in units:
