@@ -309,15 +309,9 @@ def run_arxfdi(records: dict[str, Path], configs: dict, onset: int) -> tuple[Sco
 
 
 # ------------------------------------------------------------------ PCA
-def _events_of(alarm: np.ndarray) -> np.ndarray:
-    """First samples of runs of alarmed samples."""
-    a = np.asarray(alarm, dtype=bool)
-    return np.flatnonzero(a & ~np.r_[False, a[:-1]])
-
-
 def run_pca(records: dict[str, Path], onset: int, free_budget: int) -> list[Scored]:
     """PCA T2/Q (module docstring, item 6) at three thresholds."""
-    from arxfdi.bench.skab_baseline import fit_pca
+    from arxfdi.bench.skab_baseline import _onsets, fit_pca
 
     train = read_record(records["train"])[list(NAMES)].to_numpy(float)
     constant = [NAMES[j] for j in np.flatnonzero(train.std(axis=0) == 0.0)]
@@ -342,7 +336,7 @@ def run_pca(records: dict[str, Path], onset: int, free_budget: int) -> list[Scor
     peaks = np.sort(np.concatenate([base[k] for k in free_keys]))[::-1]
     scale = 1.0
     for s in np.unique(np.concatenate([[1e-3], peaks * (1 + 1e-9)])):
-        if sum(len(_events_of(base[k] > s)) for k in free_keys) <= free_budget:
+        if sum(len(_onsets(base[k] > s, 1)) for k in free_keys) <= free_budget:
             scale = float(s)
             break
     out = []
@@ -354,7 +348,7 @@ def run_pca(records: dict[str, Path], onset: int, free_budget: int) -> list[Scor
         sc_rec = Scored(name)
         sc_rec.notes = [f"{model.k} of 52 components"]
         for key, z in r.items():
-            ev = _events_of(z > sc)
+            ev = _onsets(z > sc, 1)
             alarms = [Alarm(int(i), int(i), "", "", "pca") for i in ev]
             if key in free_keys:
                 sc_rec.free_alarms[key] = len(alarms)
