@@ -660,12 +660,12 @@ def fleet_diagnose_cmd(
 
 
 def _fleet_convert(src: Path, dest: Path) -> None:
-    from arxfdi.fleet.convert import _summary, tables_to_dataset
+    from arxfdi.fleet.convert import tables_to_dataset
 
     result = tables_to_dataset(src, dest)
     for line in result.messages:
         err_console.print(escape(line), highlight=False)
-    err_console.print(escape(_summary(result)), highlight=False, soft_wrap=True)
+    err_console.print(escape(result.summary()), highlight=False, soft_wrap=True)
 
 
 @fleet_app.command("convert")

@@ -22,7 +22,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from urllib.parse import quote
 
-import numpy as np
 import pandas as pd
 
 from arxfdi.errors import DataError
@@ -39,6 +38,14 @@ class ConvertResult:
     dest: Path
     loops: dict[str, tuple[Path, int]] = field(default_factory=dict)
     messages: list[str] = field(default_factory=list)
+
+    def summary(self) -> str:
+        """One line: how many loops and rows were written, and the command that runs them."""
+        rows = sum(r for _, r in self.loops.values())
+        return (
+            f"{len(self.loops)} loop(s) written to {self.dest} "
+            f"({rows} rows; arxfdi fleet diagnose {self.dest} --config ...)"
+        )
 
 
 def _loop_name(path: Path) -> str:
@@ -100,11 +107,3 @@ def tables_to_dataset(src: str | Path, dest: str | Path) -> ConvertResult:
         os.replace(tmp, part / "part-0.parquet")
         result.loops[n] = (f, len(table))
     return result
-
-
-def _summary(result: ConvertResult) -> str:
-    rows = np.array([r for _, r in result.loops.values()])
-    return (
-        f"{len(result.loops)} loop(s) written to {result.dest} "
-        f"({int(rows.sum())} rows; arxfdi fleet diagnose {result.dest} --config ...)"
-    )
