@@ -414,14 +414,21 @@ def _estimated_reference_delay(deltas, h, delta, n_ref: int, chains: int, seed: 
         np.linalg.inv(Sigma) / n_ref).T  # fmt: skip
     y, u = rng.standard_normal(chains) * np.sqrt(Sigma[0, 0]), rng.standard_normal(chains)
     S = np.zeros((chains, deltas.shape[0]))
+    return _delay_after_change(rng, y, u, S, ref, th + delta, deltas, h)
+
+
+def _delay_after_change(rng, y, u, S, ref, new, deltas, h) -> tuple[float, float]:
+    """Mean delay (and SE) of the union of CUSUMs (designs ``deltas``, thresholds ``h``, state
+    ``S``) on P1 from the chains' state ``y, u`` once theta is ``new``: the residual is taken
+    against ``ref`` (``theta_0``, or one per chain, shape ``(chains, 2)``), unit noise."""
+    chains = y.shape[0]
     stop = np.full(chains, -1)
-    new = th + delta
     t = 0
     while np.any(stop < 0) and t < 20000:
         t += 1
         e = rng.standard_normal(chains)
         yn = new[0] * y + new[1] * u + e
-        eps = yn - ref[:, 0] * y - ref[:, 1] * u
+        eps = yn - ref[..., 0] * y - ref[..., 1] * u
         v = np.outer(y, deltas[:, 0]) + np.outer(u, deltas[:, 1])
         S = np.maximum(0.0, S + v * eps[:, None] - 0.5 * v * v)
         stop[np.any(S >= h, axis=1) & (stop < 0)] = t
@@ -678,20 +685,7 @@ def _bank_delay(bank, delta, chains: int, seed: int, pre: int) -> tuple[float, f
         S = np.maximum(0.0, S + v * e[:, None] - 0.5 * v * v)
         S[np.any(S >= bank.h, axis=1)] = 0.0
         y, u = th0[0] * y + th0[1] * u + e, rng.standard_normal(chains)
-    new = th0 + delta
-    stop = np.full(chains, -1)
-    t = 0
-    while np.any(stop < 0) and t < 20000:
-        t += 1
-        e = rng.standard_normal(chains)
-        yn = new[0] * y + new[1] * u + e
-        eps = yn - th0[0] * y - th0[1] * u
-        v = np.outer(y, bank.delta[:, 0]) + np.outer(u, bank.delta[:, 1])
-        S = np.maximum(0.0, S + v * eps[:, None] - 0.5 * v * v)
-        stop[np.any(S >= bank.h, axis=1) & (stop < 0)] = t
-        y, u = yn, rng.standard_normal(chains)
-    done = stop[stop > 0].astype(float)
-    return float(done.mean()), float(done.std(ddof=1) / np.sqrt(done.size))
+    return _delay_after_change(rng, y, u, S, th0, th0 + delta, bank.delta, bank.h)
 
 
 def parameter_parts_study(s: Settings, log) -> dict:
